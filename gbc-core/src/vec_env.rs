@@ -1,0 +1,186 @@
+//! The `VecEnv` trait the trainer consumes.
+//!
+//! One `VecEnv` is a batch of `N` environments stepped together (thousands of humanoid worlds in
+//! the real task, a point mass in the trainer's tests). Everything crosses the trait as batched
+//! tch tensors on the CPU, `f32`, with the environment index as the leading dimension, so the
+//! environment can write its observation buffers in place and the trainer never sees per-env
+//! copies.
+//!
+//! Conventions (the ones of Isaac Lab's `ManagerBasedRLEnv` and rsl_rl's `VecEnv`):
+//! - **Auto-reset.** `step` resets every environment whose episode ended and returns the first
+//!   observation of its *new* episode. The reward, `terminated` and `truncated` of that step belong
+//!   to the episode that just ended.
+//! - **Termination vs time-out.** `terminated` marks a true terminal state (fall, failure): the
+//!   value of what follows is zero. `truncated` marks an episode cut by the time limit: the state
+//!   had a future, so the trainer bootstraps it (rsl_rl adds `gamma * V` to the reward). An
+//!   environment may set both; then termination wins.
+//! - **Observation groups.** Each group is one tensor `[N, D_group]`: `policy` is what the actor
+//!   sees, `critic` the (possibly privileged) observation of the critic. A trainer falls back to
+//!   `policy` when there is no `critic` group.
+//! - **Reference stream.** The GBC MMTransformer reads the reference motion as a second token
+//!   stream. `reference` carries it as `[N, D_ref]` with a per-env availability `mask` `[N]`
+//!   (bool); where the mask is false the reference rows are meaningless (zero by convention).
+
+use std::collections::BTreeMap;
+
+use tch::{Kind, Tensor};
+
+use crate::{CoreError, Result};
+
+/// Name of the actor's observation group.
+pub const POLICY_GROUP: &str = "policy";
+/// Name of the critic's observation group (falls back to [`POLICY_GROUP`] when absent).
+pub const CRITIC_GROUP: &str = "critic";
+
+/// Shape of one observation group.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ObsGroupSpec {
+    pub name: String,
+    /// Width `D` of the group's `[N, D]` tensor.
+    pub dim: usize,
+}
+
+/// What an environment observes: its groups and, optionally, the reference stream.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ObservationSpec {
+    pub groups: Vec<ObsGroupSpec>,
+    /// Width of the reference observation, `None` when the environment has no reference stream.
+    pub reference_dim: Option<usize>,
+}
+
+impl ObservationSpec {
+    pub fn group_dim(&self, name: &str) -> Option<usize> {
+        self.groups.iter().find(|g| g.name == name).map(|g| g.dim)
+    }
+}
+
+/// The reference-observation stream with its per-environment availability.
+#[derive(Debug)]
+pub struct ReferenceObservation {
+    /// `[N, D_ref]` f32.
+    pub obs: Tensor,
+    /// `[N]` bool: true where the environment has a reference this step.
+    pub mask: Tensor,
+}
+
+impl ReferenceObservation {
+    pub fn shallow_clone(&self) -> Self {
+        Self { obs: self.obs.shallow_clone(), mask: self.mask.shallow_clone() }
+    }
+}
+
+/// One batch of observations: named groups (in the order of the [`ObservationSpec`]) and the
+/// optional reference stream. The batch dimension may be the number of environments or, inside
+/// the trainer, a mini-batch of stored transitions.
+#[derive(Debug)]
+pub struct Observations {
+    pub groups: Vec<(String, Tensor)>,
+    pub reference: Option<ReferenceObservation>,
+}
+
+impl Observations {
+    pub fn new(groups: Vec<(String, Tensor)>, reference: Option<ReferenceObservation>) -> Self {
+        Self { groups, reference }
+    }
+
+    pub fn get(&self, name: &str) -> Option<&Tensor> {
+        self.groups.iter().find(|(n, _)| n == name).map(|(_, t)| t)
+    }
+
+    /// The group `name`, or an error naming it.
+    pub fn require(&self, name: &str) -> Result<&Tensor> {
+        self.get(name).ok_or_else(|| CoreError::Invalid {
+            context: "observations".into(),
+            message: format!(
+                "no observation group `{name}` (have: {})",
+                self.groups.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ")
+            ),
+        })
+    }
+
+    /// The critic's group: `critic` when present, else `policy`.
+    pub fn critic_group_name(&self) -> &str {
+        if self.get(CRITIC_GROUP).is_some() { CRITIC_GROUP } else { POLICY_GROUP }
+    }
+
+    /// Leading (batch) dimension, taken from the first group.
+    pub fn batch_size(&self) -> i64 {
+        self.groups.first().map(|(_, t)| t.size()[0]).unwrap_or(0)
+    }
+
+    /// A view sharing storage with `self` (no copy).
+    pub fn shallow_clone(&self) -> Self {
+        Self {
+            groups: self.groups.iter().map(|(n, t)| (n.clone(), t.shallow_clone())).collect(),
+            reference: self.reference.as_ref().map(ReferenceObservation::shallow_clone),
+        }
+    }
+
+    /// Rows `index` (a 1-D int64 tensor) of every group and of the reference stream.
+    pub fn index_select(&self, index: &Tensor) -> Self {
+        Self {
+            groups: self.groups.iter().map(|(n, t)| (n.clone(), t.index_select(0, index))).collect(),
+            reference: self.reference.as_ref().map(|r| ReferenceObservation {
+                obs: r.obs.index_select(0, index),
+                mask: r.mask.index_select(0, index),
+            }),
+        }
+    }
+
+    /// Checks every group (and the reference) for NaN/inf, so a bad environment fails loudly
+    /// instead of poisoning the normalizer and the networks.
+    pub fn check_finite(&self, context: &str) -> Result<()> {
+        for (name, t) in &self.groups {
+            check_finite(t, &format!("{context}: observation group `{name}`"))?;
+        }
+        if let Some(r) = &self.reference {
+            check_finite(&r.obs, &format!("{context}: reference observation"))?;
+        }
+        Ok(())
+    }
+}
+
+/// Errors when `t` holds a NaN or an infinity.
+pub fn check_finite(t: &Tensor, context: &str) -> Result<()> {
+    let bad = t.isfinite().logical_not().sum(Kind::Int64).int64_value(&[]);
+    if bad > 0 {
+        return Err(CoreError::Invalid {
+            context: context.to_string(),
+            message: format!("{bad} non-finite value(s)"),
+        });
+    }
+    Ok(())
+}
+
+/// Scalars the environment reports per step for logging: per-term reward means, curriculum
+/// levels, episode statistics. Keys are free-form paths such as `reward/tracking_lin_vel`.
+pub type Extras = BTreeMap<String, f64>;
+
+/// What one call to [`VecEnv::step`] returns.
+#[derive(Debug)]
+pub struct StepResult {
+    /// Observations after the step (after auto-reset for the environments that finished).
+    pub obs: Observations,
+    /// `[N]` f32 reward of the transition.
+    pub rewards: Tensor,
+    /// `[N]` bool: the episode ended in a true terminal state (no bootstrapping).
+    pub terminated: Tensor,
+    /// `[N]` bool: the episode was cut by the time limit (bootstrapped by the trainer).
+    pub truncated: Tensor,
+    pub extras: Extras,
+}
+
+/// A batch of environments stepped together. See the module documentation for the conventions.
+pub trait VecEnv {
+    /// Number of environments `N`.
+    fn num_envs(&self) -> usize;
+    /// Width of the action `[N, A]`.
+    fn num_actions(&self) -> usize;
+    fn observation_spec(&self) -> ObservationSpec;
+    /// Episode length limit in steps (time-out), if any.
+    fn max_episode_length(&self) -> Option<usize>;
+    /// Resets every environment and returns the first observations.
+    fn reset(&mut self) -> Result<Observations>;
+    /// Applies `actions` (`[N, A]` f32) and advances one control step.
+    fn step(&mut self, actions: &Tensor) -> Result<StepResult>;
+}

@@ -1,0 +1,187 @@
+//! Built-in motion library: physical plausibility of every clip.
+
+use gbc_retarget::human::skeleton::{HumanSkeleton, NUM_JOINTS, joint};
+use gbc_retarget::motion::library::{self, clip_names, generate, nominal_speed};
+use gbc_retarget::motion::MotionClip;
+use glam::DVec3;
+
+struct Stats {
+    positions: Vec<[DVec3; NUM_JOINTS]>,
+}
+
+fn stats(clip: &MotionClip, skel: &HumanSkeleton) -> Stats {
+    Stats { positions: clip.joint_positions(skel) }
+}
+
+/// Sole height of foot `side` (0 left) in a frame: min of ankle and ball joints above their
+/// rest sole heights.
+fn sole(skel: &HumanSkeleton, p: &[DVec3; NUM_JOINTS], side: usize) -> f64 {
+    let (a, b) = if side == 0 { (joint::L_ANKLE, joint::L_FOOT) } else { (joint::R_ANKLE, joint::R_FOOT) };
+    (p[a].z - skel.ankle_sole_height[side]).min(p[b].z - skel.ball_sole_height[side])
+}
+
+fn dist_to_segment(p: DVec3, a: DVec3, b: DVec3) -> f64 {
+    let ab = b - a;
+    let t = ((p - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0);
+    (p - (a + ab * t)).length()
+}
+
+#[test]
+fn names_and_durations() {
+    let names = clip_names();
+    assert!(names.len() >= 10);
+    let all = library::all();
+    assert_eq!(all.len(), names.len());
+    for (clip, name) in all.iter().zip(names.iter()) {
+        assert_eq!(&clip.name, name);
+        clip.validate().unwrap();
+        assert!(clip.fps == 30.0 || clip.fps == 60.0);
+        let d = clip.duration();
+        println!("{name}: {d:.2} s, {} frames @ {} fps", clip.num_frames(), clip.fps);
+        assert!((5.0..=10.0).contains(&d), "{name}: {d} s");
+    }
+    assert!(generate("moonwalk").unwrap_err().to_string().contains("walk_slow"));
+}
+
+#[test]
+fn deterministic() {
+    for name in clip_names() {
+        assert_eq!(generate(name).unwrap(), generate(name).unwrap(), "{name}");
+    }
+}
+
+#[test]
+fn feet_planted_above_ground_and_pelvis_plausible() {
+    let skel = HumanSkeleton::default();
+    let stand = skel.standing_pelvis_height();
+    for clip in library::all() {
+        let s = stats(&clip, &skel);
+        let dt = 1.0 / clip.fps;
+        let mut lowest = f64::INFINITY;
+        let mut worst_stance_speed = 0.0f64;
+        let mut stance_frames = 0;
+        for f in 0..s.positions.len() {
+            for side in 0..2 {
+                let h = sole(&skel, &s.positions[f], side);
+                lowest = lowest.min(h);
+                // Stance = the sole in contact (within 0.1 mm) in this and the next frame.
+                if f + 1 < s.positions.len() && h < 1e-4 && sole(&skel, &s.positions[f + 1], side) < 1e-4 {
+                    let j = if side == 0 { joint::L_ANKLE } else { joint::R_ANKLE };
+                    let v = (s.positions[f + 1][j] - s.positions[f][j]).length() / dt;
+                    let jb = if side == 0 { joint::L_FOOT } else { joint::R_FOOT };
+                    let vb = (s.positions[f + 1][jb] - s.positions[f][jb]).length() / dt;
+                    worst_stance_speed = worst_stance_speed.max(v).max(vb);
+                    stance_frames += 1;
+                }
+            }
+        }
+        let z: Vec<f64> = clip.root_translation.iter().map(|t| t.z).collect();
+        let (zmin, zmax) = z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        println!(
+            "{}: lowest sole {lowest:.4} m, stance foot speed max {worst_stance_speed:.4} m/s over {stance_frames} samples, pelvis z {zmin:.3}..{zmax:.3}",
+            clip.name
+        );
+        assert!(lowest > -0.01, "{}: foot below ground {lowest}", clip.name);
+        assert!(stance_frames > s.positions.len() / 2, "{}: too few stance frames", clip.name);
+        assert!(worst_stance_speed < 0.05, "{}: stance foot slides at {worst_stance_speed}", clip.name);
+        assert!(zmax <= stand + 1e-9, "{}: pelvis above standing height", clip.name);
+        let min_allowed = if clip.name == "squat" { 0.5 * stand } else { 0.8 * stand };
+        assert!(zmin > min_allowed, "{}: pelvis too low {zmin}", clip.name);
+    }
+}
+
+#[test]
+fn walking_speeds_and_anti_phase_arms() {
+    let skel = HumanSkeleton::default();
+    for name in clip_names() {
+        let Some(v) = nominal_speed(name) else { continue };
+        let clip = generate(name).unwrap();
+        let d = *clip.root_translation.last().unwrap() - clip.root_translation[0];
+        let speed = d.x / clip.duration();
+        println!("{name}: nominal {v} m/s, measured {speed:.3} m/s, lateral drift {:.3} m", d.y);
+        assert!((speed - v).abs() < 0.1 * v.abs(), "{name}: {speed} vs {v}");
+        // Arms swing opposite to the legs: the left wrist is ahead of the pelvis when the left
+        // ankle is behind it, and vice versa (correlation of forward offsets < 0).
+        let s = stats(&clip, &skel);
+        let mut corr = 0.0;
+        for p in &s.positions {
+            let wrist = p[joint::L_WRIST].x - p[0].x;
+            let ankle = p[joint::L_ANKLE].x - p[0].x;
+            corr += wrist * ankle;
+        }
+        assert!(corr < 0.0, "{name}: arm/leg not in anti-phase");
+    }
+    // Turning clips turn, side steps go sideways, turning in place stays in place.
+    let turn = generate("turn_in_place").unwrap();
+    let d = (*turn.root_translation.last().unwrap() - turn.root_translation[0]).truncate().length();
+    assert!(d < 0.1, "turn in place drifts {d}");
+    let h0 = gbc_retarget::human::frames::heading(turn.local_quats(0)[0]);
+    let h1 = gbc_retarget::human::frames::heading(turn.local_quats(turn.num_frames() / 4)[0]);
+    assert!((h1 - h0).abs() > 1.0, "turned {}", h1 - h0);
+    let side = generate("side_step").unwrap();
+    let ys: Vec<f64> = side.root_translation.iter().map(|t| t.y).collect();
+    let span = ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - ys.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(span > 0.5, "side step span {span}");
+}
+
+#[test]
+fn hands_stay_outside_torso_and_legs() {
+    let skel = HumanSkeleton::default();
+    let h = 1.70;
+    // Capsules: torso pelvis->neck r 0.075H, thighs r 0.04H, shanks r 0.03H; hand margin 0.01H.
+    let margin = 0.01 * h;
+    for clip in library::all() {
+        let s = stats(&clip, &skel);
+        let mut closest = f64::INFINITY;
+        for p in &s.positions {
+            let hands = [
+                p[joint::L_WRIST],
+                p[joint::L_MIDDLE3],
+                p[joint::R_WRIST],
+                p[joint::R_MIDDLE3],
+            ];
+            let capsules = [
+                (p[joint::PELVIS], p[joint::NECK], 0.075 * h),
+                (p[joint::L_HIP], p[joint::L_KNEE], 0.04 * h),
+                (p[joint::R_HIP], p[joint::R_KNEE], 0.04 * h),
+                (p[joint::L_KNEE], p[joint::L_ANKLE], 0.03 * h),
+                (p[joint::R_KNEE], p[joint::R_ANKLE], 0.03 * h),
+            ];
+            for hand in hands {
+                for (a, b, r) in capsules {
+                    closest = closest.min(dist_to_segment(hand, a, b) - r - margin);
+                }
+            }
+        }
+        println!("{}: closest hand-to-capsule clearance {closest:.3} m", clip.name);
+        assert!(closest > 0.0, "{}: hand penetrates a body capsule ({closest})", clip.name);
+    }
+}
+
+/// Largest joint acceleration estimate (second difference) of a clip.
+fn max_accel(clip: &MotionClip, skel: &HumanSkeleton) -> f64 {
+    let p = clip.joint_positions(skel);
+    let dt = 1.0 / clip.fps;
+    let mut worst = 0.0f64;
+    for f in 1..p.len() - 1 {
+        for j in 0..NUM_JOINTS {
+            worst = worst.max(((p[f + 1][j] - 2.0 * p[f][j] + p[f - 1][j]) / (dt * dt)).length());
+        }
+    }
+    worst
+}
+
+#[test]
+fn smooth_c1() {
+    // A velocity jump Δv shows up as an acceleration estimate Δv·fps that grows with the
+    // sampling rate; for a C1 (here C2) motion it converges. Sampled at 30 and 240 fps the
+    // estimates must agree, and stay in the human range.
+    let skel = HumanSkeleton::default();
+    for name in clip_names() {
+        let a30 = max_accel(&library::generate_with(name, &skel, 30.0).unwrap(), &skel);
+        let a240 = max_accel(&library::generate_with(name, &skel, 240.0).unwrap(), &skel);
+        println!("{name}: max joint acceleration {a30:.1} m/s² @30 fps, {a240:.1} m/s² @240 fps");
+        assert!(a240 < 1.2 * a30 + 1.0, "{name}: not C1 ({a30} -> {a240})");
+        assert!(a240 < 80.0, "{name}: acceleration {a240}");
+    }
+}

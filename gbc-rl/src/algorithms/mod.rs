@@ -1,0 +1,5 @@
+//! Learning algorithms.
+
+pub mod ppo;
+
+pub use ppo::{Ppo, PpoConfig, Schedule, UpdateStats};

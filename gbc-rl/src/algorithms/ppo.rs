@@ -1,0 +1,245 @@
+//! Proximal Policy Optimization with rsl_rl's semantics (`rsl_rl/algorithms/ppo.py`).
+//!
+//! Per update: GAE returns (done by the runner through [`RolloutStorage::compute_returns`]),
+//! then `num_learning_epochs x num_mini_batches` gradient steps on
+//! `L = L_surrogate + value_loss_coef * L_value - entropy_coef * mean(entropy)`, each preceded by
+//! the adaptive learning-rate rule on the KL between the collecting and the current policy.
+
+use tch::{Kind, Tensor};
+
+use crate::modules::ActorCritic;
+use crate::modules::distribution::gaussian_kl;
+use crate::optim::{Adam, OptimizerKind, clip_grad_norm};
+use crate::rng::TrainerRng;
+use crate::storage::{RolloutStorage, normalize_advantages};
+use crate::{Result, RlError};
+
+/// Learning-rate schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// rsl_rl's `"adaptive"`: see [`adapt_learning_rate`].
+    Adaptive,
+    /// Constant learning rate.
+    Fixed,
+}
+
+/// PPO hyper-parameters. Every default is rsl_rl's `PPO.__init__` default (rsl_rl 2.x-3.x),
+/// which are also the values of Isaac Lab's and legged_gym's locomotion configs.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Passes over the rollout per update. Default 5.
+    pub num_learning_epochs: usize,
+    /// Mini-batches per pass. Default 4.
+    pub num_mini_batches: usize,
+    /// Ratio clip of the surrogate and clip range of the value loss. Default 0.2.
+    pub clip_param: f64,
+    /// Discount. Default 0.99.
+    pub gamma: f64,
+    /// GAE lambda. Default 0.95.
+    pub lam: f64,
+    /// Weight of the value loss. Default 1.0.
+    pub value_loss_coef: f64,
+    /// Weight of the entropy bonus. Default 0.01: the value in rsl_rl's current PPO signature
+    /// and in legged_gym / Isaac Lab configs (some older rsl_rl releases defaulted to 0.0).
+    pub entropy_coef: f64,
+    /// Initial learning rate. Default 1e-3.
+    pub learning_rate: f64,
+    /// Gradient-norm clip, applied to the actor's and the critic's parameters separately as in
+    /// current rsl_rl. Default 1.0.
+    pub max_grad_norm: f64,
+    /// Default Adam (`torch.optim.Adam` defaults).
+    pub optimizer: OptimizerKind,
+    /// Clipped value loss `max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2)`. Default true.
+    pub use_clipped_value_loss: bool,
+    /// Default [`Schedule::Adaptive`].
+    pub schedule: Schedule,
+    /// Target KL of the adaptive schedule. Default 0.01.
+    pub desired_kl: f64,
+    /// Bounds of the adaptive learning rate. Default `[1e-5, 1e-2]`.
+    pub min_learning_rate: f64,
+    pub max_learning_rate: f64,
+    /// Normalize advantages per mini-batch instead of once over the whole rollout. Default false.
+    pub normalize_advantage_per_mini_batch: bool,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            num_learning_epochs: 5,
+            num_mini_batches: 4,
+            clip_param: 0.2,
+            gamma: 0.99,
+            lam: 0.95,
+            value_loss_coef: 1.0,
+            entropy_coef: 0.01,
+            learning_rate: 1e-3,
+            max_grad_norm: 1.0,
+            optimizer: OptimizerKind::Adam,
+            use_clipped_value_loss: true,
+            schedule: Schedule::Adaptive,
+            desired_kl: 0.01,
+            min_learning_rate: 1e-5,
+            max_learning_rate: 1e-2,
+            normalize_advantage_per_mini_batch: false,
+        }
+    }
+}
+
+impl PpoConfig {
+    pub fn validate(&self) -> Result<()> {
+        let pos = |field: &str, v: f64| {
+            if v > 0.0 && v.is_finite() { Ok(()) } else { Err(RlError::config(field, format!("must be positive, got {v}"))) }
+        };
+        let unit = |field: &str, v: f64| {
+            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(RlError::config(field, format!("must be in [0, 1], got {v}"))) }
+        };
+        if self.num_learning_epochs == 0 {
+            return Err(RlError::config("num_learning_epochs", "must be at least 1"));
+        }
+        if self.num_mini_batches == 0 {
+            return Err(RlError::config("num_mini_batches", "must be at least 1"));
+        }
+        pos("clip_param", self.clip_param)?;
+        unit("gamma", self.gamma)?;
+        unit("lam", self.lam)?;
+        pos("learning_rate", self.learning_rate)?;
+        pos("max_grad_norm", self.max_grad_norm)?;
+        pos("desired_kl", self.desired_kl)?;
+        pos("min_learning_rate", self.min_learning_rate)?;
+        pos("max_learning_rate", self.max_learning_rate)?;
+        if self.min_learning_rate > self.max_learning_rate {
+            return Err(RlError::config("min_learning_rate", "exceeds max_learning_rate"));
+        }
+        if !(self.value_loss_coef >= 0.0 && self.entropy_coef.is_finite()) {
+            return Err(RlError::config("value_loss_coef", "must be non-negative"));
+        }
+        Ok(())
+    }
+}
+
+/// rsl_rl's adaptive rule: `lr / 1.5` (not below `min`) when `kl > 2 desired`, `lr * 1.5` (not
+/// above `max`) when `0 < kl < desired / 2`, unchanged otherwise.
+pub fn adapt_learning_rate(lr: f64, kl: f64, desired: f64, min: f64, max: f64) -> f64 {
+    if kl > desired * 2.0 {
+        (lr / 1.5).max(min)
+    } else if kl < desired / 2.0 && kl > 0.0 {
+        (lr * 1.5).min(max)
+    } else {
+        lr
+    }
+}
+
+/// Clipped surrogate loss: `mean(max(-A r, -A clip(r, 1 - c, 1 + c)))`, `r = exp(logp - logp_old)`.
+pub fn surrogate_loss(log_prob: &Tensor, old_log_prob: &Tensor, advantages: &Tensor, clip: f64) -> Tensor {
+    let ratio = (log_prob - old_log_prob).exp();
+    let surrogate = -advantages * &ratio;
+    let clipped = -advantages * ratio.clamp(1.0 - clip, 1.0 + clip);
+    surrogate.maximum(&clipped).mean(Kind::Float)
+}
+
+/// Value loss; clipped: `mean(max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2))`,
+/// unclipped: `mean((R - V)^2)`.
+pub fn value_loss(values: &Tensor, old_values: &Tensor, returns: &Tensor, clip: f64, clipped: bool) -> Tensor {
+    if clipped {
+        let v_clipped = old_values + (values - old_values).clamp(-clip, clip);
+        let a = (values - returns).square();
+        let b = (v_clipped - returns).square();
+        a.maximum(&b).mean(Kind::Float)
+    } else {
+        (returns - values).square().mean(Kind::Float)
+    }
+}
+
+/// Means over one update of the quantities rsl_rl logs.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct UpdateStats {
+    pub value_loss: f64,
+    pub surrogate_loss: f64,
+    pub entropy: f64,
+    /// Mean KL(old || new) over the mini-batches (measured before each step).
+    pub kl: f64,
+    /// Learning rate after the update.
+    pub learning_rate: f64,
+}
+
+/// The PPO learner: configuration, optimizer and the current learning rate.
+pub struct Ppo {
+    pub config: PpoConfig,
+    pub optimizer: Adam,
+    pub learning_rate: f64,
+    actor_params: Vec<(String, Tensor)>,
+    critic_params: Vec<(String, Tensor)>,
+}
+
+impl Ppo {
+    pub fn new(config: PpoConfig, policy: &dyn ActorCritic) -> Result<Self> {
+        config.validate()?;
+        let actor_params = policy.actor_parameters();
+        let critic_params = policy.critic_parameters();
+        let mut all = actor_params.iter().map(|(n, t)| (n.clone(), t.shallow_clone())).collect::<Vec<_>>();
+        all.extend(critic_params.iter().map(|(n, t)| (n.clone(), t.shallow_clone())));
+        let optimizer = Adam::new(all, config.optimizer);
+        Ok(Self { learning_rate: config.learning_rate, config, optimizer, actor_params, critic_params })
+    }
+
+    /// Runs the epochs over `storage` (returns already computed). `iteration` only labels errors.
+    pub fn update(
+        &mut self,
+        policy: &mut dyn ActorCritic,
+        storage: &RolloutStorage,
+        rng: &mut TrainerRng,
+        iteration: usize,
+    ) -> Result<UpdateStats> {
+        let c = self.config.clone();
+        let mut stats = UpdateStats::default();
+        let mut n = 0usize;
+        for batch in storage.mini_batch_generator(c.num_mini_batches, c.num_learning_epochs, rng) {
+            let advantages = if c.normalize_advantage_per_mini_batch {
+                tch::no_grad(|| normalize_advantages(&batch.advantages))
+            } else {
+                batch.advantages.shallow_clone()
+            };
+            let dist = policy.distribution(&batch.obs)?;
+            let log_prob = dist.log_prob(&batch.actions);
+            let values = policy.value(&batch.obs)?;
+            let entropy = dist.entropy().mean(Kind::Float);
+
+            let kl = tch::no_grad(|| {
+                gaussian_kl(&batch.old_mean, &batch.old_std, &dist.mean, &dist.std).mean(Kind::Float).double_value(&[])
+            });
+            if c.schedule == Schedule::Adaptive {
+                self.learning_rate =
+                    adapt_learning_rate(self.learning_rate, kl, c.desired_kl, c.min_learning_rate, c.max_learning_rate);
+            }
+
+            let surrogate = surrogate_loss(&log_prob, &batch.old_log_prob, &advantages, c.clip_param);
+            let v_loss = value_loss(&values, &batch.values, &batch.returns, c.clip_param, c.use_clipped_value_loss);
+            let loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
+
+            let loss_value = loss.double_value(&[]);
+            if !loss_value.is_finite() {
+                return Err(RlError::NonFinite { iteration, what: format!("PPO loss {loss_value}") });
+            }
+            self.optimizer.zero_grad();
+            loss.backward();
+            clip_grad_norm(&self.actor_params, c.max_grad_norm);
+            clip_grad_norm(&self.critic_params, c.max_grad_norm);
+            self.optimizer.step(self.learning_rate);
+
+            stats.value_loss += v_loss.double_value(&[]);
+            stats.surrogate_loss += surrogate.double_value(&[]);
+            stats.entropy += entropy.double_value(&[]);
+            stats.kl += kl;
+            n += 1;
+        }
+        let k = n.max(1) as f64;
+        stats.value_loss /= k;
+        stats.surrogate_loss /= k;
+        stats.entropy /= k;
+        stats.kl /= k;
+        stats.learning_rate = self.learning_rate;
+        Ok(stats)
+    }
+}

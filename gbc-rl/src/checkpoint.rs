@@ -1,0 +1,119 @@
+//! Checkpoints: one safetensors file with the actor-critic (parameters and normalizer
+//! statistics), the optimizer moments, the iteration, the learning rate and the trainer's
+//! random-stream state, so a resumed run continues exactly where it stopped.
+//!
+//! Keys: `policy.<name>`, `optimizer.<name>`, `meta.iteration`, `meta.learning_rate`,
+//! `meta.rng_state` (4 x u64 stored as i64), `meta.seed`, `meta.format_version`.
+//! Written atomically: to a temporary file in the same directory, synced, then renamed.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use tch::{Kind, Tensor};
+
+use crate::{Result, RlError};
+
+pub const FORMAT_VERSION: i64 = 1;
+
+/// Everything read back from a checkpoint file.
+#[derive(Debug)]
+pub struct Checkpoint {
+    pub path: PathBuf,
+    pub policy: BTreeMap<String, Tensor>,
+    pub optimizer: BTreeMap<String, Tensor>,
+    pub iteration: usize,
+    pub learning_rate: f64,
+    pub rng_state: [u64; 4],
+    pub seed: u64,
+}
+
+/// What to write.
+pub struct CheckpointData<'a> {
+    pub policy: &'a [(String, Tensor)],
+    pub optimizer: &'a [(String, Tensor)],
+    pub iteration: usize,
+    pub learning_rate: f64,
+    pub rng_state: [u64; 4],
+    pub seed: u64,
+}
+
+/// Writes `path` atomically (temp file + fsync + rename).
+pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
+    let path = path.as_ref();
+    let mut tensors: Vec<(String, Tensor)> = Vec::new();
+    for (n, t) in data.policy {
+        tensors.push((format!("policy.{n}"), t.detach().contiguous()));
+    }
+    for (n, t) in data.optimizer {
+        tensors.push((format!("optimizer.{n}"), t.detach().contiguous()));
+    }
+    let rng: Vec<i64> = data.rng_state.iter().map(|&w| w as i64).collect();
+    tensors.push(("meta.iteration".into(), Tensor::from_slice(&[data.iteration as i64])));
+    tensors.push(("meta.learning_rate".into(), Tensor::from_slice(&[data.learning_rate])));
+    tensors.push(("meta.rng_state".into(), Tensor::from_slice(&rng)));
+    tensors.push(("meta.seed".into(), Tensor::from_slice(&[data.seed as i64])));
+    tensors.push(("meta.format_version".into(), Tensor::from_slice(&[FORMAT_VERSION])));
+
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|e| RlError::io(dir, e))?;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let write = || -> Result<()> {
+        Tensor::write_safetensors(&tensors, &tmp)?;
+        let f = std::fs::File::open(&tmp).map_err(|e| RlError::io(&tmp, e))?;
+        f.sync_all().map_err(|e| RlError::io(&tmp, e))?;
+        std::fs::rename(&tmp, path).map_err(|e| RlError::io(path, e))
+    };
+    let r = write();
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r
+}
+
+/// Reads a checkpoint written by [`save`].
+pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
+    let path = path.as_ref();
+    if !path.is_file() {
+        return Err(RlError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint")));
+    }
+    let bad = |field: &str, message: String| RlError::Checkpoint { path: path.to_path_buf(), field: field.into(), message };
+    let all = Tensor::read_safetensors(path).map_err(|e| bad("file", e.to_string()))?;
+    let mut policy = BTreeMap::new();
+    let mut optimizer = BTreeMap::new();
+    let mut meta = BTreeMap::new();
+    for (k, t) in all {
+        if let Some(n) = k.strip_prefix("policy.") {
+            policy.insert(n.to_string(), t);
+        } else if let Some(n) = k.strip_prefix("optimizer.") {
+            optimizer.insert(n.to_string(), t);
+        } else if let Some(n) = k.strip_prefix("meta.") {
+            meta.insert(n.to_string(), t);
+        } else {
+            return Err(bad(&k, "unknown key".into()));
+        }
+    }
+    let get = |name: &str, numel: usize| -> Result<Tensor> {
+        let t = meta.get(name).ok_or_else(|| bad(&format!("meta.{name}"), "missing".into()))?;
+        if t.numel() != numel {
+            return Err(bad(&format!("meta.{name}"), format!("{} elements, expected {numel}", t.numel())));
+        }
+        Ok(t.shallow_clone())
+    };
+    let version = get("format_version", 1)?.int64_value(&[0]);
+    if version != FORMAT_VERSION {
+        return Err(bad("meta.format_version", format!("{version}, this build reads {FORMAT_VERSION}")));
+    }
+    let iteration = get("iteration", 1)?.int64_value(&[0]);
+    if iteration < 0 {
+        return Err(bad("meta.iteration", format!("negative ({iteration})")));
+    }
+    let learning_rate = get("learning_rate", 1)?.to_kind(Kind::Double).double_value(&[0]);
+    if !(learning_rate > 0.0 && learning_rate.is_finite()) {
+        return Err(bad("meta.learning_rate", format!("{learning_rate} is not a positive number")));
+    }
+    let rng: Vec<i64> = Vec::try_from(get("rng_state", 4)?.to_kind(Kind::Int64)).map_err(|e| bad("meta.rng_state", e.to_string()))?;
+    let rng_state = [rng[0] as u64, rng[1] as u64, rng[2] as u64, rng[3] as u64];
+    let seed = get("seed", 1)?.int64_value(&[0]) as u64;
+    Ok(Checkpoint { path: path.to_path_buf(), policy, optimizer, iteration: iteration as usize, learning_rate, rng_state, seed })
+}

@@ -1,0 +1,3 @@
+//! Small batched environments for testing the trainer.
+
+pub mod toy;

@@ -1,0 +1,26 @@
+//! Trainer on libtorch: MLP and MMTransformer actor-critics, PPO with rsl_rl semantics,
+//! DAgger-MMPPO, AMP, symmetry loss, the on-policy runner.
+//!
+//! Layout follows rsl_rl:
+//! - [`envs`]: small batched test environments implementing [`gbc_core::vec_env::VecEnv`].
+//! - [`modules`]: observation normalization, the Gaussian policy distribution, the
+//!   [`modules::ActorCritic`] trait and its MLP implementation.
+//! - [`storage`]: the `[T, N, ...]` rollout storage and GAE with time-out bootstrapping.
+//! - [`algorithms`]: PPO (clipped surrogate, clipped value loss, adaptive KL learning rate).
+//! - [`optim`]: Adam / AdamW with checkpointable state.
+//! - [`runners`]: the on-policy runner (rollout, update, logging, checkpoints).
+//! - [`logging`]: per-iteration CSV and TensorBoard event files.
+//! - [`rng`]: the trainer's own seeded, serializable random stream.
+
+pub mod algorithms;
+pub mod checkpoint;
+pub mod envs;
+pub mod error;
+pub mod logging;
+pub mod modules;
+pub mod optim;
+pub mod rng;
+pub mod runners;
+pub mod storage;
+
+pub use error::{Result, RlError};

@@ -1,0 +1,412 @@
+//! The [`ActorCritic`] trait the PPO update is written against, and its MLP implementation.
+//!
+//! The trait sees whole [`Observations`] (all groups plus the reference stream and its mask), so
+//! a transformer policy that reads observation and reference as two token streams (the GBC
+//! MMTransformer) implements it without the algorithm changing.
+
+use std::collections::BTreeMap;
+
+use gbc_core::vec_env::{CRITIC_GROUP, ObservationSpec, Observations, POLICY_GROUP};
+use tch::{Device, Kind, Tensor, nn, nn::Module};
+
+use super::distribution::Gaussian;
+use super::normalizer::EmpiricalNormalization;
+use crate::rng::TrainerRng;
+use crate::{Result, RlError};
+
+/// Everything the rollout stores about one action.
+#[derive(Debug)]
+pub struct ActOutput {
+    /// `[N, A]` sampled actions.
+    pub actions: Tensor,
+    /// `[N]` log-probability of `actions`.
+    pub log_prob: Tensor,
+    /// `[N, A]` mean and standard deviation of the distribution they were drawn from.
+    pub mean: Tensor,
+    pub std: Tensor,
+    /// `[N]` critic value of the observation.
+    pub value: Tensor,
+}
+
+/// A stochastic policy with a value function, as PPO needs it.
+pub trait ActorCritic {
+    /// The action distribution for a batch of observations.
+    fn distribution(&self, obs: &Observations) -> Result<Gaussian>;
+    /// `[B]` state value.
+    fn value(&self, obs: &Observations) -> Result<Tensor>;
+    /// Merges `obs` into the observation normalizers (no-op outside training mode).
+    fn update_normalization(&mut self, obs: &Observations);
+    /// Training mode: normalizers update. Evaluation mode: they are frozen.
+    fn set_training(&mut self, training: bool);
+    fn is_training(&self) -> bool;
+    /// Trainable tensors of the actor (including the noise std), by stable name.
+    fn actor_parameters(&self) -> Vec<(String, Tensor)>;
+    /// Trainable tensors of the critic, by stable name.
+    fn critic_parameters(&self) -> Vec<(String, Tensor)>;
+    /// Every tensor a checkpoint must hold: parameters and normalizer statistics.
+    fn state_dict(&self) -> Vec<(String, Tensor)>;
+    /// Restores a [`Self::state_dict`]; every tensor must be present with the same shape.
+    fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()>;
+
+    /// Samples an action and records what PPO stores. Call inside `tch::no_grad` in rollouts.
+    fn act(&self, obs: &Observations, rng: &mut TrainerRng) -> Result<ActOutput> {
+        let dist = self.distribution(obs)?;
+        let actions = dist.sample(rng);
+        let log_prob = dist.log_prob(&actions);
+        let value = self.value(obs)?;
+        Ok(ActOutput { actions, log_prob, mean: dist.mean, std: dist.std, value })
+    }
+
+    /// Deterministic action (the distribution's mean) for evaluation and deployment.
+    fn act_inference(&self, obs: &Observations) -> Result<Tensor> {
+        Ok(self.distribution(obs)?.mean)
+    }
+
+    fn log_prob(&self, obs: &Observations, actions: &Tensor) -> Result<Tensor> {
+        Ok(self.distribution(obs)?.log_prob(actions))
+    }
+
+    fn entropy(&self, obs: &Observations) -> Result<Tensor> {
+        Ok(self.distribution(obs)?.entropy())
+    }
+}
+
+/// Hidden-layer nonlinearity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Elu,
+    Relu,
+    Tanh,
+}
+
+impl Activation {
+    fn apply(self, x: &Tensor) -> Tensor {
+        match self {
+            Activation::Elu => x.elu(),
+            Activation::Relu => x.relu(),
+            Activation::Tanh => x.tanh(),
+        }
+    }
+}
+
+/// How the learnable action noise is parameterized (rsl_rl's `noise_std_type`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseStdType {
+    /// The parameter is `std` itself, per action dimension (rsl_rl's default `"scalar"`).
+    /// It is clamped to `>= 1e-6` in the forward pass so a too-large step cannot make it
+    /// non-positive (rsl_rl raises an error instead).
+    Scalar,
+    /// The parameter is `log std` per action dimension; always positive, unbounded below.
+    Log,
+}
+
+/// Configuration of [`MlpActorCritic`]. Defaults follow rsl_rl / Isaac Lab humanoid configs.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MlpActorCriticConfig {
+    /// Hidden widths of the actor. Default `[512, 256, 128]`.
+    pub actor_hidden_dims: Vec<i64>,
+    /// Hidden widths of the critic. Default `[512, 256, 128]`.
+    pub critic_hidden_dims: Vec<i64>,
+    /// Default ELU.
+    pub activation: Activation,
+    /// Initial action std. Default 1.0.
+    pub init_noise_std: f64,
+    /// Default [`NoiseStdType::Scalar`].
+    pub noise_std_type: NoiseStdType,
+    /// Observation groups concatenated into the actor input. Default `["policy"]`.
+    pub actor_obs_groups: Vec<String>,
+    /// Groups of the critic input. Default: `["critic"]` when the env has it, else `["policy"]`.
+    pub critic_obs_groups: Option<Vec<String>>,
+    /// Running mean/var normalization of every input group. Default true (rsl_rl's default is
+    /// false; Isaac Lab's humanoid tracking configs turn it on).
+    pub obs_normalization: bool,
+    /// Feed the reference stream to both networks as `[ref * mask, mask]` appended to the input
+    /// (the MLP's stand-in for the MMTransformer's second token stream). Default false.
+    pub use_reference: bool,
+}
+
+impl Default for MlpActorCriticConfig {
+    fn default() -> Self {
+        Self {
+            actor_hidden_dims: vec![512, 256, 128],
+            critic_hidden_dims: vec![512, 256, 128],
+            activation: Activation::Elu,
+            init_noise_std: 1.0,
+            noise_std_type: NoiseStdType::Scalar,
+            actor_obs_groups: vec![POLICY_GROUP.to_string()],
+            critic_obs_groups: None,
+            obs_normalization: true,
+            use_reference: false,
+        }
+    }
+}
+
+/// A plain feed-forward network: linear layers with `activation` between them.
+#[derive(Debug)]
+struct Mlp {
+    layers: Vec<nn::Linear>,
+    activation: Activation,
+}
+
+impl Mlp {
+    fn new(p: nn::Path, input: i64, hidden: &[i64], output: i64, activation: Activation) -> Self {
+        let mut layers = Vec::with_capacity(hidden.len() + 1);
+        let mut d = input;
+        for (i, &h) in hidden.iter().enumerate() {
+            layers.push(nn::linear(&p / i, d, h, Default::default()));
+            d = h;
+        }
+        layers.push(nn::linear(&p / hidden.len(), d, output, Default::default()));
+        Self { layers, activation }
+    }
+
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let mut h = self.layers[0].forward(x);
+        for layer in &self.layers[1..] {
+            h = layer.forward(&self.activation.apply(&h));
+        }
+        h
+    }
+}
+
+/// Separate actor and critic MLPs with a state-independent learnable action std.
+#[derive(Debug)]
+pub struct MlpActorCritic {
+    pub config: MlpActorCriticConfig,
+    vs: nn::VarStore,
+    actor: Mlp,
+    critic: Mlp,
+    std_param: Tensor,
+    actor_groups: Vec<String>,
+    critic_groups: Vec<String>,
+    reference_dim: Option<usize>,
+    normalizers: BTreeMap<String, EmpiricalNormalization>,
+    training: bool,
+    num_actions: i64,
+}
+
+impl MlpActorCritic {
+    /// Builds the networks for an environment's observation spec. Weights use libtorch's default
+    /// linear initialization (Kaiming-uniform), seeded by `tch::manual_seed`.
+    pub fn new(
+        spec: &ObservationSpec,
+        num_actions: usize,
+        config: MlpActorCriticConfig,
+    ) -> Result<Self> {
+        if num_actions == 0 {
+            return Err(RlError::config("num_actions", "must be positive"));
+        }
+        if !(config.init_noise_std > 0.0 && config.init_noise_std.is_finite()) {
+            return Err(RlError::config("init_noise_std", "must be a positive number"));
+        }
+        let actor_groups = config.actor_obs_groups.clone();
+        let critic_groups = match &config.critic_obs_groups {
+            Some(g) => g.clone(),
+            None if spec.group_dim(CRITIC_GROUP).is_some() => vec![CRITIC_GROUP.to_string()],
+            None => vec![POLICY_GROUP.to_string()],
+        };
+        let group_width = |field: &str, groups: &[String]| -> Result<i64> {
+            if groups.is_empty() {
+                return Err(RlError::config(field, "needs at least one observation group"));
+            }
+            let mut w = 0;
+            for g in groups {
+                let d = spec.group_dim(g).ok_or_else(|| {
+                    RlError::config(field, format!("the environment has no observation group `{g}`"))
+                })?;
+                w += d as i64;
+            }
+            Ok(w)
+        };
+        let mut actor_in = group_width("actor_obs_groups", &actor_groups)?;
+        let mut critic_in = group_width("critic_obs_groups", &critic_groups)?;
+        let reference_dim = if config.use_reference {
+            let d = spec.reference_dim.ok_or_else(|| {
+                RlError::config("use_reference", "the environment has no reference stream")
+            })?;
+            actor_in += d as i64 + 1;
+            critic_in += d as i64 + 1;
+            Some(d)
+        } else {
+            None
+        };
+        let mut normalizers = BTreeMap::new();
+        if config.obs_normalization {
+            for g in actor_groups.iter().chain(&critic_groups) {
+                if let Some(d) = spec.group_dim(g) {
+                    normalizers.entry(g.clone()).or_insert_with(|| EmpiricalNormalization::new(d));
+                }
+            }
+        }
+        let vs = nn::VarStore::new(Device::Cpu);
+        let root = vs.root();
+        let a = num_actions as i64;
+        let actor = Mlp::new(&root / "actor", actor_in, &config.actor_hidden_dims, a, config.activation);
+        let critic = Mlp::new(&root / "critic", critic_in, &config.critic_hidden_dims, 1, config.activation);
+        let init = match config.noise_std_type {
+            NoiseStdType::Scalar => config.init_noise_std,
+            NoiseStdType::Log => config.init_noise_std.ln(),
+        };
+        let std_param = root.var("std", &[a], nn::Init::Const(init));
+        Ok(Self {
+            config,
+            vs,
+            actor,
+            critic,
+            std_param,
+            actor_groups,
+            critic_groups,
+            reference_dim,
+            normalizers,
+            training: true,
+            num_actions: a,
+        })
+    }
+
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    pub fn normalizer(&self, group: &str) -> Option<&EmpiricalNormalization> {
+        self.normalizers.get(group)
+    }
+
+    /// Current per-dimension action std `[A]`.
+    pub fn action_std(&self) -> Tensor {
+        match self.config.noise_std_type {
+            NoiseStdType::Scalar => self.std_param.clamp_min(1e-6),
+            NoiseStdType::Log => self.std_param.exp(),
+        }
+    }
+
+    fn input(&self, obs: &Observations, groups: &[String]) -> Result<Tensor> {
+        let mut parts = Vec::with_capacity(groups.len() + 2);
+        for g in groups {
+            let x = obs.require(g)?;
+            parts.push(match self.normalizers.get(g) {
+                Some(n) => n.normalize(x),
+                None => x.shallow_clone(),
+            });
+        }
+        if let Some(d) = self.reference_dim {
+            let r = obs.reference.as_ref().ok_or_else(|| RlError::Env(gbc_core::CoreError::Invalid {
+                context: "observations".into(),
+                message: "the policy reads the reference stream but the batch has none".into(),
+            }))?;
+            let got = r.obs.size()[1];
+            if got != d as i64 {
+                return Err(RlError::config("use_reference", format!("reference width {got}, policy built for {d}")));
+            }
+            let m = r.mask.to_kind(Kind::Float).unsqueeze(1);
+            parts.push(&r.obs * &m);
+            parts.push(m);
+        }
+        Ok(if parts.len() == 1 { parts.pop().unwrap_or_else(|| Tensor::new()) } else { Tensor::cat(&parts, 1) })
+    }
+
+    fn named(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self
+            .vs
+            .variables()
+            .into_iter()
+            .filter(|(n, _)| n.starts_with(prefix))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+}
+
+impl ActorCritic for MlpActorCritic {
+    fn distribution(&self, obs: &Observations) -> Result<Gaussian> {
+        let x = self.input(obs, &self.actor_groups)?;
+        let mean = self.actor.forward(&x);
+        let std = self.action_std().expand([mean.size()[0], self.num_actions], false);
+        Ok(Gaussian { mean, std })
+    }
+
+    fn value(&self, obs: &Observations) -> Result<Tensor> {
+        let x = self.input(obs, &self.critic_groups)?;
+        Ok(self.critic.forward(&x).squeeze_dim(-1))
+    }
+
+    fn update_normalization(&mut self, obs: &Observations) {
+        if !self.training {
+            return;
+        }
+        for (g, n) in self.normalizers.iter_mut() {
+            if let Some(x) = obs.get(g) {
+                n.update(x);
+            }
+        }
+    }
+
+    fn set_training(&mut self, training: bool) {
+        self.training = training;
+    }
+
+    fn is_training(&self) -> bool {
+        self.training
+    }
+
+    fn actor_parameters(&self) -> Vec<(String, Tensor)> {
+        let mut v = self.named("actor");
+        v.extend(self.named("std"));
+        v
+    }
+
+    fn critic_parameters(&self) -> Vec<(String, Tensor)> {
+        self.named("critic")
+    }
+
+    fn state_dict(&self) -> Vec<(String, Tensor)> {
+        let mut v = self.named("");
+        for (g, n) in &self.normalizers {
+            v.push((format!("normalizer.{g}.mean"), n.mean.shallow_clone()));
+            v.push((format!("normalizer.{g}.var"), n.var.shallow_clone()));
+            v.push((format!("normalizer.{g}.count"), Tensor::from_slice(&[n.count])));
+        }
+        v
+    }
+
+    fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        let take = |name: &str, like: &Tensor| -> Result<Tensor> {
+            let t = state.get(name).ok_or_else(|| RlError::config(name, "missing from the state dict"))?;
+            if t.size() != like.size() {
+                return Err(RlError::config(
+                    name,
+                    format!("shape {:?} in the state dict, model has {:?}", t.size(), like.size()),
+                ));
+            }
+            Ok(t.to_kind(like.kind()))
+        };
+        // Validate everything before touching the model so a bad file leaves it unchanged.
+        let mut params = Vec::new();
+        for (name, p) in self.named("") {
+            params.push((take(&name, &p)?, p));
+        }
+        let mut norms = Vec::new();
+        for (g, n) in &self.normalizers {
+            let mean = take(&format!("normalizer.{g}.mean"), &n.mean)?;
+            let var = take(&format!("normalizer.{g}.var"), &n.var)?;
+            let count = take(&format!("normalizer.{g}.count"), &Tensor::from_slice(&[0i64]))?;
+            norms.push((g.clone(), mean, var, count.int64_value(&[0])));
+        }
+        tch::no_grad(|| {
+            for (src, mut dst) in params {
+                dst.copy_(&src);
+            }
+        });
+        for (g, mean, var, count) in norms {
+            if let Some(n) = self.normalizers.get_mut(&g) {
+                n.std = var.sqrt();
+                n.mean = mean;
+                n.var = var;
+                n.count = count;
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,339 @@
+//! The on-policy runner (rsl_rl's `OnPolicyRunner`): collect `num_steps_per_env` steps of every
+//! environment with the current policy, compute GAE returns, run the PPO update, log, checkpoint.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use gbc_core::vec_env::{Observations, VecEnv, check_finite};
+use tch::{Device, Kind, Tensor};
+
+use crate::algorithms::{Ppo, PpoConfig, UpdateStats};
+use crate::checkpoint::{self, CheckpointData};
+use crate::logging::{CsvLogger, EventWriter};
+use crate::modules::ActorCritic;
+use crate::rng::TrainerRng;
+use crate::storage::{RolloutStorage, Transition, bootstrap_time_outs};
+use crate::{Result, RlError};
+
+/// Runner settings.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunnerConfig {
+    /// Rollout length per environment and iteration. Default 24 (rsl_rl / Isaac Lab).
+    pub num_steps_per_env: usize,
+    /// Save `model_<it>.safetensors` every this many iterations (0: only at the end of
+    /// `learn`). Default 50.
+    pub save_interval: usize,
+    /// Seed of the trainer's random stream (action noise, mini-batch permutations). Default 1.
+    pub seed: u64,
+    /// Where the CSV, the TensorBoard events and the checkpoints go; `None`: nothing is written.
+    pub log_dir: Option<PathBuf>,
+    /// Episodes in the moving window of the logged mean return / length. Default 100 (rsl_rl).
+    pub episode_window: usize,
+    /// Show an indicatif progress bar (hidden anyway when stderr is not a terminal). Default true.
+    pub progress: bool,
+}
+
+impl Default for RunnerConfig {
+    fn default() -> Self {
+        Self { num_steps_per_env: 24, save_interval: 50, seed: 1, log_dir: None, episode_window: 100, progress: true }
+    }
+}
+
+/// Seeds libtorch (network initialization) and fixes its intra-op thread count. Call before
+/// building the policy; with the same seed, threads and environment seed a run is reproducible.
+pub fn seed_torch(seed: u64, threads: i32) {
+    tch::manual_seed(seed as i64);
+    tch::set_num_threads(threads.max(1));
+}
+
+/// What one iteration measured.
+#[derive(Debug, Clone, Default)]
+pub struct IterationStats {
+    pub iteration: usize,
+    /// Mean undiscounted return of the episodes in the window (`None` before the first ends).
+    pub mean_episode_return: Option<f64>,
+    pub mean_episode_length: Option<f64>,
+    /// Mean per-step reward of this rollout (before time-out bootstrapping).
+    pub mean_step_reward: f64,
+    pub update: UpdateStats,
+    pub mean_action_std: f64,
+    pub collection_s: f64,
+    pub learn_s: f64,
+    pub steps_per_s: f64,
+    /// Environment extras averaged over the rollout's steps.
+    pub extras: BTreeMap<String, f64>,
+}
+
+impl IterationStats {
+    /// Flat `(name, value)` list: the CSV columns (names after rsl_rl's TensorBoard tags).
+    pub fn scalars(&self) -> Vec<(String, f64)> {
+        let mut v = vec![
+            ("iteration".to_string(), self.iteration as f64),
+            ("Train/mean_reward".into(), self.mean_episode_return.unwrap_or(f64::NAN)),
+            ("Train/mean_episode_length".into(), self.mean_episode_length.unwrap_or(f64::NAN)),
+            ("Train/mean_step_reward".into(), self.mean_step_reward),
+            ("Loss/value_function".into(), self.update.value_loss),
+            ("Loss/surrogate".into(), self.update.surrogate_loss),
+            ("Loss/entropy".into(), self.update.entropy),
+            ("Loss/kl".into(), self.update.kl),
+            ("Loss/learning_rate".into(), self.update.learning_rate),
+            ("Policy/mean_noise_std".into(), self.mean_action_std),
+            ("Perf/collection_time".into(), self.collection_s),
+            ("Perf/learning_time".into(), self.learn_s),
+            ("Perf/total_fps".into(), self.steps_per_s),
+        ];
+        v.extend(self.extras.iter().map(|(k, x)| (format!("Episode/{k}"), *x)));
+        v
+    }
+}
+
+pub struct OnPolicyRunner<E: VecEnv, P: ActorCritic> {
+    pub env: E,
+    pub policy: P,
+    pub ppo: Ppo,
+    pub config: RunnerConfig,
+    storage: RolloutStorage,
+    rng: TrainerRng,
+    iteration: usize,
+    obs: Observations,
+    episode_return: Tensor,
+    episode_length: Tensor,
+    recent_returns: VecDeque<f64>,
+    recent_lengths: VecDeque<f64>,
+    csv: Option<CsvLogger>,
+    events: Option<EventWriter>,
+}
+
+impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
+    pub fn new(mut env: E, policy: P, ppo_config: PpoConfig, config: RunnerConfig) -> Result<Self> {
+        if config.num_steps_per_env == 0 {
+            return Err(RlError::config("num_steps_per_env", "must be at least 1"));
+        }
+        let n = env.num_envs();
+        if n * config.num_steps_per_env < ppo_config.num_mini_batches {
+            return Err(RlError::config("num_mini_batches", "more mini-batches than transitions per rollout"));
+        }
+        let spec = env.observation_spec();
+        let storage = RolloutStorage::new(&spec, n, config.num_steps_per_env, env.num_actions());
+        let ppo = Ppo::new(ppo_config, &policy)?;
+        let obs = env.reset()?;
+        let (csv, events) = match &config.log_dir {
+            Some(dir) => {
+                std::fs::create_dir_all(dir).map_err(|e| RlError::io(dir, e))?;
+                (Some(CsvLogger::create(dir.join("progress.csv"))?), Some(EventWriter::create(dir)?))
+            }
+            None => (None, None),
+        };
+        let zeros = Tensor::zeros([n as i64], (Kind::Float, Device::Cpu));
+        Ok(Self {
+            rng: TrainerRng::seed_from_u64(config.seed),
+            episode_return: zeros.copy(),
+            episode_length: zeros,
+            recent_returns: VecDeque::new(),
+            recent_lengths: VecDeque::new(),
+            env,
+            policy,
+            ppo,
+            storage,
+            iteration: 0,
+            obs,
+            csv,
+            events,
+            config,
+        })
+    }
+
+    /// Iterations completed (including those of a loaded checkpoint).
+    pub fn iteration(&self) -> usize {
+        self.iteration
+    }
+
+    pub fn rng_state(&self) -> [u64; 4] {
+        self.rng.state()
+    }
+
+    /// Runs `num_iterations` more iterations; returns their statistics.
+    pub fn learn(&mut self, num_iterations: usize) -> Result<Vec<IterationStats>> {
+        let bar = self.config.progress.then(|| gbc_core::logging::progress_bar(num_iterations as u64, "ppo"));
+        let mut all = Vec::with_capacity(num_iterations);
+        for _ in 0..num_iterations {
+            let stats = self.iterate()?;
+            self.log(&stats)?;
+            if self.config.save_interval > 0 && self.iteration % self.config.save_interval == 0 {
+                self.save_to_log_dir()?;
+            }
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+            all.push(stats);
+        }
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        if num_iterations > 0 {
+            self.save_to_log_dir()?;
+        }
+        Ok(all)
+    }
+
+    /// One rollout + one update.
+    pub fn iterate(&mut self) -> Result<IterationStats> {
+        let it = self.iteration;
+        let gamma = self.ppo.config.gamma;
+        let t0 = Instant::now();
+        self.policy.set_training(true);
+        let mut extras_sum: BTreeMap<String, f64> = BTreeMap::new();
+        let mut reward_sum = 0.0;
+        let steps = self.config.num_steps_per_env;
+        tch::no_grad(|| -> Result<()> {
+            for _ in 0..steps {
+                let out = self.policy.act(&self.obs, &mut self.rng)?;
+                let s = self.env.step(&out.actions)?;
+                s.obs.check_finite(&format!("iteration {it}"))?;
+                check_finite(&s.rewards, &format!("iteration {it}: rewards"))?;
+                self.policy.update_normalization(&s.obs);
+                let rewards = bootstrap_time_outs(&s.rewards, &out.value, &s.terminated, &s.truncated, gamma);
+                let dones = s.terminated.logical_or(&s.truncated);
+                self.storage.add_transition(&Transition {
+                    obs: &self.obs,
+                    actions: &out.actions,
+                    rewards: &rewards,
+                    dones: &dones,
+                    values: &out.value,
+                    log_prob: &out.log_prob,
+                    mean: &out.mean,
+                    std: &out.std,
+                })?;
+                reward_sum += s.rewards.mean(Kind::Float).double_value(&[]);
+                self.track_episodes(&s.rewards, &dones)?;
+                for (k, v) in &s.extras {
+                    *extras_sum.entry(k.clone()).or_insert(0.0) += v;
+                }
+                self.obs = s.obs;
+            }
+            let last_values = self.policy.value(&self.obs)?;
+            let normalize = !self.ppo.config.normalize_advantage_per_mini_batch;
+            self.storage.compute_returns(&last_values, gamma, self.ppo.config.lam, normalize);
+            Ok(())
+        })?;
+        let collection_s = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let update = self.ppo.update(&mut self.policy, &self.storage, &mut self.rng, it)?;
+        self.storage.clear();
+        let learn_s = t1.elapsed().as_secs_f64();
+        self.iteration += 1;
+
+        let mean = |q: &VecDeque<f64>| (!q.is_empty()).then(|| q.iter().sum::<f64>() / q.len() as f64);
+        let std = tch::no_grad(|| {
+            let d = self.policy.distribution(&self.obs.index_select(&Tensor::from_slice(&[0i64])));
+            d.map(|d| d.std.mean(Kind::Float).double_value(&[]))
+        })?;
+        let transitions = (steps * self.env.num_envs()) as f64;
+        Ok(IterationStats {
+            iteration: self.iteration,
+            mean_episode_return: mean(&self.recent_returns),
+            mean_episode_length: mean(&self.recent_lengths),
+            mean_step_reward: reward_sum / steps as f64,
+            update,
+            mean_action_std: std,
+            collection_s,
+            learn_s,
+            steps_per_s: transitions / (collection_s + learn_s).max(1e-9),
+            extras: extras_sum.into_iter().map(|(k, v)| (k, v / steps as f64)).collect(),
+        })
+    }
+
+    fn track_episodes(&mut self, rewards: &Tensor, dones: &Tensor) -> Result<()> {
+        self.episode_return += rewards;
+        self.episode_length += 1.0;
+        let idx = dones.nonzero().squeeze_dim(1);
+        if idx.numel() > 0 {
+            let r: Vec<f32> = Vec::try_from(self.episode_return.index_select(0, &idx))?;
+            let l: Vec<f32> = Vec::try_from(self.episode_length.index_select(0, &idx))?;
+            let w = self.config.episode_window.max(1);
+            for (r, l) in r.into_iter().zip(l) {
+                self.recent_returns.push_back(r as f64);
+                self.recent_lengths.push_back(l as f64);
+            }
+            while self.recent_returns.len() > w {
+                self.recent_returns.pop_front();
+                self.recent_lengths.pop_front();
+            }
+            let keep = dones.logical_not().to_kind(Kind::Float);
+            self.episode_return *= &keep;
+            self.episode_length *= &keep;
+        }
+        Ok(())
+    }
+
+    fn log(&mut self, s: &IterationStats) -> Result<()> {
+        tracing::info!(
+            iteration = s.iteration,
+            mean_return = s.mean_episode_return.unwrap_or(f64::NAN),
+            value_loss = s.update.value_loss,
+            surrogate = s.update.surrogate_loss,
+            entropy = s.update.entropy,
+            lr = s.update.learning_rate,
+            fps = s.steps_per_s as u64,
+            "ppo iteration"
+        );
+        let row = s.scalars();
+        if let Some(csv) = &mut self.csv {
+            csv.write_row(&row)?;
+        }
+        if let Some(ev) = &mut self.events {
+            for (k, v) in row.iter().skip(1) {
+                if v.is_finite() {
+                    ev.add_scalar(k, *v, s.iteration as i64)?;
+                }
+            }
+            ev.flush()?;
+        }
+        Ok(())
+    }
+
+    fn save_to_log_dir(&self) -> Result<()> {
+        if let Some(dir) = &self.config.log_dir {
+            self.save(dir.join(format!("model_{}.safetensors", self.iteration)))?;
+        }
+        Ok(())
+    }
+
+    /// Writes a checkpoint (atomically).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        checkpoint::save(
+            path,
+            &CheckpointData {
+                policy: &self.policy.state_dict(),
+                optimizer: &self.ppo.optimizer.state_dict(),
+                iteration: self.iteration,
+                learning_rate: self.ppo.learning_rate,
+                rng_state: self.rng.state(),
+                seed: self.config.seed,
+            },
+        )
+    }
+
+    /// Restores policy, normalizers, optimizer, learning rate, iteration and random stream.
+    /// The environment is not part of a checkpoint: it keeps its own state.
+    pub fn load(&mut self, path: impl AsRef<Path>) -> Result<()> {
+        let ck = checkpoint::load(path.as_ref())?;
+        let wrap = |e: RlError| match e {
+            RlError::Config { field, message } => RlError::Checkpoint { path: ck.path.clone(), field, message },
+            other => other,
+        };
+        let rng = TrainerRng::from_state(ck.rng_state).ok_or_else(|| RlError::Checkpoint {
+            path: ck.path.clone(),
+            field: "meta.rng_state".into(),
+            message: "all-zero random state".into(),
+        })?;
+        self.policy.load_state_dict(&ck.policy).map_err(wrap)?;
+        self.ppo.optimizer.load_state_dict(&ck.optimizer).map_err(wrap)?;
+        self.ppo.learning_rate = ck.learning_rate;
+        self.iteration = ck.iteration;
+        self.rng = rng;
+        Ok(())
+    }
+}
