@@ -7,7 +7,8 @@
 //! ```
 //!
 //! `--tune` reads a TOML [`SimplifyOptions`] (thresholds and per-link `[overrides.LINK]` with
-//! `shape` / `parts`); `--feet` adds to its `feet`. Prints one line per fitted link.
+//! `shape` / `parts`); `--feet` adds to its `feet`. Prints one line per fitted link: the mesh
+//! hull volume, the share of it the primitives cover and the primitives' volume outside it.
 
 use anyhow::{Context, Result, bail};
 use gbc_core::robot::load_urdf;
@@ -24,12 +25,16 @@ fn main() -> Result<()> {
     while let Some(a) = it.next() {
         match a.as_str() {
             "--feet" => {
-                let v = it.next().context("--feet needs a comma-separated list of link names")?;
+                let v = it
+                    .next()
+                    .context("--feet needs a comma-separated list of link names")?;
                 feet.extend(v.split(',').filter(|s| !s.is_empty()).map(str::to_string));
             }
             "--tune" => tune = Some(PathBuf::from(it.next().context("--tune needs a file")?)),
             "-h" | "--help" => {
-                println!("usage: author_primitive_urdf SRC.urdf OUT.urdf [--feet a,b] [--tune simplify.toml]");
+                println!(
+                    "usage: author_primitive_urdf SRC.urdf OUT.urdf [--feet a,b] [--tune simplify.toml]"
+                );
                 return Ok(());
             }
             s if s.starts_with("--") => bail!("unknown option {s}"),
@@ -41,8 +46,10 @@ fn main() -> Result<()> {
     };
     let mut opts = match &tune {
         Some(t) => {
-            let text = std::fs::read_to_string(t).with_context(|| format!("reading {}", t.display()))?;
-            toml::from_str::<SimplifyOptions>(&text).with_context(|| format!("parsing {}", t.display()))?
+            let text =
+                std::fs::read_to_string(t).with_context(|| format!("reading {}", t.display()))?;
+            toml::from_str::<SimplifyOptions>(&text)
+                .with_context(|| format!("parsing {}", t.display()))?
         }
         None => SimplifyOptions::default(),
     };
@@ -54,18 +61,24 @@ fn main() -> Result<()> {
     let xml = std::fs::read_to_string(src).with_context(|| format!("reading {}", src.display()))?;
     // Meshes are read and reduced to convex hulls; a mesh that cannot be read is an error.
     let model = load_urdf(src)?;
-    let source_name = src.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let source_name = src
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let result = simplify_urdf(&xml, &source_name, &model, &opts)?;
+    println!(
+        "{:<28} {:<4} {:>9} {:>7} {:>7}  primitives",
+        "link", "", "mesh m^3", "covered", "excess"
+    );
     for f in &result.fits {
         let shapes: Vec<String> = f.primitives.iter().map(|p| describe(&p.shape)).collect();
-        let vol: f64 = f.primitives.iter().map(|p| p.volume()).sum();
         println!(
-            "{:<28} {:<5} vol {:>8.5} m3 (obb {:>8.5})  coverage {:>5.1}%  {}",
+            "{:<28} {:<4} {:>9.6} {:>6.1}% {:>6.1}%  {}",
             f.link,
             if f.is_foot { "foot" } else { "" },
-            vol,
-            f.obb_volume,
+            f.hull_volume,
             100.0 * f.coverage,
+            100.0 * f.excess,
             shapes.join(" + ")
         );
     }
@@ -77,7 +90,9 @@ fn main() -> Result<()> {
 fn describe(s: &gbc_core::robot::Shape) -> String {
     use gbc_core::robot::Shape;
     match s {
-        Shape::Box { half_extents: h } => format!("box {:.3}x{:.3}x{:.3}", 2.0 * h.x, 2.0 * h.y, 2.0 * h.z),
+        Shape::Box { half_extents: h } => {
+            format!("box {:.3}x{:.3}x{:.3}", 2.0 * h.x, 2.0 * h.y, 2.0 * h.z)
+        }
         Shape::Capsule { radius, length } => format!("capsule r{radius:.3} l{length:.3}"),
         Shape::Sphere { radius } => format!("sphere r{radius:.3}"),
         Shape::Cylinder { radius, length } => format!("cylinder r{radius:.3} l{length:.3}"),
@@ -86,9 +101,21 @@ fn describe(s: &gbc_core::robot::Shape) -> String {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).with_context(|| format!("temp file in {}", dir.display()))?;
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("temp file in {}", dir.display()))?;
     tmp.write_all(bytes)?;
-    tmp.persist(path).with_context(|| format!("writing {}", path.display()))?;
+    // A temp file is created owner-only; the result is an ordinary readable asset.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))?;
+    }
+    tmp.persist(path)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }

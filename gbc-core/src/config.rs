@@ -47,8 +47,14 @@ pub fn from_table<T: DeserializeOwned>(table: Table, path: &Path) -> Result<T> {
     let value = Value::Table(table);
     serde_path_to_error::deserialize(value).map_err(|e| {
         let field = e.path().to_string();
-        let message = with_suggestion(&e.inner().to_string());
-        CoreError::Config { path: path.to_path_buf(), field, message }
+        // toml appends "in `table`" on a second line; the path already says where.
+        let inner = e.inner().to_string();
+        let message = with_suggestion(inner.lines().next().unwrap_or_default());
+        CoreError::Config {
+            path: path.to_path_buf(),
+            field,
+            message,
+        }
     })
 }
 
@@ -112,12 +118,18 @@ impl Override {
             field: arg.to_string(),
             message: message.to_string(),
         };
-        let (key, value) = arg.split_once('=').ok_or_else(|| bad("expected key.path=value"))?;
+        let (key, value) = arg
+            .split_once('=')
+            .ok_or_else(|| bad("expected key.path=value"))?;
         let path: Vec<String> = key.split('.').map(str::to_string).collect();
         if path.iter().any(|p| p.is_empty()) {
             return Err(bad("empty segment in the key path"));
         }
-        Ok(Override { path, value: parse_literal(value), raw: arg.to_string() })
+        Ok(Override {
+            path,
+            value: parse_literal(value),
+            raw: arg.to_string(),
+        })
     }
 
     /// Sets the value in `table`, creating intermediate tables. Numeric segments index arrays.
@@ -140,7 +152,8 @@ fn set_path(root: &mut Value, path: &[String], value: &Value) -> std::result::Re
     let (last, parents) = path.split_last().ok_or("empty key")?;
     let mut node = root;
     for (depth, seg) in parents.iter().enumerate() {
-        node = step_into(node, seg).map_err(|m| format!("at `{}`: {m}", path[..=depth].join(".")))?;
+        node =
+            step_into(node, seg).map_err(|m| format!("at `{}`: {m}", path[..=depth].join(".")))?;
     }
     match node {
         Value::Table(t) => {
@@ -149,9 +162,13 @@ fn set_path(root: &mut Value, path: &[String], value: &Value) -> std::result::Re
             Ok(())
         }
         Value::Array(a) => {
-            let i: usize = last.parse().map_err(|_| format!("`{last}` is not an array index"))?;
+            let i: usize = last
+                .parse()
+                .map_err(|_| format!("`{last}` is not an array index"))?;
             let len = a.len();
-            let slot = a.get_mut(i).ok_or_else(|| format!("index {i} out of range (length {len})"))?;
+            let slot = a
+                .get_mut(i)
+                .ok_or_else(|| format!("index {i} out of range (length {len})"))?;
             *slot = widen_like(Some(slot), value.clone());
             Ok(())
         }
@@ -161,11 +178,16 @@ fn set_path(root: &mut Value, path: &[String], value: &Value) -> std::result::Re
 
 fn step_into<'a>(node: &'a mut Value, seg: &str) -> std::result::Result<&'a mut Value, String> {
     match node {
-        Value::Table(t) => Ok(t.entry(seg.to_string()).or_insert_with(|| Value::Table(Table::new()))),
+        Value::Table(t) => Ok(t
+            .entry(seg.to_string())
+            .or_insert_with(|| Value::Table(Table::new()))),
         Value::Array(a) => {
-            let i: usize = seg.parse().map_err(|_| format!("`{seg}` is not an array index"))?;
+            let i: usize = seg
+                .parse()
+                .map_err(|_| format!("`{seg}` is not an array index"))?;
             let len = a.len();
-            a.get_mut(i).ok_or_else(|| format!("index {i} out of range (length {len})"))
+            a.get_mut(i)
+                .ok_or_else(|| format!("index {i} out of range (length {len})"))
         }
         other => Err(format!("is a {}, not a table", other.type_str())),
     }
@@ -193,7 +215,9 @@ fn literal_text(v: &Value) -> String {
 pub fn parse_literal(text: &str) -> Value {
     let doc = format!("v = {text}");
     match doc.parse::<Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| Value::String(text.to_string())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| Value::String(text.to_string())),
         Err(_) => Value::String(text.to_string()),
     }
 }
@@ -231,7 +255,10 @@ impl CliArgs {
 
     /// Removes and returns the value of a plain (non-config) override like `resume=PATH`.
     pub fn take(&mut self, key: &str) -> Option<Value> {
-        let i = self.overrides.iter().position(|o| o.path.len() == 1 && o.path[0] == key)?;
+        let i = self
+            .overrides
+            .iter()
+            .position(|o| o.path.len() == 1 && o.path[0] == key)?;
         Some(self.overrides.remove(i).value)
     }
 }
@@ -309,7 +336,9 @@ mod tests {
     #[test]
     fn unknown_key_names_file_field_and_suggests() {
         let text = "name = \"x\"\n[ppo]\nlearning_rte = 0.001\nclip_param = 0.2\n";
-        let err = parse_toml::<Train>(text, Path::new("train.toml")).unwrap_err().to_string();
+        let err = parse_toml::<Train>(text, Path::new("train.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(err.starts_with("train.toml: ppo"), "{err}");
         assert!(err.contains("unknown field `learning_rte`"), "{err}");
         assert!(err.contains("did you mean `learning_rate`?"), "{err}");
@@ -318,13 +347,17 @@ mod tests {
     #[test]
     fn wrong_type_names_the_field() {
         let text = "name = \"x\"\n[ppo]\nlearning_rate = \"fast\"\nclip_param = 0.2\n";
-        let err = parse_toml::<Train>(text, Path::new("t.toml")).unwrap_err().to_string();
+        let err = parse_toml::<Train>(text, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("ppo.learning_rate"), "{err}");
     }
 
     #[test]
     fn syntax_error_names_the_line() {
-        let err = parse_toml::<Train>("name = \"x\"\n[ppo\n", Path::new("t.toml")).unwrap_err().to_string();
+        let err = parse_toml::<Train>("name = \"x\"\n[ppo\n", Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("t.toml: line 2"), "{err}");
     }
 
@@ -345,8 +378,13 @@ mod tests {
     #[test]
     fn mistyped_override_is_caught_with_suggestion() {
         let mut t = parse_table(TEXT, Path::new("t.toml")).unwrap();
-        Override::parse("ppo.clip_parm=0.1").unwrap().apply(&mut t).unwrap();
-        let err = from_table::<Train>(t, Path::new("t.toml")).unwrap_err().to_string();
+        Override::parse("ppo.clip_parm=0.1")
+            .unwrap()
+            .apply(&mut t)
+            .unwrap();
+        let err = from_table::<Train>(t, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("did you mean `clip_param`?"), "{err}");
     }
 
@@ -376,15 +414,29 @@ mod tests {
     #[test]
     fn deep_merge_and_inherits() {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("base.toml"), "[ppo]\nlearning_rate = 0.001\nclip_param = 0.2\n").unwrap();
-        std::fs::write(dir.path().join("child.toml"), "inherits = \"base\"\nname = \"c\"\n[ppo]\nclip_param = 0.1\n")
-            .unwrap();
+        std::fs::write(
+            dir.path().join("base.toml"),
+            "[ppo]\nlearning_rate = 0.001\nclip_param = 0.2\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("child.toml"),
+            "inherits = \"base\"\nname = \"c\"\n[ppo]\nclip_param = 0.1\n",
+        )
+        .unwrap();
         std::fs::write(dir.path().join("loop.toml"), "inherits = \"loop\"\n").unwrap();
         let d = dir.path().to_path_buf();
         let resolve = |n: &str| Some(d.join(format!("{n}.toml"))).filter(|p| p.exists());
         let t = load_with_inherits(&dir.path().join("child.toml"), &resolve).unwrap();
         let cfg: Train = from_table(t, Path::new("child.toml")).unwrap();
-        assert_eq!(cfg.ppo, Ppo { learning_rate: 0.001, clip_param: 0.1, hidden: vec![] });
+        assert_eq!(
+            cfg.ppo,
+            Ppo {
+                learning_rate: 0.001,
+                clip_param: 0.1,
+                hidden: vec![]
+            }
+        );
         let err = load_with_inherits(&dir.path().join("loop.toml"), &resolve).unwrap_err();
         assert!(err.to_string().contains("cycle"), "{err}");
     }

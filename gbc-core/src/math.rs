@@ -43,7 +43,11 @@ pub fn quat_conj(q: [f32; 4]) -> [f32; 4] {
 #[inline]
 pub fn quat_normalize(q: [f32; 4]) -> [f32; 4] {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    if n > 0.0 && n.is_finite() { [q[0] / n, q[1] / n, q[2] / n, q[3] / n] } else { QUAT_IDENTITY }
+    if n > 0.0 && n.is_finite() {
+        [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+    } else {
+        QUAT_IDENTITY
+    }
 }
 
 /// Rotates `v` by the unit quaternion `q` (`q v q*`), without building a matrix.
@@ -64,7 +68,11 @@ pub fn quat_rotate(q: [f32; 4], v: [f32; 3]) -> [f32; 3] {
 /// Rotation vector (axis * angle, angle in `[0, pi]`) of a unit quaternion; sign-invariant
 /// (`q` and `-q` give the same vector).
 pub fn quat_to_rotvec(q: [f32; 4]) -> [f32; 3] {
-    let q = if q[0] < 0.0 { [-q[0], -q[1], -q[2], -q[3]] } else { q };
+    let q = if q[0] < 0.0 {
+        [-q[0], -q[1], -q[2], -q[3]]
+    } else {
+        q
+    };
     let s = (q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     // angle = 2 atan2(|v|, w) is accurate near 0 and pi, unlike 2 acos(w).
     let angle = 2.0 * s.atan2(q[0]);

@@ -7,6 +7,9 @@
 //! copies.
 //!
 //! Conventions (the ones of Isaac Lab's `ManagerBasedRLEnv` and rsl_rl's `VecEnv`):
+//! - **Buffers.** The tensors `reset` and `step` return may be views of the environment's own
+//!   buffers, overwritten in place by the next `step`/`reset`; a consumer that keeps them across
+//!   that call copies them first (the trainer's rollout storage does).
 //! - **Auto-reset.** `step` resets every environment whose episode ended and returns the first
 //!   observation of its *new* episode. The reward, `terminated` and `truncated` of that step belong
 //!   to the episode that just ended.
@@ -65,7 +68,10 @@ pub struct ReferenceObservation {
 
 impl ReferenceObservation {
     pub fn shallow_clone(&self) -> Self {
-        Self { obs: self.obs.shallow_clone(), mask: self.mask.shallow_clone() }
+        Self {
+            obs: self.obs.shallow_clone(),
+            mask: self.mask.shallow_clone(),
+        }
     }
 }
 
@@ -93,14 +99,22 @@ impl Observations {
             context: "observations".into(),
             message: format!(
                 "no observation group `{name}` (have: {})",
-                self.groups.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ")
+                self.groups
+                    .iter()
+                    .map(|(n, _)| n.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         })
     }
 
     /// The critic's group: `critic` when present, else `policy`.
     pub fn critic_group_name(&self) -> &str {
-        if self.get(CRITIC_GROUP).is_some() { CRITIC_GROUP } else { POLICY_GROUP }
+        if self.get(CRITIC_GROUP).is_some() {
+            CRITIC_GROUP
+        } else {
+            POLICY_GROUP
+        }
     }
 
     /// Leading (batch) dimension, taken from the first group.
@@ -111,15 +125,26 @@ impl Observations {
     /// A view sharing storage with `self` (no copy).
     pub fn shallow_clone(&self) -> Self {
         Self {
-            groups: self.groups.iter().map(|(n, t)| (n.clone(), t.shallow_clone())).collect(),
-            reference: self.reference.as_ref().map(ReferenceObservation::shallow_clone),
+            groups: self
+                .groups
+                .iter()
+                .map(|(n, t)| (n.clone(), t.shallow_clone()))
+                .collect(),
+            reference: self
+                .reference
+                .as_ref()
+                .map(ReferenceObservation::shallow_clone),
         }
     }
 
     /// Rows `index` (a 1-D int64 tensor) of every group and of the reference stream.
     pub fn index_select(&self, index: &Tensor) -> Self {
         Self {
-            groups: self.groups.iter().map(|(n, t)| (n.clone(), t.index_select(0, index))).collect(),
+            groups: self
+                .groups
+                .iter()
+                .map(|(n, t)| (n.clone(), t.index_select(0, index)))
+                .collect(),
             reference: self.reference.as_ref().map(|r| ReferenceObservation {
                 obs: r.obs.index_select(0, index),
                 mask: r.mask.index_select(0, index),

@@ -23,8 +23,16 @@ struct Case {
     urdf: &'static str,
 }
 
-const H1_2: Case = Case { key: "h1_2", real: "robots/unitree_h1_2/h1_2_handless.urdf", urdf: "h1_2.urdf" };
-const G1: Case = Case { key: "g1", real: "robots/unitree_g1/g1_29dof_rev_1_0.urdf", urdf: "g1.urdf" };
+const H1_2: Case = Case {
+    key: "h1_2",
+    real: "robots/unitree_h1_2/h1_2_handless.urdf",
+    urdf: "h1_2.urdf",
+};
+const G1: Case = Case {
+    key: "g1",
+    real: "robots/unitree_g1/g1_29dof_rev_1_0.urdf",
+    urdf: "g1.urdf",
+};
 
 fn real_path(c: &Case) -> PathBuf {
     Path::new(SHARED).join(c.real)
@@ -51,7 +59,12 @@ fn fixture_configs(c: &Case) -> Vec<Config> {
         .unwrap()
         .iter()
         .map(|cfg| {
-            let joints = cfg["joints"].as_object().unwrap().iter().map(|(n, a)| (n.clone(), f(a))).collect();
+            let joints = cfg["joints"]
+                .as_object()
+                .unwrap()
+                .iter()
+                .map(|(n, a)| (n.clone(), f(a)))
+                .collect();
             let links = cfg["links"]
                 .as_object()
                 .unwrap()
@@ -76,7 +89,10 @@ fn q_by_name(model: &RobotModel, joints: &[(String, f64)]) -> Vec<f64> {
     for (n, a) in joints {
         q[model.dof_index(n).unwrap_or_else(|| panic!("no DoF {n}"))] = *a;
     }
-    assert!(q.iter().all(|x| x.is_finite()), "a DoF without a fixture angle");
+    assert!(
+        q.iter().all(|x| x.is_finite()),
+        "a DoF without a fixture angle"
+    );
     q
 }
 
@@ -90,13 +106,23 @@ fn check_fk_against_fixtures(c: &Case) {
         let poses = forward_f64(&m, None, &q_by_name(&m, joints)).unwrap();
         assert_eq!(links.len(), m.links.len(), "same link set");
         for (name, pos, rot) in links {
-            let li = m.link_index(name).unwrap_or_else(|| panic!("authored URDF lacks link {name}"));
+            let li = m
+                .link_index(name)
+                .unwrap_or_else(|| panic!("authored URDF lacks link {name}"));
             worst = worst.max((poses[li].translation - *pos).length());
             worst_rot = worst_rot.max(poses[li].rotation.angle_between(*rot));
         }
     }
-    assert!(worst < 1e-4, "{}: worst link position error {worst} m", c.key);
-    assert!(worst_rot < 1e-6, "{}: worst link rotation error {worst_rot} rad", c.key);
+    assert!(
+        worst < 1e-4,
+        "{}: worst link position error {worst} m",
+        c.key
+    );
+    assert!(
+        worst_rot < 1e-6,
+        "{}: worst link rotation error {worst_rot} rad",
+        c.key
+    );
 }
 
 #[test]
@@ -122,11 +148,21 @@ fn check_same_robot(c: &Case) {
     }
     for (a, b) in real.joints.iter().zip(&ours.joints) {
         assert_eq!(a.name, b.name);
-        assert_eq!((a.kind, a.parent, a.child), (b.kind, b.parent, b.child), "{}", a.name);
+        assert_eq!(
+            (a.kind, a.parent, a.child),
+            (b.kind, b.parent, b.child),
+            "{}",
+            a.name
+        );
         assert_eq!(a.origin, b.origin, "{}", a.name);
         assert_eq!(a.axis, b.axis, "{}", a.name);
         assert_eq!(a.limits, b.limits, "{}", a.name);
-        assert_eq!((a.damping, a.friction), (b.damping, b.friction), "{}", a.name);
+        assert_eq!(
+            (a.damping, a.friction),
+            (b.damping, b.friction),
+            "{}",
+            a.name
+        );
     }
     let (mr, mo) = (real.total_mass(), ours.total_mass());
     assert!((mr - mo).abs() <= 0.01 * mr, "mass {mr} vs {mo}");
@@ -151,8 +187,16 @@ fn g1_joints_limits_and_inertials_are_the_real_ones() {
 /// referenced anywhere (visuals included).
 fn check_primitives_only(c: &Case) {
     let text = std::fs::read_to_string(asset_dir(c).join(c.urdf)).unwrap();
-    assert!(!text.contains("<mesh"), "{}: a mesh reference is left", c.key);
-    assert!(!text.contains(".STL") && !text.contains(".stl"), "{}: a mesh file name is left", c.key);
+    assert!(
+        !text.contains("<mesh"),
+        "{}: a mesh reference is left",
+        c.key
+    );
+    assert!(
+        !text.contains(".STL") && !text.contains(".stl"),
+        "{}: a mesh file name is left",
+        c.key
+    );
     let real = load_urdf_with(&real_path(c), &UrdfOptions::default()).unwrap();
     let ours = authored(c);
     let mut meshed = 0;
@@ -160,15 +204,29 @@ fn check_primitives_only(c: &Case) {
         for col in &b.collisions {
             assert!(!matches!(col.shape, Shape::ConvexHull { .. }), "{}", b.name);
         }
-        if a.collisions.iter().any(|c| matches!(c.shape, Shape::ConvexHull { .. })) {
+        if a.collisions
+            .iter()
+            .any(|c| matches!(c.shape, Shape::ConvexHull { .. }))
+        {
             meshed += 1;
-            assert!(!b.collisions.is_empty(), "{}: {} lost its collision", c.key, a.name);
+            assert!(
+                !b.collisions.is_empty(),
+                "{}: {} lost its collision",
+                c.key,
+                a.name
+            );
         }
         // The real primitives are kept as they are.
-        let real_prims: Vec<_> = a.collisions.iter().filter(|c| !matches!(c.shape, Shape::ConvexHull { .. })).collect();
+        let real_prims: Vec<_> = a
+            .collisions
+            .iter()
+            .filter(|c| !matches!(c.shape, Shape::ConvexHull { .. }))
+            .collect();
         for p in real_prims {
             assert!(
-                b.collisions.iter().any(|q| q.shape == p.shape && q.origin == p.origin),
+                b.collisions
+                    .iter()
+                    .any(|q| q.shape == p.shape && q.origin == p.origin),
                 "{}: primitive of {} changed",
                 c.key,
                 a.name
@@ -200,10 +258,27 @@ fn check_regenerates(c: &Case) {
     let name = src.file_name().unwrap().to_string_lossy().into_owned();
     let out = simplify_urdf(&xml, &name, &model, &opts).unwrap();
     let committed = std::fs::read_to_string(dir.join(c.urdf)).unwrap();
-    assert!(out.urdf == committed, "{}: assets differ from the generator's output; rerun it (see README)", c.key);
-    // Every fit covers most of its mesh hull (coverage of hull vertices within 1 mm).
+    assert!(
+        out.urdf == committed,
+        "{}: assets differ from the generator's output; rerun it (see README)",
+        c.key
+    );
+    // Every fit covers most of its mesh's hull and does not bloat it (volumes on a grid).
     for f in &out.fits {
-        assert!(f.coverage >= 0.5, "{}: {} covers only {:.0}% of its mesh", c.key, f.link, 100.0 * f.coverage);
+        assert!(
+            f.coverage >= 0.65,
+            "{}: {} covers only {:.0}% of its mesh",
+            c.key,
+            f.link,
+            100.0 * f.coverage
+        );
+        assert!(
+            f.excess <= 0.6,
+            "{}: {} adds {:.0}% volume",
+            c.key,
+            f.link,
+            100.0 * f.excess
+        );
     }
 }
 
@@ -248,9 +323,14 @@ fn lowest_z(pose: &Pose, shape: &Shape) -> f64 {
         Shape::Cylinder { radius, length } => {
             // Lowest point of the rim: centre - |axis_z| * L/2 - r * sqrt(1 - axis_z^2).
             let axis = pose.rotation * DVec3::Z;
-            pose.translation.z - axis.z.abs() * 0.5 * length - radius * (1.0 - axis.z * axis.z).max(0.0).sqrt()
+            pose.translation.z
+                - axis.z.abs() * 0.5 * length
+                - radius * (1.0 - axis.z * axis.z).max(0.0).sqrt()
         }
-        Shape::ConvexHull { points } => points.iter().map(|p| pose.transform_point(*p).z).fold(f64::INFINITY, f64::min),
+        Shape::ConvexHull { points } => points
+            .iter()
+            .map(|p| pose.transform_point(*p).z)
+            .fold(f64::INFINITY, f64::min),
     }
 }
 
@@ -265,21 +345,34 @@ fn check_root_height(c: &Case) {
             .fold(f64::INFINITY, f64::min)
     };
     let feet_low = low(&mut r.resolved.feet.iter().copied());
-    assert!(feet_low.is_finite(), "{}: feet without collision shapes", c.key);
+    assert!(
+        feet_low.is_finite(),
+        "{}: feet without collision shapes",
+        c.key
+    );
     let others_low = low(&mut (0..m.links.len()).filter(|l| !r.resolved.feet.contains(l)));
     // In the default pose the feet are what touches the ground.
-    assert!(others_low > feet_low + 0.02, "{}: {others_low} vs feet {feet_low}", c.key);
+    assert!(
+        others_low > feet_low + 0.02,
+        "{}: {others_low} vs feet {feet_low}",
+        c.key
+    );
     let h = -feet_low;
     assert!(
         (r.desc.default_root_height - h).abs() < 1e-3,
-        "{}: default_root_height {} but the feet reach {h:.4} below the pelvis",
+        "{}: default_root_height {} but the feet reach {h:.6} below the pelvis",
         c.key,
         r.desc.default_root_height
     );
     // Level soles in the default pose: each foot frame's z axis within 0.02 rad of vertical.
     for &f in &r.resolved.feet {
         let up = poses[f].rotation * DVec3::Z;
-        assert!(up.angle_between(DVec3::Z) < 0.02, "{}: foot {} tilted", c.key, m.links[f].name);
+        assert!(
+            up.angle_between(DVec3::Z) < 0.02,
+            "{}: foot {} tilted",
+            c.key,
+            m.links[f].name
+        );
     }
 }
 
@@ -298,7 +391,13 @@ const MIRROR: DMat3 = DMat3::from_cols(DVec3::X, DVec3::NEG_Y, DVec3::Z);
 /// Max position / rotation disagreement between mirroring q through the description's map and
 /// mirroring the resulting link frames (y -> -y), over the links whose frames are mirror images at
 /// q = 0 (sensor frames mounted off-centre are not).
-fn mirror_error(m: &RobotModel, dof_mirror: &[usize], dof_sign: &[f32], link_mirror: &[usize], qs: &[Vec<f64>]) -> (f64, f64, usize) {
+fn mirror_error(
+    m: &RobotModel,
+    dof_mirror: &[usize],
+    dof_sign: &[f32],
+    link_mirror: &[usize],
+    qs: &[Vec<f64>],
+) -> (f64, f64, usize) {
     let mirror_pose = |p: &Pose| Pose {
         translation: MIRROR * p.translation,
         rotation: DQuat::from_mat3(&(MIRROR * DMat3::from_quat(p.rotation) * MIRROR)),
@@ -308,7 +407,8 @@ fn mirror_error(m: &RobotModel, dof_mirror: &[usize], dof_sign: &[f32], link_mir
         .filter(|&l| {
             let a = mirror_pose(&zero[l]);
             let b = zero[link_mirror[l]];
-            (a.translation - b.translation).length() < 1e-4 && a.rotation.angle_between(b.rotation) < 1e-3
+            (a.translation - b.translation).length() < 1e-4
+                && a.rotation.angle_between(b.rotation) < 1e-3
         })
         .collect();
     let (mut ep, mut er) = (0.0f64, 0.0f64);
@@ -333,12 +433,19 @@ fn check_symmetry(c: &Case) {
     let r = robot(c);
     let m = &r.model;
     let rd = &r.resolved;
-    let qs: Vec<Vec<f64>> = fixture_configs(c).iter().map(|(j, _)| q_by_name(m, j)).collect();
+    let qs: Vec<Vec<f64>> = fixture_configs(c)
+        .iter()
+        .map(|(j, _)| q_by_name(m, j))
+        .collect();
     let (ep, er, n) = mirror_error(m, &rd.dof_mirror, &rd.dof_sign, &rd.link_mirror, &qs);
     // Every link that moves is mirror-symmetric at q = 0 and so is checked.
     let moving = m.joints.iter().filter(|j| j.dof.is_some()).count();
     assert!(n > moving, "{}: only {n} links checked", c.key);
-    assert!(ep < 1e-4 && er < 1e-4, "{}: mirror mismatch {ep} m / {er} rad", c.key);
+    assert!(
+        ep < 1e-4 && er < 1e-4,
+        "{}: mirror mismatch {ep} m / {er} rad",
+        c.key
+    );
     // Left/right partners by name.
     for (i, &p) in rd.dof_mirror.iter().enumerate() {
         let (a, b) = (m.dof_names()[i].to_string(), m.dof_names()[p].to_string());
@@ -353,7 +460,11 @@ fn check_symmetry(c: &Case) {
     let mut bad = rd.dof_sign.clone();
     bad[knee] = -bad[knee];
     let (ep_bad, _, _) = mirror_error(m, &rd.dof_mirror, &bad, &rd.link_mirror, &qs);
-    assert!(ep_bad > 0.01, "{}: a wrong sign went unnoticed ({ep_bad} m)", c.key);
+    assert!(
+        ep_bad > 0.01,
+        "{}: a wrong sign went unnoticed ({ep_bad} m)",
+        c.key
+    );
 }
 
 #[test]
@@ -372,8 +483,11 @@ fn h1_2_description_resolves_to_the_cited_values() {
     let r = robot(&H1_2);
     let (m, rd) = (&r.model, &r.resolved);
     let link = |i: usize| m.links[i].name.as_str();
-    let mut table: Vec<(String, String, f64)> =
-        rd.mapping.iter().map(|p| (p.human.clone(), link(p.link).to_string(), p.weight)).collect();
+    let mut table: Vec<(String, String, f64)> = rd
+        .mapping
+        .iter()
+        .map(|p| (p.human.clone(), link(p.link).to_string(), p.weight))
+        .collect();
     table.sort_by(|a, b| a.0.cmp(&b.0));
     let want = [
         ("L_Ankle", "left_ankle_pitch_link", 4.0),
@@ -390,20 +504,56 @@ fn h1_2_description_resolves_to_the_cited_values() {
         ("R_Shoulder", "right_shoulder_pitch_link", 1.0),
         ("R_Wrist", "right_wrist_pitch_link", 2.0),
     ];
-    let want: Vec<(String, String, f64)> = want.iter().map(|(h, l, w)| (h.to_string(), l.to_string(), *w)).collect();
+    let want: Vec<(String, String, f64)> = want
+        .iter()
+        .map(|(h, l, w)| (h.to_string(), l.to_string(), *w))
+        .collect();
     assert_eq!(table, want);
     let d = |n: &str| m.dof_index(n).unwrap();
     assert_eq!(rd.q0[d("left_knee_joint")], 0.79);
     assert_eq!(rd.q0[d("right_ankle_pitch_joint")], -0.52);
     assert_eq!(rd.q0[d("left_hip_roll_joint")], 0.0);
-    assert_eq!((rd.stiffness[d("left_knee_joint")], rd.damping[d("left_knee_joint")]), (200.0, 5.0));
-    assert_eq!((rd.stiffness[d("left_hip_yaw_joint")], rd.damping[d("left_hip_yaw_joint")]), (150.0, 5.0));
-    assert_eq!((rd.stiffness[d("right_wrist_yaw_joint")], rd.damping[d("right_wrist_yaw_joint")]), (10.0, 2.0));
-    assert_eq!((rd.stiffness[d("torso_joint")], rd.damping[d("torso_joint")]), (200.0, 5.0));
+    assert_eq!(
+        (
+            rd.stiffness[d("left_knee_joint")],
+            rd.damping[d("left_knee_joint")]
+        ),
+        (200.0, 5.0)
+    );
+    assert_eq!(
+        (
+            rd.stiffness[d("left_hip_yaw_joint")],
+            rd.damping[d("left_hip_yaw_joint")]
+        ),
+        (150.0, 5.0)
+    );
+    assert_eq!(
+        (
+            rd.stiffness[d("right_wrist_yaw_joint")],
+            rd.damping[d("right_wrist_yaw_joint")]
+        ),
+        (10.0, 2.0)
+    );
+    assert_eq!(
+        (rd.stiffness[d("torso_joint")], rd.damping[d("torso_joint")]),
+        (200.0, 5.0)
+    );
     // URDF effort limits are kept.
     assert_eq!(rd.effort[d("left_knee_joint")], 300.0);
-    let names: Vec<&str> = rd.single_dof_joints.iter().map(|&i| m.dof_names()[i]).collect();
-    assert_eq!(names, ["left_knee_joint", "right_knee_joint", "left_elbow_joint", "right_elbow_joint"]);
+    let names: Vec<&str> = rd
+        .single_dof_joints
+        .iter()
+        .map(|&i| m.dof_names()[i])
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "left_knee_joint",
+            "right_knee_joint",
+            "left_elbow_joint",
+            "right_elbow_joint"
+        ]
+    );
 }
 
 #[test]
@@ -411,8 +561,11 @@ fn g1_description_resolves_to_the_cited_values() {
     let r = robot(&G1);
     let (m, rd) = (&r.model, &r.resolved);
     let link = |i: usize| m.links[i].name.as_str();
-    let mut table: Vec<(String, String, f64)> =
-        rd.mapping.iter().map(|p| (p.human.clone(), link(p.link).to_string(), p.weight)).collect();
+    let mut table: Vec<(String, String, f64)> = rd
+        .mapping
+        .iter()
+        .map(|p| (p.human.clone(), link(p.link).to_string(), p.weight))
+        .collect();
     table.sort_by(|a, b| a.0.cmp(&b.0));
     let want = [
         ("L_Ankle", "left_ankle_roll_link", 4.0),
@@ -429,15 +582,36 @@ fn g1_description_resolves_to_the_cited_values() {
         ("R_Shoulder", "right_shoulder_roll_link", 1.0),
         ("R_Wrist", "right_wrist_yaw_link", 2.0),
     ];
-    let want: Vec<(String, String, f64)> = want.iter().map(|(h, l, w)| (h.to_string(), l.to_string(), *w)).collect();
+    let want: Vec<(String, String, f64)> = want
+        .iter()
+        .map(|(h, l, w)| (h.to_string(), l.to_string(), *w))
+        .collect();
     assert_eq!(table, want);
     let d = |n: &str| m.dof_index(n).unwrap();
     assert_eq!(rd.q0[d("left_shoulder_roll_joint")], 0.16);
     assert_eq!(rd.q0[d("right_shoulder_roll_joint")], -0.16);
     assert_eq!(rd.q0[d("right_knee_joint")], 0.42);
-    assert_eq!((rd.stiffness[d("waist_roll_joint")], rd.damping[d("waist_roll_joint")]), (200.0, 5.0));
-    assert_eq!((rd.stiffness[d("left_ankle_roll_joint")], rd.damping[d("left_ankle_roll_joint")]), (20.0, 2.0));
-    assert_eq!((rd.stiffness[d("left_wrist_pitch_joint")], rd.armature[d("left_wrist_pitch_joint")]), (40.0, 0.01));
+    assert_eq!(
+        (
+            rd.stiffness[d("waist_roll_joint")],
+            rd.damping[d("waist_roll_joint")]
+        ),
+        (200.0, 5.0)
+    );
+    assert_eq!(
+        (
+            rd.stiffness[d("left_ankle_roll_joint")],
+            rd.damping[d("left_ankle_roll_joint")]
+        ),
+        (20.0, 2.0)
+    );
+    assert_eq!(
+        (
+            rd.stiffness[d("left_wrist_pitch_joint")],
+            rd.armature[d("left_wrist_pitch_joint")]
+        ),
+        (40.0, 0.01)
+    );
     // The centre joints that turn about x or z flip under the mirror; waist pitch does not.
     assert_eq!(rd.dof_sign[d("waist_yaw_joint")], -1.0);
     assert_eq!(rd.dof_sign[d("waist_roll_joint")], -1.0);

@@ -116,7 +116,9 @@ fn h1_2_description_resolves() {
     assert_eq!(r.stiffness[d("torso_joint")], 100.0);
     assert_eq!(r.friction[d("left_wrist_yaw_joint")], 0.1);
     assert_eq!(r.effort[d("left_ankle_pitch_joint")], 50.0);
-    let hip = m.joints[m.joint_index("left_hip_yaw_joint").unwrap()].limits.effort;
+    let hip = m.joints[m.joint_index("left_hip_yaw_joint").unwrap()]
+        .limits
+        .effort;
     assert_eq!(r.effort[d("left_hip_yaw_joint")], hip);
     assert!(hip.is_finite() && hip > 0.0);
     // Default pose and calibration pose.
@@ -129,14 +131,28 @@ fn h1_2_description_resolves() {
     // Links.
     assert_eq!(r.base_link, 0);
     assert_eq!(r.torso_link, Some(l("torso_link")));
-    assert_eq!(r.feet, [l("left_ankle_roll_link"), l("right_ankle_roll_link")]);
+    assert_eq!(
+        r.feet,
+        [l("left_ankle_roll_link"), l("right_ankle_roll_link")]
+    );
     assert_eq!(r.end_effectors.len(), 4);
-    let mut single = vec![d("left_knee_joint"), d("right_knee_joint"), d("left_elbow_joint"), d("right_elbow_joint")];
+    let mut single = vec![
+        d("left_knee_joint"),
+        d("right_knee_joint"),
+        d("left_elbow_joint"),
+        d("right_elbow_joint"),
+    ];
     single.sort();
     assert_eq!(r.single_dof_joints, single);
     // Symmetry: an involution pairing left with right, centre joints / links on themselves.
-    assert_eq!(r.dof_mirror[d("left_hip_yaw_joint")], d("right_hip_yaw_joint"));
-    assert_eq!(r.dof_mirror[d("right_wrist_pitch_joint")], d("left_wrist_pitch_joint"));
+    assert_eq!(
+        r.dof_mirror[d("left_hip_yaw_joint")],
+        d("right_hip_yaw_joint")
+    );
+    assert_eq!(
+        r.dof_mirror[d("right_wrist_pitch_joint")],
+        d("left_wrist_pitch_joint")
+    );
     assert_eq!(r.dof_mirror[d("torso_joint")], d("torso_joint"));
     for i in 0..m.num_dofs() {
         assert_eq!(r.dof_mirror[r.dof_mirror[i]], i);
@@ -155,7 +171,11 @@ fn h1_2_description_resolves() {
     assert_eq!(find("Pelvis").link, 0);
     assert_eq!(find("R_Ankle").weight, 2.0);
     assert_eq!(find("Spine3").link, l("torso_link"));
-    assert!(r.mapping.iter().all(|p| SMPL_H_JOINT_NAMES.contains(&p.human.as_str())));
+    assert!(
+        r.mapping
+            .iter()
+            .all(|p| SMPL_H_JOINT_NAMES.contains(&p.human.as_str()))
+    );
 }
 
 /// The mirror maps say what the sagittal mirror does to a configuration; check it physically:
@@ -173,15 +193,31 @@ fn mirrored_configuration_mirrors_link_positions() {
     }
     let a = forward_f64(m, None, &q).unwrap();
     let b = forward_f64(m, None, &qm).unwrap();
-    let mut worst = 0.0f64;
+    let zero = forward_f64(m, None, &vec![0.0; n]).unwrap();
+    let reflect = |p: DVec3| DVec3::new(p.x, -p.y, p.z);
+    let (mut worst, mut checked) = (0.0f64, 0);
     for l in 0..m.links.len() {
-        let p = a[l].translation;
-        let want = DVec3::new(p.x, -p.y, p.z);
-        worst = worst.max((b[r.link_mirror[l]].translation - want).abs().max_element());
+        let partner = r.link_mirror[l];
+        // Sensors (imu, camera) sit off the sagittal plane on the real robot: skip links that are
+        // not mirror images of their partner already in the zero pose.
+        if (zero[partner].translation - reflect(zero[l].translation))
+            .abs()
+            .max_element()
+            > 1e-9
+        {
+            eprintln!("  skipped (asymmetric at rest): {}", m.links[l].name);
+            continue;
+        }
+        checked += 1;
+        worst = worst.max(
+            (b[partner].translation - reflect(a[l].translation))
+                .abs()
+                .max_element(),
+        );
     }
-    eprintln!("h1_2 mirror: max link position deviation {worst:.3e} m");
-    // The Unitree URDF is symmetric up to small modelling asymmetries.
-    assert!(worst < 5e-3, "mirror maps do not mirror the robot: {worst}");
+    eprintln!("h1_2 mirror: {checked} links, max link position deviation {worst:.3e} m");
+    assert!(checked >= 28);
+    assert!(worst < 1e-9, "mirror maps do not mirror the robot: {worst}");
 }
 
 #[test]
@@ -239,7 +275,10 @@ fn bad(from: &str, to: &str, parts: &[&str]) {
         Err(e) => e.to_string(),
     };
     eprintln!("{msg}");
-    assert!(msg.contains(&path.display().to_string()), "no file in: {msg}");
+    assert!(
+        msg.contains(&path.display().to_string()),
+        "no file in: {msg}"
+    );
     for p in parts {
         assert!(msg.contains(p), "`{p}` not in: {msg}");
     }
@@ -247,20 +286,40 @@ fn bad(from: &str, to: &str, parts: &[&str]) {
 
 #[test]
 fn unknown_key() {
-    bad("stiffness = 300.0", "stifness = 300.0", &["stifness", "did you mean `stiffness`"]);
+    bad(
+        "stiffness = 300.0",
+        "stifness = 300.0",
+        &["stifness", "did you mean `stiffness`"],
+    );
     bad("torso_link = ", "torso_links = ", &["torso_links"]);
 }
 
 #[test]
 fn wrong_type() {
-    bad("stiffness = 300.0", "stiffness = \"high\"", &["pd_gains[0].stiffness"]);
-    bad("default_root_height = 1.03", "default_root_height = [1]", &["default_root_height"]);
+    bad(
+        "stiffness = 300.0",
+        "stiffness = \"high\"",
+        &["pd_gains[0].stiffness"],
+    );
+    bad(
+        "default_root_height = 1.03",
+        "default_root_height = [1]",
+        &["default_root_height"],
+    );
 }
 
 #[test]
 fn mapping_regex_matching_nothing() {
-    bad("robot = \".*_knee_link\"", "robot = \".*_shin_link\"", &["mapping[2].robot", "`.*_shin_link` matches no robot link"]);
-    bad("human = \"Spine3\"", "human = \"Spine4\"", &["mapping[6].human", "matches no SMPL+H joint"]);
+    bad(
+        "robot = \".*_knee_link\"",
+        "robot = \".*_shin_link\"",
+        &["mapping[2].robot", "`.*_shin_link` matches no robot link"],
+    );
+    bad(
+        "human = \"Spine3\"",
+        "human = \"Spine4\"",
+        &["mapping[6].human", "matches no SMPL+H joint"],
+    );
 }
 
 #[test]
@@ -268,26 +327,79 @@ fn mapping_matching_two_links() {
     bad(
         "human = \"Spine3\"\nrobot = \"torso_link\"",
         "human = \"Spine3\"\nrobot = \"torso_link|pelvis\"",
-        &["mapping[6].robot", "matches two robot links", "`Spine3`", "`pelvis`", "`torso_link`"],
+        &[
+            "mapping[6].robot",
+            "matches two robot links",
+            "`Spine3`",
+            "`pelvis`",
+            "`torso_link`",
+        ],
     );
     // Anchored: `knee` alone does not match `left_knee_link`.
-    bad("robot = \".*_knee_link\"", "robot = \"knee\"", &["mapping[2].robot"]);
-    bad("human = \"[LR]_Knee\"", "human = \"[LR]_Hip\"", &["mapping[2].human", "`L_Hip` is already mapped by mapping[1]"]);
+    bad(
+        "robot = \".*_knee_link\"",
+        "robot = \"knee\"",
+        &["mapping[2].robot"],
+    );
+    bad(
+        "human = \"[LR]_Knee\"",
+        "human = \"[LR]_Hip\"",
+        &[
+            "mapping[2].human",
+            "`L_Hip` is already mapped by mapping[1]",
+        ],
+    );
 }
 
 #[test]
 fn gains_and_names() {
-    bad("joints = \"torso_joint|", "joints = \"", &["pd_gains", "`torso_joint`"]);
+    bad(
+        "joints = \"torso_joint|",
+        "joints = \"",
+        &["pd_gains", "`torso_joint`"],
+    );
 }
 
 #[test]
 fn resolution_errors_name_field_and_value() {
-    bad("joints = \".*_ankle_.*\"", "joints = \".*_toe_.*\"", &["pd_gains[2].joints", "matches no actuated joint"]);
-    bad("feet = [\"left_ankle_roll_link\", \"right_ankle_roll_link\"]", "feet = [\"left_ankle_roll_link\", \"right_foot\"]", &["feet[1]", "`right_foot`"]);
-    bad("torso_link = \"torso_link\"", "torso_link = \"torso\"", &["torso_link", "did you mean `torso_link`"]);
-    bad("\".*_knee_joint\" = 0.8", "\".*_kne_joint\" = 0.8", &["default_pose", ".*_kne_joint", "matches no actuated joint"]);
-    bad("joints = \".*_hip_pitch_joint\"", "joints = \"(.*_hip\"", &["pd_gains[0].joints", "bad regex"]);
-    bad("pairs = [[\"left_(.*)\", \"right_$1\"]]", "pairs = [[\"(.*)_link\", \"$1_body\"]]", &["symmetry.pairs[0]", "does not exist"]);
-    bad("[\".*_roll_joint\"", "[\"left_.*_roll_joint\"", &["symmetry.sign_flip", "must both flip sign"]);
-    bad("single_dof_joints = [\".*_knee_joint\"", "single_dof_joints = [\".*_shin_joint\"", &["single_dof_joints[0]"]);
+    bad(
+        "joints = \".*_ankle_.*\"",
+        "joints = \".*_toe_.*\"",
+        &["pd_gains[2].joints", "matches no actuated joint"],
+    );
+    bad(
+        "feet = [\"left_ankle_roll_link\", \"right_ankle_roll_link\"]",
+        "feet = [\"left_ankle_roll_link\", \"right_foot\"]",
+        &["feet[1]", "`right_foot`"],
+    );
+    bad(
+        "torso_link = \"torso_link\"",
+        "torso_link = \"torso\"",
+        &["torso_link", "did you mean `torso_link`"],
+    );
+    bad(
+        "\".*_knee_joint\" = 0.8",
+        "\".*_kne_joint\" = 0.8",
+        &["default_pose", ".*_kne_joint", "matches no actuated joint"],
+    );
+    bad(
+        "joints = \".*_hip_pitch_joint\"",
+        "joints = \"(.*_hip\"",
+        &["pd_gains[0].joints", "bad regex"],
+    );
+    bad(
+        "pairs = [[\"left_(.*)\", \"right_$1\"]]",
+        "pairs = [[\"(.*)_link\", \"$1_body\"]]",
+        &["symmetry.pairs[0]", "does not exist"],
+    );
+    bad(
+        "[\".*_roll_joint\"",
+        "[\"left_.*_roll_joint\"",
+        &["symmetry.sign_flip", "must both flip sign"],
+    );
+    bad(
+        "single_dof_joints = [\".*_knee_joint\"",
+        "single_dof_joints = [\".*_shin_joint\"",
+        &["single_dof_joints[0]"],
+    );
 }

@@ -25,8 +25,12 @@ fn fixture(robot: &str) -> Fixture {
     let v: Value = serde_json::from_str(&text).unwrap();
     let urdf = PathBuf::from(SHARED).join(v["source_urdf"].as_str().unwrap());
     let model = load_urdf_with(&urdf, &UrdfOptions::kinematics_only()).unwrap();
-    let joint_names: Vec<String> =
-        v["joint_names"].as_array().unwrap().iter().map(|n| n.as_str().unwrap().to_string()).collect();
+    let joint_names: Vec<String> = v["joint_names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap().to_string())
+        .collect();
     let f = |x: &Value| x.as_f64().unwrap();
     let mut q = Vec::new();
     let mut links = Vec::new();
@@ -45,7 +49,12 @@ fn fixture(robot: &str) -> Fixture {
         links.push(ls);
     }
     assert_eq!(q.len(), 32);
-    Fixture { model, joint_names, q, links }
+    Fixture {
+        model,
+        joint_names,
+        q,
+        links,
+    }
 }
 
 fn check_robot(robot: &str) {
@@ -94,15 +103,25 @@ fn check_robot(robot: &str) {
         nl,
         fx.q.len()
     );
-    assert!(pos64 <= 1e-12 && quat64 <= 1e-12, "f64 FK off: {pos64} {quat64}");
-    assert!(pos32 <= 1e-5 && quat32 <= 1e-5, "f32 FK off: {pos32} {quat32}");
+    assert!(
+        pos64 <= 1e-12 && quat64 <= 1e-12,
+        "f64 FK off: {pos64} {quat64}"
+    );
+    assert!(
+        pos32 <= 1e-5 && quat32 <= 1e-5,
+        "f32 FK off: {pos32} {quat32}"
+    );
 
     // The single-configuration call gives bit-identical results to the batch.
     let mut single = vec![LinkPose::IDENTITY; nl];
     for b in [0, 7, 31] {
-        tree.forward(None, &q32[b * nd..(b + 1) * nd], &mut single).unwrap();
+        tree.forward(None, &q32[b * nd..(b + 1) * nd], &mut single)
+            .unwrap();
         for l in 0..nl {
-            assert_eq!(single[l].to_array(), out[(b * nl + l) * POSE_DIM..][..POSE_DIM]);
+            assert_eq!(
+                single[l].to_array(),
+                out[(b * nl + l) * POSE_DIM..][..POSE_DIM]
+            );
         }
     }
 
@@ -123,14 +142,19 @@ fn check_robot(robot: &str) {
     ];
     let roots: Vec<f32> = (0..fx.q.len()).flat_map(|_| root7).collect();
     let mut out_root = vec![0.0f32; out.len()];
-    tree.forward_batch(Some(&roots), &q32, &mut out_root).unwrap();
+    tree.forward_batch(Some(&roots), &q32, &mut out_root)
+        .unwrap();
     let mut worst = 0.0f64;
     for (b, q) in fx.q.iter().enumerate() {
         let based = forward_f64(m, Some(&root), q).unwrap();
         let fixed = forward_f64(m, None, q).unwrap();
         for l in 0..nl {
             let composed = root.mul(&fixed[l]);
-            worst = worst.max((based[l].translation - composed.translation).abs().max_element());
+            worst = worst.max(
+                (based[l].translation - composed.translation)
+                    .abs()
+                    .max_element(),
+            );
             let o = &out_root[(b * nl + l) * POSE_DIM..][..3];
             let got = DVec3::new(o[0] as f64, o[1] as f64, o[2] as f64);
             assert!((got - composed.translation).abs().max_element() < 2e-5);
@@ -155,11 +179,19 @@ fn batch_is_deterministic_across_thread_counts() {
     let tree = FkTree::new(&fx.model).unwrap();
     let nd = fx.model.num_dofs();
     // 1000 configurations (enough to be split across threads), built from the fixture angles.
-    let q: Vec<f32> =
-        (0..1000).flat_map(|b| fx.q[b % 32].iter().map(move |&x| (x * (1.0 + b as f64 * 1e-4)) as f32)).collect();
+    let q: Vec<f32> = (0..1000)
+        .flat_map(|b| {
+            fx.q[b % 32]
+                .iter()
+                .map(move |&x| (x * (1.0 + b as f64 * 1e-4)) as f32)
+        })
+        .collect();
     assert_eq!(q.len(), 1000 * nd);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         let mut out = vec![0.0f32; 1000 * tree.num_links * POSE_DIM];
         pool.install(|| tree.forward_batch(None, &q, &mut out).unwrap());
         out
@@ -177,7 +209,10 @@ fn wrong_buffer_sizes_are_errors_not_panics() {
     let mut out = vec![0.0f32; 2 * nl * POSE_DIM];
     assert!(tree.forward_batch(None, &[0.0; 27], &mut out).is_err());
     assert!(tree.forward_batch(None, &[0.0; 54], &mut out[1..]).is_err());
-    assert!(tree.forward_batch(Some(&[0.0; 7]), &[0.0; 54], &mut out).is_err());
+    assert!(
+        tree.forward_batch(Some(&[0.0; 7]), &[0.0; 54], &mut out)
+            .is_err()
+    );
     let mut single = vec![LinkPose::IDENTITY; nl];
     assert!(tree.forward(None, &[0.0; 26], &mut single).is_err());
     assert!(forward_f64(&fx.model, None, &[0.0; 3]).is_err());

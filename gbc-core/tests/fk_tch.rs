@@ -23,27 +23,54 @@ fn hand_computed_poses() {
     // By hand: l1 = (0,0,1), Rz90. l2 = l1 + Rz90 ((1,0,0) + Rx90 (0,0,0.3)) = (0.3, 1, 1),
     // R2 = Rz90 Rx90 = [[0,0,1],[1,0,0],[0,1,0]]. l3 = l2 + R2 (0,0.5,0) = (0.3, 1, 1.5).
     // l4 = l3 + R2 Rz90 (0.2,0,0) = l3 + R2 (0,0.2,0) = (0.3, 1, 1.7).
-    let expect_pos = [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.3, 1.0, 1.0], [0.3, 1.0, 1.5], [0.3, 1.0, 1.7]];
+    let expect_pos = [
+        [0.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.3, 1.0, 1.0],
+        [0.3, 1.0, 1.5],
+        [0.3, 1.0, 1.7],
+    ];
     for (l, e) in expect_pos.iter().enumerate() {
         for c in 0..3 {
-            assert!((pos[l * 3 + c] - e[c]).abs() < 1e-6, "link {l} pos {c}: {} vs {}", pos[l * 3 + c], e[c]);
+            assert!(
+                (pos[l * 3 + c] - e[c]).abs() < 1e-6,
+                "link {l} pos {c}: {} vs {}",
+                pos[l * 3 + c],
+                e[c]
+            );
         }
     }
     let r2 = [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
     for k in 0..9 {
-        assert!((rot[2 * 9 + k] - r2[k]).abs() < 1e-6, "R2[{k}] = {}", rot[2 * 9 + k]);
+        assert!(
+            (rot[2 * 9 + k] - r2[k]).abs() < 1e-6,
+            "R2[{k}] = {}",
+            rot[2 * 9 + k]
+        );
     }
     // R3 = R2 Rz90 = [[0,0,1],[0,-1,0],[1,0,0]]; R4 = R3 Rx90 = [[0,1,0],[0,0,1],[1,0,0]].
     let r3 = [0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0];
     let r4 = [0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0];
     for k in 0..9 {
-        assert!((rot[3 * 9 + k] - r3[k]).abs() < 1e-6, "R3[{k}] = {}", rot[3 * 9 + k]);
-        assert!((rot[4 * 9 + k] - r4[k]).abs() < 1e-6, "R4[{k}] = {}", rot[4 * 9 + k]);
+        assert!(
+            (rot[3 * 9 + k] - r3[k]).abs() < 1e-6,
+            "R3[{k}] = {}",
+            rot[3 * 9 + k]
+        );
+        assert!(
+            (rot[4 * 9 + k] - r4[k]).abs() < 1e-6,
+            "R4[{k}] = {}",
+            rot[4 * 9 + k]
+        );
     }
     // Quaternion of R2 (120 deg about (1,1,1)/sqrt3): w = 0.5, x = y = z = 0.5.
     let quat = to_vec(poses.quat.as_ref().expect("quat"));
     for c in 0..4 {
-        assert!((quat[2 * 4 + c] - 0.5).abs() < 1e-6, "q2[{c}] = {}", quat[2 * 4 + c]);
+        assert!(
+            (quat[2 * 4 + c] - 0.5).abs() < 1e-6,
+            "q2[{c}] = {}",
+            quat[2 * 4 + c]
+        );
     }
     // Branch link l5 at q = 0: l1 * origin(elbow).
     let o = model.joints[4].origin;
@@ -65,17 +92,35 @@ fn matches_reference_chain_with_root() {
     // Unnormalized root quaternions: the FK normalizes them.
     let rq: Vec<f64> = (0..b * 4).map(|_| rng.next(-1.0, 1.0)).collect();
     let qt = tensor(&q, &[b as i64, 4], Kind::Double);
-    let (pt, rt) = (tensor(&rp, &[b as i64, 3], Kind::Double), tensor(&rq, &[b as i64, 4], Kind::Double));
+    let (pt, rt) = (
+        tensor(&rp, &[b as i64, 3], Kind::Double),
+        tensor(&rq, &[b as i64, 4], Kind::Double),
+    );
     let poses = fk.forward(&qt, Some((&pt, &rt)), true).expect("forward");
     let poses32 = fk32
-        .forward(&qt.to_kind(Kind::Float), Some((&pt.to_kind(Kind::Float), &rt.to_kind(Kind::Float))), true)
+        .forward(
+            &qt.to_kind(Kind::Float),
+            Some((&pt.to_kind(Kind::Float), &rt.to_kind(Kind::Float))),
+            true,
+        )
         .expect("forward f32");
-    let (pos, rot, quat) = (to_vec(&poses.pos), to_vec(&poses.rot), to_vec(poses.quat.as_ref().expect("q")));
-    let (pos32, quat32) = (to_vec(&poses32.pos), to_vec(poses32.quat.as_ref().expect("q")));
+    let (pos, rot, quat) = (
+        to_vec(&poses.pos),
+        to_vec(&poses.rot),
+        to_vec(poses.quat.as_ref().expect("q")),
+    );
+    let (pos32, quat32) = (
+        to_vec(&poses32.pos),
+        to_vec(poses32.quat.as_ref().expect("q")),
+    );
     let (mut max_p, mut max_q, mut max_p32, mut max_q32) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for i in 0..b {
-        let rquat = DQuat::from_xyzw(rq[i * 4 + 1], rq[i * 4 + 2], rq[i * 4 + 3], rq[i * 4]).normalize();
-        let root = Pose { translation: DVec3::new(rp[i * 3], rp[i * 3 + 1], rp[i * 3 + 2]), rotation: rquat };
+        let rquat =
+            DQuat::from_xyzw(rq[i * 4 + 1], rq[i * 4 + 2], rq[i * 4 + 3], rq[i * 4]).normalize();
+        let root = Pose {
+            translation: DVec3::new(rp[i * 3], rp[i * 3 + 1], rp[i * 3 + 2]),
+            rotation: rquat,
+        };
         let reference = reference_fk(&model, &q[i * 4..i * 4 + 4], root);
         for (l, p) in reference.iter().enumerate() {
             let k = i * 6 + l;
@@ -97,12 +142,21 @@ fn matches_reference_chain_with_root() {
             assert!(quat[k * 4] >= 0.0, "w >= 0");
         }
     }
-    assert!(max_p < 1e-12 && max_q < 1e-12, "f64: pos {max_p:e} rot/quat {max_q:e}");
-    assert!(max_p32 < 1e-5 && max_q32 < 1e-6, "f32: pos {max_p32:e} quat {max_q32:e}");
+    assert!(
+        max_p < 1e-12 && max_q < 1e-12,
+        "f64: pos {max_p:e} rot/quat {max_q:e}"
+    );
+    assert!(
+        max_p32 < 1e-5 && max_q32 < 1e-6,
+        "f32: pos {max_p32:e} quat {max_q32:e}"
+    );
 
     // The subset API agrees with the full output.
     let links = [5usize, 3, 0];
-    let sub = to_vec(&fk.link_positions(&qt, Some((&pt, &rt)), &links).expect("subset"));
+    let sub = to_vec(
+        &fk.link_positions(&qt, Some((&pt, &rt)), &links)
+            .expect("subset"),
+    );
     for i in 0..b {
         for (n, &l) in links.iter().enumerate() {
             for c in 0..3 {
@@ -125,8 +179,14 @@ fn rejects_bad_inputs() {
     let q = Tensor::zeros([2, 4], (Kind::Float, Device::Cpu));
     let p = Tensor::zeros([3, 3], (Kind::Float, Device::Cpu));
     let r = Tensor::zeros([3, 4], (Kind::Float, Device::Cpu));
-    assert!(fk.forward(&q, Some((&p, &r)), false).is_err(), "root batch mismatch");
-    assert!(fk.link_positions(&q, None, &[6]).is_err(), "link out of range");
+    assert!(
+        fk.forward(&q, Some((&p, &r)), false).is_err(),
+        "root batch mismatch"
+    );
+    assert!(
+        fk.link_positions(&q, None, &[6]).is_err(),
+        "link out of range"
+    );
 }
 
 #[test]
@@ -147,7 +207,11 @@ fn quaternion_matrix_round_trip() {
         let n = e.iter().map(|v| v * v).sum::<f64>().sqrt();
         let s = if e[0] < 0.0 { -1.0 } else { 1.0 };
         for c in 0..4 {
-            assert!((back[i * 4 + c] - s * e[c] / n).abs() < 1e-12, "quat {i}: {:?}", &back[i * 4..i * 4 + 4]);
+            assert!(
+                (back[i * 4 + c] - s * e[c] / n).abs() < 1e-12,
+                "quat {i}: {:?}",
+                &back[i * 4..i * 4 + 4]
+            );
         }
     }
 }
@@ -195,8 +259,9 @@ fn scalar_loss_gradient_matches_finite_differences() {
             let eval = |delta: f64| {
                 let mut v = base.clone();
                 v[which][k] += delta;
-                let t: Vec<Tensor> =
-                    (0..3).map(|w| tensor(&v[w], &shapes[w], Kind::Double)).collect();
+                let t: Vec<Tensor> = (0..3)
+                    .map(|w| tensor(&v[w], &shapes[w], Kind::Double))
+                    .collect();
                 loss(&t[0], &t[1], &t[2]).double_value(&[])
             };
             let fd = (eval(h) - eval(-h)) / (2.0 * h);

@@ -37,8 +37,12 @@ fn load(robot: &str) -> Fixture {
     let json: Value = serde_json::from_str(&text).expect("fixture json");
     let urdf = PathBuf::from(SHARED).join(json["source_urdf"].as_str().expect("source_urdf"));
     let model = load_urdf_with(&urdf, &UrdfOptions::kinematics_only()).expect("load urdf");
-    let link_names: Vec<&str> =
-        json["link_names"].as_array().expect("link_names").iter().map(|v| v.as_str().expect("name")).collect();
+    let link_names: Vec<&str> = json["link_names"]
+        .as_array()
+        .expect("link_names")
+        .iter()
+        .map(|v| v.as_str().expect("name"))
+        .collect();
     assert_eq!(link_names.len(), model.links.len(), "{robot}: link count");
     let n = model.num_dofs();
     let mut q = Vec::new();
@@ -48,7 +52,9 @@ fn load(robot: &str) -> Fixture {
         assert_eq!(joints.len(), n, "{robot}: joints per config");
         let mut qc = vec![f64::NAN; n];
         for (name, v) in joints {
-            let d = model.dof_index(name).unwrap_or_else(|| panic!("{robot}: no dof {name}"));
+            let d = model
+                .dof_index(name)
+                .unwrap_or_else(|| panic!("{robot}: no dof {name}"));
             qc[d] = v.as_f64().expect("angle");
         }
         q.extend(qc);
@@ -95,24 +101,47 @@ fn check_robot(robot: &str) {
     let (b, n, l) = (fx.poses.len(), fx.model.num_dofs(), fx.model.links.len());
 
     for kind in [Kind::Float, Kind::Double] {
-        let fk = TchFk::new(&fx.model, TchFkOptions { kind, ..TchFkOptions::default() }).expect("fk");
+        let fk = TchFk::new(
+            &fx.model,
+            TchFkOptions {
+                kind,
+                ..TchFkOptions::default()
+            },
+        )
+        .expect("fk");
         let q = tensor(&fx.q, &[b as i64, n as i64], kind);
         let poses = fk.forward(&q, None, true).expect("forward");
-        let (ep, eq) = errors(&fx, &to_vec(&poses.pos), &to_vec(poses.quat.as_ref().expect("quat")));
+        let (ep, eq) = errors(
+            &fx,
+            &to_vec(&poses.pos),
+            &to_vec(poses.quat.as_ref().expect("quat")),
+        );
         println!("{robot} {kind:?}: max pos error {ep:.3e} m, max quat error {eq:.3e}");
         let tol = if kind == Kind::Float { 1e-5 } else { 1e-12 };
-        assert!(ep <= tol && eq <= tol, "{robot} {kind:?}: pos {ep:e}, quat {eq:e}");
+        assert!(
+            ep <= tol && eq <= tol,
+            "{robot} {kind:?}: pos {ep:e}, quat {eq:e}"
+        );
         // Rotation matrices are those of the quaternions (orthonormal to rounding).
         let rot = to_vec(&poses.rot);
         let quat = to_vec(poses.quat.as_ref().expect("quat"));
         for i in 0..b * l {
             let m = glam::DMat3::from_quat(
-                glam::DQuat::from_xyzw(quat[i * 4 + 1], quat[i * 4 + 2], quat[i * 4 + 3], quat[i * 4]).normalize(),
+                glam::DQuat::from_xyzw(
+                    quat[i * 4 + 1],
+                    quat[i * 4 + 2],
+                    quat[i * 4 + 3],
+                    quat[i * 4],
+                )
+                .normalize(),
             )
             .transpose()
             .to_cols_array();
             for c in 0..9 {
-                assert!((rot[i * 9 + c] - m[c]).abs() < tol * 4.0, "{robot} {kind:?}: rot vs quat");
+                assert!(
+                    (rot[i * 9 + c] - m[c]).abs() < tol * 4.0,
+                    "{robot} {kind:?}: rot vs quat"
+                );
             }
         }
     }
@@ -123,8 +152,17 @@ fn check_robot(robot: &str) {
     let mut out = vec![0.0f32; b * l * POSE_DIM];
     tree.forward_batch(None, &q32, &mut out).expect("cpu fk");
     let fk = TchFk::new(&fx.model, TchFkOptions::default()).expect("fk");
-    let poses = fk.forward(&tensor(&fx.q, &[b as i64, n as i64], Kind::Float), None, true).expect("fwd");
-    let (pos, quat) = (to_vec(&poses.pos), to_vec(poses.quat.as_ref().expect("quat")));
+    let poses = fk
+        .forward(
+            &tensor(&fx.q, &[b as i64, n as i64], Kind::Float),
+            None,
+            true,
+        )
+        .expect("fwd");
+    let (pos, quat) = (
+        to_vec(&poses.pos),
+        to_vec(poses.quat.as_ref().expect("quat")),
+    );
     let (mut ep, mut eq) = (0.0f64, 0.0f64);
     for i in 0..b * l {
         let o = &out[i * POSE_DIM..(i + 1) * POSE_DIM];
@@ -138,15 +176,27 @@ fn check_robot(robot: &str) {
         }
     }
     println!("{robot}: tch f32 vs CPU f32 FK: max pos diff {ep:.3e} m, max quat diff {eq:.3e}");
-    assert!(ep < 1e-5 && eq < 1e-5, "{robot}: tch vs CPU FK: pos {ep:e}, quat {eq:e}");
+    assert!(
+        ep < 1e-5 && eq < 1e-5,
+        "{robot}: tch vs CPU FK: pos {ep:e}, quat {eq:e}"
+    );
 
     // Subset positions equal the full output.
     let links: Vec<usize> = (0..l).rev().step_by(3).collect();
-    let sub = to_vec(&fk.link_positions(&tensor(&fx.q, &[b as i64, n as i64], Kind::Float), None, &links).expect("sub"));
+    let sub = to_vec(
+        &fk.link_positions(
+            &tensor(&fx.q, &[b as i64, n as i64], Kind::Float),
+            None,
+            &links,
+        )
+        .expect("sub"),
+    );
     for i in 0..b {
         for (k, &li) in links.iter().enumerate() {
             for c in 0..3 {
-                assert!((sub[(i * links.len() + k) * 3 + c] - pos[(i * l + li) * 3 + c]).abs() < 1e-6);
+                assert!(
+                    (sub[(i * links.len() + k) * 3 + c] - pos[(i * l + li) * 3 + c]).abs() < 1e-6
+                );
             }
         }
     }

@@ -17,7 +17,11 @@ fn run(args: &[&str]) -> Output {
 
 fn ok_json(args: &[&str]) -> Value {
     let out = run(args);
-    assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -33,9 +37,14 @@ fn fails(args: &[&str], parts: &[&str]) {
 }
 
 fn h1_2() -> (PathBuf, Value) {
-    let fx: Value =
-        serde_json::from_str(&std::fs::read_to_string(format!("{SHARED}/fixtures/fk/h1_2.json")).unwrap()).unwrap();
-    (PathBuf::from(SHARED).join(fx["source_urdf"].as_str().unwrap()), fx)
+    let fx: Value = serde_json::from_str(
+        &std::fs::read_to_string(format!("{SHARED}/fixtures/fk/h1_2.json")).unwrap(),
+    )
+    .unwrap();
+    (
+        PathBuf::from(SHARED).join(fx["source_urdf"].as_str().unwrap()),
+        fx,
+    )
 }
 
 #[test]
@@ -48,16 +57,28 @@ fn info_on_fixture_urdf() {
     assert_eq!(v["actuated_joints"], fx["joint_names"]);
     assert_eq!(v["links"].as_array().unwrap().len(), 32);
     assert_eq!(v["links"][0]["parent"], Value::Null);
-    let lib = gbc_core::robot::load_urdf_with(&urdf, &gbc_core::robot::UrdfOptions::kinematics_only()).unwrap();
+    let lib =
+        gbc_core::robot::load_urdf_with(&urdf, &gbc_core::robot::UrdfOptions::kinematics_only())
+            .unwrap();
     assert!((v["total_mass"].as_f64().unwrap() - lib.total_mass()).abs() < 1e-12);
-    let knee = v["joints"].as_array().unwrap().iter().find(|j| j["name"] == "left_knee_joint").unwrap();
+    let knee = v["joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|j| j["name"] == "left_knee_joint")
+        .unwrap();
     assert_eq!(knee["type"], "revolute");
     assert_eq!(knee["parent"], "left_hip_roll_link");
     assert_eq!(knee["child"], "left_knee_link");
     assert_eq!(knee["limits"]["lower"], -0.12);
     assert_eq!(knee["limits"]["upper"], 2.19);
     // Each link reports its collision hulls (every H1-2 link with a mesh has one).
-    let with_hulls = v["links"].as_array().unwrap().iter().filter(|l| l["collisions"] != 0).count();
+    let with_hulls = v["links"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|l| l["collisions"] != 0)
+        .count();
     assert!(with_hulls >= 20);
 }
 
@@ -69,19 +90,28 @@ fn fk_on_fixture_urdf_matches_fixture() {
         let config = &fx["configs"][c];
         let jp = tmp.path().join(format!("q{c}.json"));
         std::fs::write(&jp, config["joints"].to_string()).unwrap();
-        let v = ok_json(&["fk", urdf.to_str().unwrap(), "--joints", jp.to_str().unwrap()]);
+        let v = ok_json(&[
+            "fk",
+            urdf.to_str().unwrap(),
+            "--joints",
+            jp.to_str().unwrap(),
+        ]);
         let want = config["links"].as_object().unwrap();
         assert_eq!(v.as_object().unwrap().len(), want.len());
         let mut worst = 0.0f64;
         for (name, w) in want {
             let g = &v[name];
             for k in 0..3 {
-                worst = worst.max((g["pos"][k].as_f64().unwrap() - w["pos"][k].as_f64().unwrap()).abs());
+                worst = worst
+                    .max((g["pos"][k].as_f64().unwrap() - w["pos"][k].as_f64().unwrap()).abs());
             }
             // Both use w >= 0; compare up to sign anyway (w ~ 0 links).
             let (mut dp, mut dm) = (0.0f64, 0.0f64);
             for k in 0..4 {
-                let (a, b) = (g["quat_wxyz"][k].as_f64().unwrap(), w["quat_wxyz"][k].as_f64().unwrap());
+                let (a, b) = (
+                    g["quat_wxyz"][k].as_f64().unwrap(),
+                    w["quat_wxyz"][k].as_f64().unwrap(),
+                );
                 dp = dp.max((a - b).abs());
                 dm = dm.max((a + b).abs());
             }
@@ -107,7 +137,11 @@ const DUO: &str = r#"<robot name="duo">
 
 fn duo(dir: &Path) -> PathBuf {
     std::fs::create_dir_all(dir.join("duo/m")).unwrap();
-    std::fs::write(dir.join("duo/m/tet.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n").unwrap();
+    std::fs::write(
+        dir.join("duo/m/tet.obj"),
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n",
+    )
+    .unwrap();
     let p = dir.join("duo/duo.urdf");
     std::fs::write(&p, DUO).unwrap();
     p
@@ -129,9 +163,19 @@ fn info_and_fk_on_unseen_urdf() {
     let jp = tmp.path().join("q.json");
     std::fs::write(&jp, r#"{"shoulder": 1.5707963267948966}"#).unwrap();
     let f = ok_json(&["fk", u, "--joints", jp.to_str().unwrap()]);
-    let pos: Vec<f64> = f["tip"]["pos"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    let pos: Vec<f64> = f["tip"]["pos"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
     assert!((pos[0]).abs() < 1e-12 && (pos[1] + 0.5).abs() < 1e-12 && (pos[2] - 1.0).abs() < 1e-12);
-    let q: Vec<f64> = f["tip"]["quat_wxyz"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    let q: Vec<f64> = f["tip"]["quat_wxyz"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
     for (a, b) in q.iter().zip([FRAC_1_SQRT_2, 0.0, 0.0, -FRAC_1_SQRT_2]) {
         assert!((a - b).abs() < 1e-12, "{q:?}");
     }
@@ -147,18 +191,40 @@ fn cli_errors_exit_1_without_panic() {
     let u = urdf.to_str().unwrap();
     let jp = tmp.path().join("q.json");
     std::fs::write(&jp, r#"{"sholder": 0.3}"#).unwrap();
-    fails(&["fk", u, "--joints", jp.to_str().unwrap()], &["sholder", "q.json", "did you mean `shoulder`"]);
+    fails(
+        &["fk", u, "--joints", jp.to_str().unwrap()],
+        &["sholder", "q.json", "did you mean `shoulder`"],
+    );
     std::fs::write(&jp, r#"{"shoulder": "up"}"#).unwrap();
-    fails(&["fk", u, "--joints", jp.to_str().unwrap()], &["shoulder", "not a finite number"]);
+    fails(
+        &["fk", u, "--joints", jp.to_str().unwrap()],
+        &["shoulder", "not a finite number"],
+    );
     std::fs::write(&jp, r#"{"tip_fixed": 0.1}"#).unwrap();
-    fails(&["fk", u, "--joints", jp.to_str().unwrap()], &["tip_fixed", "fixed"]);
+    fails(
+        &["fk", u, "--joints", jp.to_str().unwrap()],
+        &["tip_fixed", "fixed"],
+    );
     std::fs::write(&jp, r#"[1, 2]"#).unwrap();
-    fails(&["fk", u, "--joints", jp.to_str().unwrap()], &["q.json", "expected an object"]);
+    fails(
+        &["fk", u, "--joints", jp.to_str().unwrap()],
+        &["q.json", "expected an object"],
+    );
     std::fs::write(&jp, r#"{"shoulder": 0.3"#).unwrap();
-    fails(&["fk", u, "--joints", jp.to_str().unwrap()], &["q.json", "invalid JSON"]);
-    fails(&["fk", u, "--joints", "/nonexistent/q.json"], &["/nonexistent/q.json"]);
+    fails(
+        &["fk", u, "--joints", jp.to_str().unwrap()],
+        &["q.json", "invalid JSON"],
+    );
+    fails(
+        &["fk", u, "--joints", "/nonexistent/q.json"],
+        &["/nonexistent/q.json"],
+    );
     fails(&["info", "/nonexistent/r.urdf"], &["/nonexistent/r.urdf"]);
-    std::fs::write(&urdf, DUO.replace("package://duo/m/tet.obj", "package://duo/m/gone.obj")).unwrap();
+    std::fs::write(
+        &urdf,
+        DUO.replace("package://duo/m/tet.obj", "package://duo/m/gone.obj"),
+    )
+    .unwrap();
     fails(&["info", u], &["duo.urdf", "gone.obj"]);
     let v = ok_json(&["info", u, "--skip-bad-meshes"]);
     assert_eq!(v["links"][1]["collisions"], 0);

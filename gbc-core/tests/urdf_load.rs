@@ -5,7 +5,8 @@ use gbc_core::CoreError;
 use gbc_core::kinematics::fk::{FkTree, LinkPose, forward_f64};
 use gbc_core::robot::urdf::resolve_mesh_path;
 use gbc_core::robot::{
-    JointKind, MeshFallback, RobotModel, Shape, UrdfOptions, load_urdf, load_urdf_str, load_urdf_with,
+    JointKind, MeshFallback, RobotModel, Shape, UrdfOptions, load_urdf, load_urdf_str,
+    load_urdf_with,
 };
 use glam::{DQuat, DVec3};
 use serde_json::Value;
@@ -17,13 +18,20 @@ const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared");
 fn fixture_joint_names(robot: &str) -> Vec<String> {
     let text = std::fs::read_to_string(format!("{SHARED}/fixtures/fk/{robot}.json")).unwrap();
     let v: Value = serde_json::from_str(&text).unwrap();
-    v["joint_names"].as_array().unwrap().iter().map(|n| n.as_str().unwrap().to_string()).collect()
+    v["joint_names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap().to_string())
+        .collect()
 }
 
 /// Sum of every `<mass value="...">` in the file, read independently of the loader.
 fn masses_in_text(text: &str) -> f64 {
     let re = regex::Regex::new(r#"<mass\s+value\s*=\s*"([^"]+)""#).unwrap();
-    re.captures_iter(text).map(|c| c[1].trim().parse::<f64>().unwrap()).sum()
+    re.captures_iter(text)
+        .map(|c| c[1].trim().parse::<f64>().unwrap())
+        .sum()
 }
 
 fn check_real(robot: &str, rel: &str, dof: usize) -> RobotModel {
@@ -44,15 +52,42 @@ fn check_real(robot: &str, rel: &str, dof: usize) -> RobotModel {
     for (i, &j) in m.dofs.iter().enumerate() {
         assert_eq!(m.joints[j].dof, Some(i));
     }
-    // Every <collision> of these URDFs is a mesh; each became a non-empty hull whose bounding
-    // box is the bounding box of the STL's vertices.
-    let n_collisions = text.matches("<collision").count();
-    let hulls: usize = m.links.iter().map(|l| l.collisions.len()).sum();
-    assert_eq!(hulls, n_collisions);
+    // Collisions outside comments, counted independently of the loader: every mesh became a
+    // non-empty hull whose lower bounding-box corner is that of the STL's vertices; the
+    // primitives stayed primitives.
+    let uncommented = regex::Regex::new(r"(?s)<!--.*?-->")
+        .unwrap()
+        .replace_all(&text, "");
+    let blocks: Vec<&str> = regex::Regex::new(r"(?s)<collision.*?</collision>")
+        .unwrap()
+        .find_iter(&uncommented)
+        .map(|b| b.as_str())
+        .collect();
+    let n_mesh = blocks.iter().filter(|b| b.contains("<mesh")).count();
+    let all: Vec<&Shape> = m
+        .links
+        .iter()
+        .flat_map(|l| l.collisions.iter().map(|c| &c.shape))
+        .collect();
+    assert_eq!(all.len(), blocks.len());
+    assert_eq!(
+        all.iter()
+            .filter(|s| matches!(s, Shape::ConvexHull { .. }))
+            .count(),
+        n_mesh
+    );
+    let hulls = n_mesh;
     for l in &m.links {
         for c in &l.collisions {
-            let Shape::ConvexHull { points } = &c.shape else { panic!("{}: not a hull", l.name) };
-            assert!(points.len() >= 4, "{}: {} hull points", l.name, points.len());
+            let Shape::ConvexHull { points } = &c.shape else {
+                continue;
+            };
+            assert!(
+                points.len() >= 4,
+                "{}: {} hull points",
+                l.name,
+                points.len()
+            );
             let file = c.source.strip_prefix("mesh:").unwrap();
             let mut f = std::fs::File::open(file).unwrap();
             let raw = stl_io::read_stl(&mut f).unwrap();
@@ -60,7 +95,11 @@ fn check_real(robot: &str, rel: &str, dof: usize) -> RobotModel {
                 a.min(DVec3::new(v.0[0] as f64, v.0[1] as f64, v.0[2] as f64))
             });
             let hlo = points.iter().fold(DVec3::INFINITY, |a, p| a.min(*p));
-            assert!((lo - hlo).abs().max_element() < 1e-6, "{}: hull bbox", l.name);
+            assert!(
+                (lo - hlo).abs().max_element() < 1e-6,
+                "{}: hull bbox",
+                l.name
+            );
             assert!(points.len() < raw.vertices.len());
         }
     }
@@ -219,25 +258,48 @@ fn synthetic_arm_structure() {
     let elbow = &m.joints[m.joint_index("j_elbow").unwrap()];
     assert_eq!(elbow.kind, JointKind::Continuous);
     assert!(elbow.limits.lower == f64::NEG_INFINITY && elbow.limits.upper == f64::INFINITY);
-    assert!(close(elbow.axis, DVec3::new(FRAC_1_SQRT_2, FRAC_1_SQRT_2, 0.0), 1e-15));
+    assert!(close(
+        elbow.axis,
+        DVec3::new(FRAC_1_SQRT_2, FRAC_1_SQRT_2, 0.0),
+        1e-15
+    ));
     assert_eq!(m.total_mass(), 3.5);
     let base = &m.links[0];
     assert_eq!(base.inertial.inertia, [0.1, 0.0, 0.0, 0.2, 0.0, 0.3]);
     assert_eq!(base.inertial.origin.translation, DVec3::new(0.0, 0.0, 0.1));
-    assert_eq!(base.collisions[0].shape, Shape::Cylinder { radius: 0.1, length: 0.2 });
+    assert_eq!(
+        base.collisions[0].shape,
+        Shape::Cylinder {
+            radius: 0.1,
+            length: 0.2
+        }
+    );
     assert_eq!(base.collisions[1].shape, Shape::Sphere { radius: 0.05 });
     assert_eq!(base.collisions[1].source, "bumper");
     // package:// mesh with scale: the 8 corners of a 2 x 1 x 1 box.
     let tool = &m.links[m.link_index("tool").unwrap()];
-    let Shape::ConvexHull { points } = &tool.collisions[0].shape else { panic!("not a hull") };
+    let Shape::ConvexHull { points } = &tool.collisions[0].shape else {
+        panic!("not a hull")
+    };
     assert_eq!(points.len(), 8);
     assert!(points.iter().all(|p| p.abs() == DVec3::new(1.0, 0.5, 0.5)));
-    assert_eq!(tool.collisions[0].origin.translation, DVec3::new(0.0, 0.0, 0.05));
+    assert_eq!(
+        tool.collisions[0].origin.translation,
+        DVec3::new(0.0, 0.0, 0.05)
+    );
     // Relative OBJ: the interior point is not on the hull.
     let arm = &m.links[m.link_index("arm").unwrap()];
-    let Shape::ConvexHull { points } = &arm.collisions[0].shape else { panic!("not a hull") };
+    let Shape::ConvexHull { points } = &arm.collisions[0].shape else {
+        panic!("not a hull")
+    };
     assert_eq!(points.len(), 4);
-    assert_eq!(arm.collisions[1].shape, Shape::Capsule { radius: 0.02, length: 0.3 });
+    assert_eq!(
+        arm.collisions[1].shape,
+        Shape::Capsule {
+            radius: 0.02,
+            length: 0.3
+        }
+    );
     // Without meshes: only the primitives are left.
     let k = load_urdf_with(&path, &UrdfOptions::kinematics_only()).unwrap();
     assert_eq!(k.links.iter().map(|l| l.collisions.len()).sum::<usize>(), 3);
@@ -252,10 +314,22 @@ fn synthetic_arm_fk_matches_hand_computation() {
     let poses = forward_f64(&m, None, &q).unwrap();
     let at = |n: &str| poses[m.link_index(n).unwrap()];
     // marker: (0,-0.1,0), pitched 90 deg: its x axis points down.
-    assert!(close(at("marker").translation, DVec3::new(0.0, -0.1, 0.0), 1e-15));
-    assert!(close(at("marker").rotation * DVec3::X, DVec3::new(0.0, 0.0, -1.0), 1e-15));
+    assert!(close(
+        at("marker").translation,
+        DVec3::new(0.0, -0.1, 0.0),
+        1e-15
+    ));
+    assert!(close(
+        at("marker").rotation * DVec3::X,
+        DVec3::new(0.0, 0.0, -1.0),
+        1e-15
+    ));
     // slider: 0.1 up, yawed 90 deg, then 0.25 along its (unit) z.
-    assert!(close(at("slider").translation, DVec3::new(0.0, 0.0, 0.35), 1e-15));
+    assert!(close(
+        at("slider").translation,
+        DVec3::new(0.0, 0.0, 0.35),
+        1e-15
+    ));
     assert!(close(at("slider").rotation * DVec3::X, DVec3::Y, 1e-15));
     // arm: 0.2 along the slider's x (= world y); rotation Rz(90) Rx(90) R((1,1,0)/sqrt2, 90).
     let arm = at("arm");
@@ -264,26 +338,56 @@ fn synthetic_arm_fk_matches_hand_computation() {
     let s = FRAC_1_SQRT_2;
     assert!(close(arm.rotation * DVec3::X, DVec3::new(-s, h, h), 1e-15));
     assert!(close(arm.rotation * DVec3::Y, DVec3::new(s, h, h), 1e-15));
-    assert!(close(arm.rotation * DVec3::Z, DVec3::new(0.0, s, -s), 1e-15));
+    assert!(close(
+        arm.rotation * DVec3::Z,
+        DVec3::new(0.0, s, -s),
+        1e-15
+    ));
     // tool: 0.3 along the arm's y.
-    assert!(close(at("tool").translation, DVec3::new(0.3 * s, 0.35, 0.5), 1e-15));
+    assert!(close(
+        at("tool").translation,
+        DVec3::new(0.3 * s, 0.35, 0.5),
+        1e-15
+    ));
     assert!(at("tool").rotation.angle_between(arm.rotation) < 1e-12);
 
     // The f32 tree gives the same, with and without a floating root.
     let tree = FkTree::new(&m).unwrap();
     let mut out = vec![LinkPose::IDENTITY; m.links.len()];
-    tree.forward(None, &[FRAC_PI_2 as f32, 0.25], &mut out).unwrap();
+    tree.forward(None, &[FRAC_PI_2 as f32, 0.25], &mut out)
+        .unwrap();
     let tool = out[m.link_index("tool").unwrap()];
-    assert!(close(DVec3::from_array(tool.pos.map(f64::from)), DVec3::new(0.3 * s, 0.35, 0.5), 1e-6));
+    assert!(close(
+        DVec3::from_array(tool.pos.map(f64::from)),
+        DVec3::new(0.3 * s, 0.35, 0.5),
+        1e-6
+    ));
     // Root 1 m up and yawed 180 deg: x, y negate, z shifts.
     let yaw = DQuat::from_rotation_z(std::f64::consts::PI);
-    let root = [0.0, 0.0, 1.0, yaw.w as f32, yaw.x as f32, yaw.y as f32, yaw.z as f32];
-    tree.forward(Some(&root), &[FRAC_PI_2 as f32, 0.25], &mut out).unwrap();
+    let root = [
+        0.0,
+        0.0,
+        1.0,
+        yaw.w as f32,
+        yaw.x as f32,
+        yaw.y as f32,
+        yaw.z as f32,
+    ];
+    tree.forward(Some(&root), &[FRAC_PI_2 as f32, 0.25], &mut out)
+        .unwrap();
     let tool = out[m.link_index("tool").unwrap()];
-    assert!(close(DVec3::from_array(tool.pos.map(f64::from)), DVec3::new(-0.3 * s, -0.35, 1.5), 1e-6));
+    assert!(close(
+        DVec3::from_array(tool.pos.map(f64::from)),
+        DVec3::new(-0.3 * s, -0.35, 1.5),
+        1e-6
+    ));
     // A prismatic move is pure translation: at q_slide = -0.5 the slider sits at z = -0.4.
     let p = forward_f64(&m, None, &[0.0, -0.5]).unwrap();
-    assert!(close(p[m.link_index("slider").unwrap()].translation, DVec3::new(0.0, 0.0, -0.4), 1e-15));
+    assert!(close(
+        p[m.link_index("slider").unwrap()].translation,
+        DVec3::new(0.0, 0.0, -0.4),
+        1e-15
+    ));
 }
 
 #[test]
@@ -292,12 +396,24 @@ fn package_paths_resolve_from_several_layouts() {
     let urdf = write_arm(tmp.path(), ARM_URDF);
     let dir = urdf.parent().unwrap();
     let want = tmp.path().join("arm_pkg/meshes/cube.stl");
-    assert_eq!(resolve_mesh_path("package://arm_pkg/meshes/cube.stl", dir).unwrap(), want);
+    assert_eq!(
+        resolve_mesh_path("package://arm_pkg/meshes/cube.stl", dir).unwrap(),
+        want
+    );
     // A package name that is no folder: REST relative to the URDF's parent.
-    assert_eq!(resolve_mesh_path("package://other/meshes/cube.stl", dir).unwrap(), want);
+    assert_eq!(
+        resolve_mesh_path("package://other/meshes/cube.stl", dir).unwrap(),
+        want
+    );
     let abs = format!("file://{}", want.display());
-    assert_eq!(resolve_mesh_path(&abs, Path::new("/nonexistent")).unwrap(), want);
-    assert_eq!(resolve_mesh_path(want.to_str().unwrap(), Path::new("/")).unwrap(), want);
+    assert_eq!(
+        resolve_mesh_path(&abs, Path::new("/nonexistent")).unwrap(),
+        want
+    );
+    assert_eq!(
+        resolve_mesh_path(want.to_str().unwrap(), Path::new("/")).unwrap(),
+        want
+    );
     assert!(resolve_mesh_path("package://arm_pkg/meshes/nope.stl", dir).is_err());
     // From a string with an explicit base dir.
     let m = load_urdf_str(ARM_URDF, dir, Path::new("inline.urdf")).unwrap();
@@ -309,7 +425,10 @@ fn package_paths_resolve_from_several_layouts() {
 
 fn load_bad(name: &str, text: &str) -> (PathBuf, String) {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = write_arm(tmp.path(), ARM_URDF).parent().unwrap().to_path_buf();
+    let dir = write_arm(tmp.path(), ARM_URDF)
+        .parent()
+        .unwrap()
+        .to_path_buf();
     let out = load_bad_in(&dir, name, text);
     drop(tmp);
     out
@@ -323,7 +442,10 @@ fn load_bad_in(dir: &Path, name: &str, text: &str) -> (PathBuf, String) {
         Ok(_) => panic!("{name}: loaded a bad URDF"),
         Err(e) => e.to_string(),
     };
-    assert!(msg.contains(&path.display().to_string()), "{name}: message lacks the file: {msg}");
+    assert!(
+        msg.contains(&path.display().to_string()),
+        "{name}: message lacks the file: {msg}"
+    );
     eprintln!("{name}: {msg}");
     (path, msg)
 }
@@ -336,9 +458,15 @@ fn assert_has(msg: &str, parts: &[&str]) {
 
 #[test]
 fn malformed_xml() {
-    let (_, m) = load_bad("mal1.urdf", "<robot name=\"r\">\n  <link name=\"a\">\n  </robot>\n");
+    let (_, m) = load_bad(
+        "mal1.urdf",
+        "<robot name=\"r\">\n  <link name=\"a\">\n  </robot>\n",
+    );
     assert_has(&m, &["<link name=\"a\">", "malformed XML"]);
-    let (_, m) = load_bad("mal2.urdf", "<robot name=\"r\">\n  <link name=a/>\n</robot>\n");
+    let (_, m) = load_bad(
+        "mal2.urdf",
+        "<robot name=\"r\">\n  <link name=a/>\n</robot>\n",
+    );
     assert_has(&m, &["<robot name=\"r\">", "Line: 2"]);
     let (_, m) = load_bad("mal3.urdf", "");
     assert_has(&m, &["no XML element"]);
@@ -348,16 +476,26 @@ fn malformed_xml() {
 
 #[test]
 fn truncated_urdf() {
-    let full = std::fs::read_to_string(format!("{SHARED}/robots/unitree_h1_2/h1_2_handless.urdf")).unwrap();
+    let full = std::fs::read_to_string(format!("{SHARED}/robots/unitree_h1_2/h1_2_handless.urdf"))
+        .unwrap();
     let cut = &full[..full.find("name=\"left_knee_joint\"").unwrap() + 40];
     let (_, m) = load_bad("trunc.urdf", cut);
-    assert_has(&m, &["<robot name=\"h1_2\"> > <joint name=\"left_knee_joint\">", "truncated"]);
+    assert_has(
+        &m,
+        &[
+            "<robot name=\"h1_2\"> > <joint name=\"left_knee_joint\">",
+            "truncated",
+        ],
+    );
 }
 
 #[test]
 fn element_level_schema_errors_are_pinned() {
     // A joint without <child>: urdf-rs's message plus which joint.
-    let text = ARM_URDF.replace("<parent link=\"arm\"/><child link=\"tool\"/>", "<parent link=\"arm\"/>");
+    let text = ARM_URDF.replace(
+        "<parent link=\"arm\"/><child link=\"tool\"/>",
+        "<parent link=\"arm\"/>",
+    );
     let (_, m) = load_bad("nochild.urdf", &text);
     assert_has(&m, &["<joint name=\"j_tool\">", "child"]);
     let text = ARM_URDF.replace("<mass value=\"2\"/>", "<mass value=\"heavy\"/>");
@@ -368,13 +506,23 @@ fn element_level_schema_errors_are_pinned() {
 #[test]
 fn missing_mesh() {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = write_arm(tmp.path(), ARM_URDF).parent().unwrap().to_path_buf();
+    let dir = write_arm(tmp.path(), ARM_URDF)
+        .parent()
+        .unwrap()
+        .to_path_buf();
     let text = ARM_URDF.replace("meshes/cube.stl", "meshes/gone.stl");
     let (path, m) = load_bad_in(&dir, "nomesh.urdf", &text);
     assert_has(&m, &["package://arm_pkg/meshes/gone.stl", "not found"]);
-    let skip = UrdfOptions { load_meshes: true, mesh_fallback: MeshFallback::Skip };
+    let skip = UrdfOptions {
+        load_meshes: true,
+        mesh_fallback: MeshFallback::Skip,
+    };
     let model = load_urdf_with(&path, &skip).unwrap();
-    assert!(model.links[model.link_index("tool").unwrap()].collisions.is_empty());
+    assert!(
+        model.links[model.link_index("tool").unwrap()]
+            .collisions
+            .is_empty()
+    );
     assert!(matches!(load_urdf(&path), Err(CoreError::Mesh { .. })));
     // Unsupported format: an error naming the file, or dropped under Skip.
     let dae = ARM_URDF.replace("../meshes/tet.obj", "../meshes/tet.dae");
@@ -382,7 +530,12 @@ fn missing_mesh() {
     let (path, m) = load_bad_in(&dir, "dae.urdf", &dae);
     assert_has(&m, &["tet.dae", "unsupported mesh format"]);
     let model = load_urdf_with(&path, &skip).unwrap();
-    assert_eq!(model.links[model.link_index("arm").unwrap()].collisions.len(), 1);
+    assert_eq!(
+        model.links[model.link_index("arm").unwrap()]
+            .collisions
+            .len(),
+        1
+    );
     // A file that is not an STL.
     std::fs::write(dir.join("../meshes/cube.stl"), "not an stl").unwrap();
     let (_, m) = load_bad_in(&dir, "badstl.urdf", ARM_URDF);
@@ -391,14 +544,26 @@ fn missing_mesh() {
 
 #[test]
 fn joint_with_missing_link() {
-    let text = ARM_URDF.replace("<parent link=\"arm\"/><child link=\"tool\"/>", "<parent link=\"arm\"/><child link=\"tol\"/>");
+    let text = ARM_URDF.replace(
+        "<parent link=\"arm\"/><child link=\"tool\"/>",
+        "<parent link=\"arm\"/><child link=\"tol\"/>",
+    );
     let (_, m) = load_bad("missing_link.urdf", &text);
-    assert_has(&m, &["<joint name=\"j_tool\">", "child link \"tol\" does not exist"]);
+    assert_has(
+        &m,
+        &[
+            "<joint name=\"j_tool\">",
+            "child link \"tol\" does not exist",
+        ],
+    );
 }
 
 #[test]
 fn two_roots() {
-    let text = ARM_URDF.replace("<link name=\"marker\"/>", "<link name=\"marker\"/><link name=\"orphan\"/>");
+    let text = ARM_URDF.replace(
+        "<link name=\"marker\"/>",
+        "<link name=\"marker\"/><link name=\"orphan\"/>",
+    );
     let (_, m) = load_bad("two_roots.urdf", &text);
     assert_has(&m, &["<robot>", "2 root links", "\"base\"", "\"orphan\""]);
 }
@@ -418,7 +583,13 @@ fn tree_violations() {
         "<link name=\"marker\"/><joint name=\"j_extra\" type=\"fixed\"><parent link=\"base\"/><child link=\"arm\"/></joint>",
     );
     let (_, m) = load_bad("two_parents.urdf", &text);
-    assert_has(&m, &["<joint name=\"j_extra\">", "already has parent joint \"j_elbow\""]);
+    assert_has(
+        &m,
+        &[
+            "<joint name=\"j_extra\">",
+            "already has parent joint \"j_elbow\"",
+        ],
+    );
     // A cycle detached from the root.
     let cyc = r#"<robot name="c"><link name="r"/><link name="a"/><link name="b"/>
       <joint name="ab" type="fixed"><parent link="a"/><child link="b"/></joint>
@@ -431,19 +602,34 @@ fn tree_violations() {
     // Floating joints belong to the simulator.
     let text = ARM_URDF.replace("type=\"prismatic\"", "type=\"floating\"");
     let (_, m) = load_bad("floating.urdf", &text);
-    assert_has(&m, &["<joint name=\"j_slide\">", "Floating", "not supported"]);
+    assert_has(
+        &m,
+        &["<joint name=\"j_slide\">", "Floating", "not supported"],
+    );
     // Limits the wrong way round.
-    let text = ARM_URDF.replace("lower=\"-0.5\" upper=\"0.5\"", "lower=\"0.5\" upper=\"-0.5\"");
+    let text = ARM_URDF.replace(
+        "lower=\"-0.5\" upper=\"0.5\"",
+        "lower=\"0.5\" upper=\"-0.5\"",
+    );
     let (_, m) = load_bad("limits.urdf", &text);
-    assert_has(&m, &["<joint name=\"j_slide\"> <limit>", "greater than upper"]);
+    assert_has(
+        &m,
+        &["<joint name=\"j_slide\"> <limit>", "greater than upper"],
+    );
     // Duplicate names.
-    let text = ARM_URDF.replace("<link name=\"marker\"/>", "<link name=\"marker\"/><link name=\"marker\"/>");
+    let text = ARM_URDF.replace(
+        "<link name=\"marker\"/>",
+        "<link name=\"marker\"/><link name=\"marker\"/>",
+    );
     let (_, m) = load_bad("dup.urdf", &text);
     assert_has(&m, &["<link name=\"marker\">", "duplicate"]);
     // Non-positive primitive size.
     let text = ARM_URDF.replace("<sphere radius=\"0.05\"/>", "<sphere radius=\"-1\"/>");
     let (_, m) = load_bad("neg_sphere.urdf", &text);
-    assert_has(&m, &["<link name=\"base\"> <collision> #1", "sphere radius"]);
+    assert_has(
+        &m,
+        &["<link name=\"base\"> <collision> #1", "sphere radius"],
+    );
 }
 
 #[test]
@@ -457,11 +643,19 @@ fn nonexistent_file_is_io_error() {
 fn garbage_never_panics() {
     // Prefixes of a valid URDF and a few mutations: each must be Ok or Err, never a panic.
     let tmp = tempfile::tempdir().unwrap();
-    let dir = write_arm(tmp.path(), ARM_URDF).parent().unwrap().to_path_buf();
+    let dir = write_arm(tmp.path(), ARM_URDF)
+        .parent()
+        .unwrap()
+        .to_path_buf();
     for cut in (0..ARM_URDF.len()).step_by(97) {
         let _ = load_urdf_str(&ARM_URDF[..cut], &dir, Path::new("cut.urdf"));
     }
-    for (a, b) in [("0.2 0 0", "nan 0 0"), ("1 1 0", "inf 1 0"), ("value=\"1\"", "value=\"-1\""), ("<robot", "<robot <")] {
+    for (a, b) in [
+        ("0.2 0 0", "nan 0 0"),
+        ("1 1 0", "inf 1 0"),
+        ("value=\"1\"", "value=\"-1\""),
+        ("<robot", "<robot <"),
+    ] {
         let r = load_urdf_str(&ARM_URDF.replace(a, b), &dir, Path::new("mut.urdf"));
         assert!(r.is_err(), "{a} -> {b} accepted");
     }

@@ -177,7 +177,8 @@ fn exploding_world_is_flagged_and_contained() {
     for k in 0..5 {
         if k == 3 {
             // A 1e9 N kick on world 1's torso.
-            c.external.force[5 * 3 * 1] = 1e9;
+            let (world, links) = (1, 5);
+            c.external.force[world * links * 3] = 1e9;
         }
         let before = c.root.pos_w[3..6].to_vec();
         sim.step(&mut c);

@@ -9,8 +9,10 @@
 //!   maps) — and the built-in procedural motion [`motion::library`].
 //! - [`error`]: [`RetargetError`], naming file and field.
 
+pub mod calibration;
 pub mod error;
 pub mod human;
+pub mod ik;
 pub mod motion;
 
 pub use error::{Result, RetargetError};

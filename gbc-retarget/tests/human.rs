@@ -1,8 +1,12 @@
 //! SMPL+H tree, parametric skeleton, SMPL model reader and FK (CPU vs tch, gradients).
+// Index loops mirror the formulas being checked.
+#![allow(clippy::needless_range_loop)]
 
 use std::io::Write;
 
 use approx::assert_abs_diff_eq;
+use gbc_retarget::RetargetError;
+use gbc_retarget::human::SmplModel;
 use gbc_retarget::human::fk::{forward_kinematics, forward_kinematics_f32};
 use gbc_retarget::human::fk_tch;
 use gbc_retarget::human::frames::{SMPL_TO_WORLD, axis_angle_to_quat, quat_to_axis_angle};
@@ -10,15 +14,15 @@ use gbc_retarget::human::skeleton::{
     HumanSkeleton, NUM_JOINTS, NUM_SEGMENT_KINDS, NUM_SEGMENTS, SMPLH_JOINT_NAMES, SYMMETRIC_INDEX,
     Segment, SkeletonParams, joint, parent,
 };
-use gbc_retarget::human::SmplModel;
-use gbc_retarget::RetargetError;
 use glam::{DQuat, DVec3};
 use npyz::WriterBuilder;
 use tch::{Kind, Tensor};
 
 /// Deterministic pseudo-random numbers in [-1, 1) (no RNG dependency needed).
 fn lcg(seed: &mut u64) -> f64 {
-    *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
 }
 
@@ -63,14 +67,29 @@ fn parametric_skeleton_matches_winter_proportions() {
     assert_abs_diff_eq!(floor(joint::L_KNEE) / h, 0.285, epsilon = 0.002);
     assert_abs_diff_eq!(floor(joint::L_ANKLE) / h, 0.039, epsilon = 0.002);
     assert_abs_diff_eq!(floor(joint::L_SHOULDER) / h, 0.818, epsilon = 0.005);
-    assert_abs_diff_eq!((p[joint::L_SHOULDER].x - p[joint::R_SHOULDER].x) / h, 0.259, epsilon = 0.005);
-    assert_abs_diff_eq!((p[joint::L_ELBOW] - p[joint::L_SHOULDER]).length() / h, 0.186, epsilon = 1e-9);
-    assert_abs_diff_eq!((p[joint::L_WRIST] - p[joint::L_ELBOW]).length() / h, 0.146, epsilon = 1e-9);
+    assert_abs_diff_eq!(
+        (p[joint::L_SHOULDER].x - p[joint::R_SHOULDER].x) / h,
+        0.259,
+        epsilon = 0.005
+    );
+    assert_abs_diff_eq!(
+        (p[joint::L_ELBOW] - p[joint::L_SHOULDER]).length() / h,
+        0.186,
+        epsilon = 1e-9
+    );
+    assert_abs_diff_eq!(
+        (p[joint::L_WRIST] - p[joint::L_ELBOW]).length() / h,
+        0.146,
+        epsilon = 1e-9
+    );
     // Left/right mirror images; T-pose arms along +x (left) and -x (right).
     for j in 0..NUM_JOINTS {
         let name = SMPLH_JOINT_NAMES[j];
         if let Some(rest) = name.strip_prefix("L_") {
-            let r = SMPLH_JOINT_NAMES.iter().position(|n| *n == format!("R_{rest}")).unwrap();
+            let r = SMPLH_JOINT_NAMES
+                .iter()
+                .position(|n| *n == format!("R_{rest}"))
+                .unwrap();
             assert_abs_diff_eq!(p[j].x, -p[r].x, epsilon = 1e-12);
             assert_abs_diff_eq!(p[j].y, p[r].y, epsilon = 1e-12);
         }
@@ -92,14 +111,25 @@ fn parameter_vector_and_scales() {
     assert!(SkeletonParams::from_vector(&v[1..]).is_none());
     let skel = params.skeleton();
     let base = SkeletonParams::with_height(1.6).skeleton();
-    assert_abs_diff_eq!(skel.offsets[joint::L_KNEE].length(), 1.1 * base.offsets[joint::L_KNEE].length(), epsilon = 1e-12);
-    assert_abs_diff_eq!(skel.offsets[joint::R_KNEE].length(), 1.1 * base.offsets[joint::R_KNEE].length(), epsilon = 1e-12);
+    assert_abs_diff_eq!(
+        skel.offsets[joint::L_KNEE].length(),
+        1.1 * base.offsets[joint::L_KNEE].length(),
+        epsilon = 1e-12
+    );
+    assert_abs_diff_eq!(
+        skel.offsets[joint::R_KNEE].length(),
+        1.1 * base.offsets[joint::R_KNEE].length(),
+        epsilon = 1e-12
+    );
     assert_eq!(skel.offsets[joint::L_ANKLE], base.offsets[joint::L_ANKLE]);
     // Symmetric index: every sided pair shares a kind.
     let segs = Segment::all();
     assert_eq!(segs.len(), NUM_SEGMENTS);
     for (i, s) in segs.iter().enumerate() {
-        assert_eq!(gbc_retarget::human::skeleton::SegmentKind::ALL[SYMMETRIC_INDEX[i]], s.kind);
+        assert_eq!(
+            gbc_retarget::human::skeleton::SegmentKind::ALL[SYMMETRIC_INDEX[i]],
+            s.kind
+        );
         assert_eq!(s.index(), i);
     }
 }
@@ -112,7 +142,11 @@ fn cpu_fk_known_answers() {
     // Identity rotations: rest positions shifted by the root.
     let pose = forward_kinematics(&skel, &[DVec3::ZERO; NUM_JOINTS], root);
     for j in 0..NUM_JOINTS {
-        assert_abs_diff_eq!((pose.positions[j] - (rest[j] + root)).length(), 0.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(
+            (pose.positions[j] - (rest[j] + root)).length(),
+            0.0,
+            epsilon = 1e-12
+        );
     }
     // Left elbow bent 90° about +y (parent frame): the forearm turns from +x to -z.
     let mut aa = [DVec3::ZERO; NUM_JOINTS];
@@ -120,14 +154,30 @@ fn cpu_fk_known_answers() {
     let pose = forward_kinematics(&skel, &aa, DVec3::ZERO);
     let forearm = skel.offsets[joint::L_WRIST].length();
     let expected = rest[joint::L_ELBOW] + DVec3::new(0.0, 0.0, -forearm);
-    assert_abs_diff_eq!((pose.positions[joint::L_WRIST] - expected).length(), 0.0, epsilon = 1e-12);
+    assert_abs_diff_eq!(
+        (pose.positions[joint::L_WRIST] - expected).length(),
+        0.0,
+        epsilon = 1e-12
+    );
     // Root rotation SMPL_TO_WORLD: body up (y) becomes world z, body forward (z) world x.
     aa = [DVec3::ZERO; NUM_JOINTS];
     aa[0] = quat_to_axis_angle(SMPL_TO_WORLD);
     let pose = forward_kinematics(&skel, &aa, DVec3::ZERO);
-    assert_abs_diff_eq!(pose.positions[joint::NECK].z, rest[joint::NECK].y, epsilon = 1e-12);
-    assert_abs_diff_eq!(pose.positions[joint::L_FOOT].x, rest[joint::L_FOOT].z, epsilon = 1e-12);
-    assert_abs_diff_eq!(pose.positions[joint::L_HIP].y, rest[joint::L_HIP].x, epsilon = 1e-12);
+    assert_abs_diff_eq!(
+        pose.positions[joint::NECK].z,
+        rest[joint::NECK].y,
+        epsilon = 1e-12
+    );
+    assert_abs_diff_eq!(
+        pose.positions[joint::L_FOOT].x,
+        rest[joint::L_FOOT].z,
+        epsilon = 1e-12
+    );
+    assert_abs_diff_eq!(
+        pose.positions[joint::L_HIP].y,
+        rest[joint::L_HIP].x,
+        epsilon = 1e-12
+    );
 }
 
 #[test]
@@ -143,7 +193,9 @@ fn axis_angle_roundtrip() {
 }
 
 fn random_pose(seed: &mut u64, frames: usize, scale: f64) -> (Vec<f64>, Vec<f64>) {
-    let aa: Vec<f64> = (0..frames * NUM_JOINTS * 3).map(|_| lcg(seed) * scale).collect();
+    let aa: Vec<f64> = (0..frames * NUM_JOINTS * 3)
+        .map(|_| lcg(seed) * scale)
+        .collect();
     let root: Vec<f64> = (0..frames * 3).map(|_| lcg(seed)).collect();
     (aa, root)
 }
@@ -190,7 +242,11 @@ fn tch_fk_matches_cpu() {
         &offsets.to_kind(Kind::Float),
     );
     let t32: Vec<f32> = Vec::try_from(t32.flatten(0, -1)).unwrap();
-    let err32 = p32.iter().zip(t32.iter()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    let err32 = p32
+        .iter()
+        .zip(t32.iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
     assert!(err32 < 1e-4, "f32 err {err32}");
     assert!(forward_kinematics_f32(&skel, &aa32[1..], &root32).is_none());
 }
@@ -230,7 +286,10 @@ fn check_grad(name: &str, x0: &[f64], loss: &dyn Fn(&Tensor) -> Tensor) {
         let fd = (fp - fm) / (2.0 * h);
         worst = worst.max((fd - g[i]).abs() / (1.0 + fd.abs()));
     }
-    assert!(worst < 1e-6, "{name}: worst relative gradient error {worst}");
+    assert!(
+        worst < 1e-6,
+        "{name}: worst relative gradient error {worst}"
+    );
 }
 
 #[test]
@@ -249,13 +308,17 @@ fn tch_gradients_match_finite_differences() {
     let scales0: Vec<f64> = (0..NUM_SEGMENTS).map(|i| 1.0 + 0.01 * i as f64).collect();
     let scales = Tensor::from_slice(&scales0);
     // Offsets from the parametric model agree with the CPU skeleton.
-    let off_t = fk_tch::parametric_offsets(&height, &Tensor::ones([NUM_SEGMENTS as i64], (Kind::Double, tch::Device::Cpu)));
+    let off_t = fk_tch::parametric_offsets(
+        &height,
+        &Tensor::ones([NUM_SEGMENTS as i64], (Kind::Double, tch::Device::Cpu)),
+    );
     let off_cpu = fk_tch::skeleton_offsets(&params.skeleton(), Kind::Double, tch::Device::Cpu);
     assert!((off_t - off_cpu).abs().max().double_value(&[]) < 1e-12);
 
     check_grad("axis-angle", &aa, &|x| {
         let off = fk_tch::parametric_offsets(&height, &scales);
-        (fk_tch::forward_kinematics(&x.view([2, NUM_JOINTS as i64, 3]), &t_root, &off) * &weights).sum(Kind::Double)
+        (fk_tch::forward_kinematics(&x.view([2, NUM_JOINTS as i64, 3]), &t_root, &off) * &weights)
+            .sum(Kind::Double)
     });
     check_grad("root", &root, &|x| {
         let off = fk_tch::parametric_offsets(&height, &scales);
@@ -294,16 +357,40 @@ fn write_model(path: &std::path::Path, kintree: &[i64], j_count: usize) {
         jr[j * V + j % V] += 0.5;
         jr[j * V + (j + 1) % V] += 0.5;
     }
-    let mut a = w.array::<f64>("v_template", opts()).unwrap().default_dtype().shape(&[V as u64, 3]).begin_nd().unwrap();
+    let mut a = w
+        .array::<f64>("v_template", opts())
+        .unwrap()
+        .default_dtype()
+        .shape(&[V as u64, 3])
+        .begin_nd()
+        .unwrap();
     a.extend(vt).unwrap();
     a.finish().unwrap();
-    let mut a = w.array::<f32>("shapedirs", opts()).unwrap().default_dtype().shape(&[V as u64, 3, B as u64]).begin_nd().unwrap();
+    let mut a = w
+        .array::<f32>("shapedirs", opts())
+        .unwrap()
+        .default_dtype()
+        .shape(&[V as u64, 3, B as u64])
+        .begin_nd()
+        .unwrap();
     a.extend(sd).unwrap();
     a.finish().unwrap();
-    let mut a = w.array::<f64>("J_regressor", opts()).unwrap().default_dtype().shape(&[j_count as u64, V as u64]).begin_nd().unwrap();
+    let mut a = w
+        .array::<f64>("J_regressor", opts())
+        .unwrap()
+        .default_dtype()
+        .shape(&[j_count as u64, V as u64])
+        .begin_nd()
+        .unwrap();
     a.extend(jr).unwrap();
     a.finish().unwrap();
-    let mut a = w.array::<i64>("kintree_table", opts()).unwrap().default_dtype().shape(&[2, kintree.len() as u64 / 2]).begin_nd().unwrap();
+    let mut a = w
+        .array::<i64>("kintree_table", opts())
+        .unwrap()
+        .default_dtype()
+        .shape(&[2, kintree.len() as u64 / 2])
+        .begin_nd()
+        .unwrap();
     a.extend(kintree.iter().copied()).unwrap();
     a.finish().unwrap();
 }
@@ -312,7 +399,10 @@ fn write_model(path: &std::path::Path, kintree: &[i64], j_count: usize) {
 fn smpl_model_joints_from_betas() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("model.npz");
-    let mut kt: Vec<i64> = gbc_retarget::human::SMPLH_PARENTS.iter().map(|&p| p as i64).collect();
+    let mut kt: Vec<i64> = gbc_retarget::human::SMPLH_PARENTS
+        .iter()
+        .map(|&p| p as i64)
+        .collect();
     kt[0] = 4294967295; // SMPL's uint32 "-1"
     kt.extend(0..NUM_JOINTS as i64);
     write_model(&path, &kt, NUM_JOINTS);
@@ -325,7 +415,9 @@ fn smpl_model_joints_from_betas() {
     let vert = |v: usize, c: usize| {
         let base = 3 * v + c;
         0.1 * base as f64
-            + (0..B).map(|k| (0.01 * ((base * B + k) as f64) - 0.05) * betas[k]).sum::<f64>()
+            + (0..B)
+                .map(|k| (0.01 * ((base * B + k) as f64) - 0.05) * betas[k])
+                .sum::<f64>()
     };
     for jj in [0usize, 1, 5, 51] {
         for c in 0..3 {
@@ -337,8 +429,15 @@ fn smpl_model_joints_from_betas() {
     let j0 = model.joints(&[]).unwrap();
     assert_abs_diff_eq!(j0[0].x, 0.5 * (0.0 + 0.3), epsilon = 1e-12);
     let skel = model.skeleton(&betas).unwrap();
-    assert_abs_diff_eq!((skel.offsets[1] - (j[1] - j[0])).length(), 0.0, epsilon = 1e-12);
-    assert!(matches!(model.joints(&[0.0; 3]), Err(RetargetError::Invalid { .. })));
+    assert_abs_diff_eq!(
+        (skel.offsets[1] - (j[1] - j[0])).length(),
+        0.0,
+        epsilon = 1e-12
+    );
+    assert!(matches!(
+        model.joints(&[0.0; 3]),
+        Err(RetargetError::Invalid { .. })
+    ));
 }
 
 #[test]
@@ -346,12 +445,23 @@ fn smpl_model_errors_name_file_and_key() {
     let dir = tempfile::tempdir().unwrap();
     // Wrong tree (SMPL, 24 joints): readable, but no SMPL+H skeleton.
     let path = dir.path().join("smpl24.npz");
-    let mut kt: Vec<i64> = (0..24).map(|j| if j == 0 { -1 } else { gbc_retarget::human::SMPLH_PARENTS[j.min(21)] as i64 }).collect();
+    let mut kt: Vec<i64> = (0..24)
+        .map(|j| {
+            if j == 0 {
+                -1
+            } else {
+                gbc_retarget::human::SMPLH_PARENTS[j.min(21)] as i64
+            }
+        })
+        .collect();
     kt.extend(0..24);
     write_model(&path, &kt, 24);
     let model = SmplModel::load(&path).unwrap();
     let e = model.skeleton(&[]).unwrap_err().to_string();
-    assert!(e.contains("smpl24.npz") && e.contains("kintree_table"), "{e}");
+    assert!(
+        e.contains("smpl24.npz") && e.contains("kintree_table"),
+        "{e}"
+    );
 
     // A J_regressor stored as a pickled (scipy.sparse) object array.
     let path = dir.path().join("sparse.npz");
@@ -368,24 +478,37 @@ fn smpl_model_errors_name_file_and_key() {
         bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
         bytes.extend_from_slice(header.as_bytes());
         bytes.extend_from_slice(b"\x80\x02cscipy.sparse.csc\ncsc_matrix\nq\x00.");
-        for (name, data) in [("J_regressor.npy", bytes.clone())] {
-            zip.start_file(name, opts).unwrap();
-            zip.write_all(&data).unwrap();
-        }
+        zip.start_file("J_regressor.npy", opts).unwrap();
+        zip.write_all(&bytes).unwrap();
         zip.finish().unwrap();
     }
     // v_template is missing first.
     let e = SmplModel::load(&path).unwrap_err();
-    assert!(matches!(&e, RetargetError::MissingKey { key, .. } if key == "v_template"), "{e}");
+    assert!(
+        matches!(&e, RetargetError::MissingKey { key, .. } if key == "v_template"),
+        "{e}"
+    );
     // With the other keys present, the sparse regressor is reported as such.
     let path2 = dir.path().join("sparse2.npz");
     {
         let mut w = npyz::npz::NpzWriter::create(&path2).unwrap();
         let opts = npyz::zip::write::FileOptions::default;
-        let mut a = w.array::<f64>("v_template", opts()).unwrap().default_dtype().shape(&[V as u64, 3]).begin_nd().unwrap();
+        let mut a = w
+            .array::<f64>("v_template", opts())
+            .unwrap()
+            .default_dtype()
+            .shape(&[V as u64, 3])
+            .begin_nd()
+            .unwrap();
         a.extend(vec![0.0; V * 3]).unwrap();
         a.finish().unwrap();
-        let mut a = w.array::<f64>("shapedirs", opts()).unwrap().default_dtype().shape(&[V as u64, 3, 1]).begin_nd().unwrap();
+        let mut a = w
+            .array::<f64>("shapedirs", opts())
+            .unwrap()
+            .default_dtype()
+            .shape(&[V as u64, 3, 1])
+            .begin_nd()
+            .unwrap();
         a.extend(vec![0.0; V * 3]).unwrap();
         a.finish().unwrap();
         let header_bytes = {
@@ -401,9 +524,13 @@ fn smpl_model_errors_name_file_and_key() {
             bytes
         };
         let zw = w.zip_writer();
-        zw.start_file("J_regressor.npy", npyz::zip::write::FileOptions::default()).unwrap();
+        zw.start_file("J_regressor.npy", npyz::zip::write::FileOptions::default())
+            .unwrap();
         zw.write_all(&header_bytes).unwrap();
     }
     let e = SmplModel::load(&path2).unwrap_err().to_string();
-    assert!(e.contains("sparse2.npz") && e.contains("J_regressor") && e.contains("scipy.sparse"), "{e}");
+    assert!(
+        e.contains("sparse2.npz") && e.contains("J_regressor") && e.contains("scipy.sparse"),
+        "{e}"
+    );
 }

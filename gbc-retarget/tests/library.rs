@@ -1,8 +1,8 @@
 //! Built-in motion library: physical plausibility of every clip.
 
 use gbc_retarget::human::skeleton::{HumanSkeleton, NUM_JOINTS, joint};
-use gbc_retarget::motion::library::{self, clip_names, generate, nominal_speed};
 use gbc_retarget::motion::MotionClip;
+use gbc_retarget::motion::library::{self, clip_names, generate, nominal_speed};
 use glam::DVec3;
 
 struct Stats {
@@ -10,13 +10,19 @@ struct Stats {
 }
 
 fn stats(clip: &MotionClip, skel: &HumanSkeleton) -> Stats {
-    Stats { positions: clip.joint_positions(skel) }
+    Stats {
+        positions: clip.joint_positions(skel),
+    }
 }
 
 /// Sole height of foot `side` (0 left) in a frame: min of ankle and ball joints above their
 /// rest sole heights.
 fn sole(skel: &HumanSkeleton, p: &[DVec3; NUM_JOINTS], side: usize) -> f64 {
-    let (a, b) = if side == 0 { (joint::L_ANKLE, joint::L_FOOT) } else { (joint::R_ANKLE, joint::R_FOOT) };
+    let (a, b) = if side == 0 {
+        (joint::L_ANKLE, joint::L_FOOT)
+    } else {
+        (joint::R_ANKLE, joint::R_FOOT)
+    };
     (p[a].z - skel.ankle_sole_height[side]).min(p[b].z - skel.ball_sole_height[side])
 }
 
@@ -37,10 +43,19 @@ fn names_and_durations() {
         clip.validate().unwrap();
         assert!(clip.fps == 30.0 || clip.fps == 60.0);
         let d = clip.duration();
-        println!("{name}: {d:.2} s, {} frames @ {} fps", clip.num_frames(), clip.fps);
+        println!(
+            "{name}: {d:.2} s, {} frames @ {} fps",
+            clip.num_frames(),
+            clip.fps
+        );
         assert!((5.0..=10.0).contains(&d), "{name}: {d} s");
     }
-    assert!(generate("moonwalk").unwrap_err().to_string().contains("walk_slow"));
+    assert!(
+        generate("moonwalk")
+            .unwrap_err()
+            .to_string()
+            .contains("walk_slow")
+    );
 }
 
 #[test]
@@ -64,28 +79,62 @@ fn feet_planted_above_ground_and_pelvis_plausible() {
             for side in 0..2 {
                 let h = sole(&skel, &s.positions[f], side);
                 lowest = lowest.min(h);
-                // Stance = the sole in contact (within 0.1 mm) in this and the next frame.
-                if f + 1 < s.positions.len() && h < 1e-4 && sole(&skel, &s.positions[f + 1], side) < 1e-4 {
-                    let j = if side == 0 { joint::L_ANKLE } else { joint::R_ANKLE };
-                    let v = (s.positions[f + 1][j] - s.positions[f][j]).length() / dt;
-                    let jb = if side == 0 { joint::L_FOOT } else { joint::R_FOOT };
-                    let vb = (s.positions[f + 1][jb] - s.positions[f][jb]).length() / dt;
-                    worst_stance_speed = worst_stance_speed.max(v).max(vb);
-                    stance_frames += 1;
+                // Contact = the ankle (flat foot) or the ball of the foot (heel-off) on the
+                // ground in this and the next frame; the contact point must not slide.
+                if f + 1 < s.positions.len() {
+                    let (a, b) = if side == 0 {
+                        (joint::L_ANKLE, joint::L_FOOT)
+                    } else {
+                        (joint::R_ANKLE, joint::R_FOOT)
+                    };
+                    for (j, rest) in [
+                        (a, skel.ankle_sole_height[side]),
+                        (b, skel.ball_sole_height[side]),
+                    ] {
+                        let h0 = s.positions[f][j].z - rest;
+                        let h1 = s.positions[f + 1][j].z - rest;
+                        if h0 < 1e-4 && h1 < 1e-4 {
+                            let v = (s.positions[f + 1][j] - s.positions[f][j]).length() / dt;
+                            worst_stance_speed = worst_stance_speed.max(v);
+                            if j == b {
+                                stance_frames += 1;
+                            }
+                        }
+                    }
                 }
             }
         }
         let z: Vec<f64> = clip.root_translation.iter().map(|t| t.z).collect();
-        let (zmin, zmax) = z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let (zmin, zmax) = z
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
         println!(
             "{}: lowest sole {lowest:.4} m, stance foot speed max {worst_stance_speed:.4} m/s over {stance_frames} samples, pelvis z {zmin:.3}..{zmax:.3}",
             clip.name
         );
         assert!(lowest > -0.01, "{}: foot below ground {lowest}", clip.name);
-        assert!(stance_frames > s.positions.len() / 2, "{}: too few stance frames", clip.name);
-        assert!(worst_stance_speed < 0.05, "{}: stance foot slides at {worst_stance_speed}", clip.name);
-        assert!(zmax <= stand + 1e-9, "{}: pelvis above standing height", clip.name);
-        let min_allowed = if clip.name == "squat" { 0.5 * stand } else { 0.8 * stand };
+        assert!(
+            stance_frames > s.positions.len() / 2,
+            "{}: too few stance frames",
+            clip.name
+        );
+        assert!(
+            worst_stance_speed < 0.05,
+            "{}: stance foot slides at {worst_stance_speed}",
+            clip.name
+        );
+        assert!(
+            zmax <= stand + 1e-9,
+            "{}: pelvis above standing height",
+            clip.name
+        );
+        let min_allowed = if clip.name == "squat" {
+            0.5 * stand
+        } else {
+            0.8 * stand
+        };
         assert!(zmin > min_allowed, "{}: pelvis too low {zmin}", clip.name);
     }
 }
@@ -94,11 +143,16 @@ fn feet_planted_above_ground_and_pelvis_plausible() {
 fn walking_speeds_and_anti_phase_arms() {
     let skel = HumanSkeleton::default();
     for name in clip_names() {
-        let Some(v) = nominal_speed(name) else { continue };
+        let Some(v) = nominal_speed(name) else {
+            continue;
+        };
         let clip = generate(name).unwrap();
         let d = *clip.root_translation.last().unwrap() - clip.root_translation[0];
         let speed = d.x / clip.duration();
-        println!("{name}: nominal {v} m/s, measured {speed:.3} m/s, lateral drift {:.3} m", d.y);
+        println!(
+            "{name}: nominal {v} m/s, measured {speed:.3} m/s, lateral drift {:.3} m",
+            d.y
+        );
         assert!((speed - v).abs() < 0.1 * v.abs(), "{name}: {speed} vs {v}");
         // Arms swing opposite to the legs: the left wrist is ahead of the pelvis when the left
         // ankle is behind it, and vice versa (correlation of forward offsets < 0).
@@ -113,14 +167,17 @@ fn walking_speeds_and_anti_phase_arms() {
     }
     // Turning clips turn, side steps go sideways, turning in place stays in place.
     let turn = generate("turn_in_place").unwrap();
-    let d = (*turn.root_translation.last().unwrap() - turn.root_translation[0]).truncate().length();
+    let d = (*turn.root_translation.last().unwrap() - turn.root_translation[0])
+        .truncate()
+        .length();
     assert!(d < 0.1, "turn in place drifts {d}");
     let h0 = gbc_retarget::human::frames::heading(turn.local_quats(0)[0]);
     let h1 = gbc_retarget::human::frames::heading(turn.local_quats(turn.num_frames() / 4)[0]);
     assert!((h1 - h0).abs() > 1.0, "turned {}", h1 - h0);
     let side = generate("side_step").unwrap();
     let ys: Vec<f64> = side.root_translation.iter().map(|t| t.y).collect();
-    let span = ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - ys.iter().cloned().fold(f64::INFINITY, f64::min);
+    let span = ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+        - ys.iter().cloned().fold(f64::INFINITY, f64::min);
     assert!(span > 0.5, "side step span {span}");
 }
 
@@ -153,8 +210,15 @@ fn hands_stay_outside_torso_and_legs() {
                 }
             }
         }
-        println!("{}: closest hand-to-capsule clearance {closest:.3} m", clip.name);
-        assert!(closest > 0.0, "{}: hand penetrates a body capsule ({closest})", clip.name);
+        println!(
+            "{}: closest hand-to-capsule clearance {closest:.3} m",
+            clip.name
+        );
+        assert!(
+            closest > 0.0,
+            "{}: hand penetrates a body capsule ({closest})",
+            clip.name
+        );
     }
 }
 
@@ -163,9 +227,9 @@ fn max_accel(clip: &MotionClip, skel: &HumanSkeleton) -> f64 {
     let p = clip.joint_positions(skel);
     let dt = 1.0 / clip.fps;
     let mut worst = 0.0f64;
-    for f in 1..p.len() - 1 {
-        for j in 0..NUM_JOINTS {
-            worst = worst.max(((p[f + 1][j] - 2.0 * p[f][j] + p[f - 1][j]) / (dt * dt)).length());
+    for w in p.windows(3) {
+        for ((a, b), c) in w[0].iter().zip(w[1].iter()).zip(w[2].iter()) {
+            worst = worst.max(((*c - 2.0 * *b + *a) / (dt * dt)).length());
         }
     }
     worst
@@ -184,4 +248,33 @@ fn smooth_c1() {
         assert!(a240 < 1.2 * a30 + 1.0, "{name}: not C1 ({a30} -> {a240})");
         assert!(a240 < 80.0, "{name}: acceleration {a240}");
     }
+}
+
+#[test]
+fn non_locomotion_clips_do_what_they_say() {
+    let skel = HumanSkeleton::default();
+    let pos = |name: &str| generate(name).unwrap().joint_positions(&skel);
+    // Wave: the right hand is above the right shoulder and sways sideways; the left arm hangs.
+    let p = pos("wave");
+    let ys: Vec<f64> = p.iter().map(|f| f[joint::R_WRIST].y).collect();
+    let sway = ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+        - ys.iter().cloned().fold(f64::INFINITY, f64::min);
+    for f in &p {
+        assert!(f[joint::R_WRIST].z > f[joint::R_SHOULDER].z + 0.1);
+        assert!(f[joint::L_WRIST].z < f[joint::L_SHOULDER].z - 0.4);
+    }
+    assert!(sway > 0.1, "wave sway {sway}");
+    // Squat: pelvis goes down by > 0.25 m while the hands reach forward of the pelvis.
+    let p = pos("squat");
+    let zmin = p.iter().map(|f| f[0].z).fold(f64::INFINITY, f64::min);
+    let deepest = p.iter().find(|f| f[0].z == zmin).unwrap();
+    assert!(p[0][0].z - zmin > 0.25);
+    assert!(deepest[joint::L_WRIST].x > deepest[0].x + 0.3);
+    // Arm swing: the wrists go well in front of and behind the pelvis, in anti-phase.
+    let p = pos("arm_swing");
+    let lx: Vec<f64> = p.iter().map(|f| f[joint::L_WRIST].x - f[0].x).collect();
+    let rx: Vec<f64> = p.iter().map(|f| f[joint::R_WRIST].x - f[0].x).collect();
+    assert!(lx.iter().cloned().fold(f64::NEG_INFINITY, f64::max) > 0.3);
+    assert!(lx.iter().cloned().fold(f64::INFINITY, f64::min) < -0.3);
+    assert!(lx.iter().zip(rx.iter()).map(|(a, b)| a * b).sum::<f64>() < 0.0);
 }

@@ -48,15 +48,30 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
         tensors.push((format!("optimizer.{n}"), t.detach().contiguous()));
     }
     let rng: Vec<i64> = data.rng_state.iter().map(|&w| w as i64).collect();
-    tensors.push(("meta.iteration".into(), Tensor::from_slice(&[data.iteration as i64])));
-    tensors.push(("meta.learning_rate".into(), Tensor::from_slice(&[data.learning_rate])));
+    tensors.push((
+        "meta.iteration".into(),
+        Tensor::from_slice(&[data.iteration as i64]),
+    ));
+    tensors.push((
+        "meta.learning_rate".into(),
+        Tensor::from_slice(&[data.learning_rate]),
+    ));
     tensors.push(("meta.rng_state".into(), Tensor::from_slice(&rng)));
     tensors.push(("meta.seed".into(), Tensor::from_slice(&[data.seed as i64])));
-    tensors.push(("meta.format_version".into(), Tensor::from_slice(&[FORMAT_VERSION])));
+    tensors.push((
+        "meta.format_version".into(),
+        Tensor::from_slice(&[FORMAT_VERSION]),
+    ));
 
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(|e| RlError::io(dir, e))?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "checkpoint".into());
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let write = || -> Result<()> {
         Tensor::write_safetensors(&tensors, &tmp)?;
@@ -75,9 +90,16 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
 pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
     let path = path.as_ref();
     if !path.is_file() {
-        return Err(RlError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint")));
+        return Err(RlError::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint"),
+        ));
     }
-    let bad = |field: &str, message: String| RlError::Checkpoint { path: path.to_path_buf(), field: field.into(), message };
+    let bad = |field: &str, message: String| RlError::Checkpoint {
+        path: path.to_path_buf(),
+        field: field.into(),
+        message,
+    };
     let all = Tensor::read_safetensors(path).map_err(|e| bad("file", e.to_string()))?;
     let mut policy = BTreeMap::new();
     let mut optimizer = BTreeMap::new();
@@ -94,26 +116,48 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
         }
     }
     let get = |name: &str, numel: usize| -> Result<Tensor> {
-        let t = meta.get(name).ok_or_else(|| bad(&format!("meta.{name}"), "missing".into()))?;
+        let t = meta
+            .get(name)
+            .ok_or_else(|| bad(&format!("meta.{name}"), "missing".into()))?;
         if t.numel() != numel {
-            return Err(bad(&format!("meta.{name}"), format!("{} elements, expected {numel}", t.numel())));
+            return Err(bad(
+                &format!("meta.{name}"),
+                format!("{} elements, expected {numel}", t.numel()),
+            ));
         }
         Ok(t.shallow_clone())
     };
     let version = get("format_version", 1)?.int64_value(&[0]);
     if version != FORMAT_VERSION {
-        return Err(bad("meta.format_version", format!("{version}, this build reads {FORMAT_VERSION}")));
+        return Err(bad(
+            "meta.format_version",
+            format!("{version}, this build reads {FORMAT_VERSION}"),
+        ));
     }
     let iteration = get("iteration", 1)?.int64_value(&[0]);
     if iteration < 0 {
         return Err(bad("meta.iteration", format!("negative ({iteration})")));
     }
-    let learning_rate = get("learning_rate", 1)?.to_kind(Kind::Double).double_value(&[0]);
+    let learning_rate = get("learning_rate", 1)?
+        .to_kind(Kind::Double)
+        .double_value(&[0]);
     if !(learning_rate > 0.0 && learning_rate.is_finite()) {
-        return Err(bad("meta.learning_rate", format!("{learning_rate} is not a positive number")));
+        return Err(bad(
+            "meta.learning_rate",
+            format!("{learning_rate} is not a positive number"),
+        ));
     }
-    let rng: Vec<i64> = Vec::try_from(get("rng_state", 4)?.to_kind(Kind::Int64)).map_err(|e| bad("meta.rng_state", e.to_string()))?;
+    let rng = Vec::<i64>::try_from(get("rng_state", 4)?.to_kind(Kind::Int64))
+        .map_err(|e: tch::TchError| bad("meta.rng_state", e.to_string()))?;
     let rng_state = [rng[0] as u64, rng[1] as u64, rng[2] as u64, rng[3] as u64];
     let seed = get("seed", 1)?.int64_value(&[0]) as u64;
-    Ok(Checkpoint { path: path.to_path_buf(), policy, optimizer, iteration: iteration as usize, learning_rate, rng_state, seed })
+    Ok(Checkpoint {
+        path: path.to_path_buf(),
+        policy,
+        optimizer,
+        iteration: iteration as usize,
+        learning_rate,
+        rng_state,
+        seed,
+    })
 }

@@ -14,19 +14,14 @@ use tch::Tensor;
 use crate::{Result, RlError};
 
 /// Which optimizer PPO uses.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum OptimizerKind {
     /// `torch.optim.Adam` defaults: betas (0.9, 0.999), eps 1e-8, no weight decay.
+    #[default]
     Adam,
     /// `torch.optim.AdamW` with decoupled `weight_decay` (PyTorch's default 0.01).
     AdamW { weight_decay: f64 },
-}
-
-impl Default for OptimizerKind {
-    fn default() -> Self {
-        OptimizerKind::Adam
-    }
 }
 
 #[derive(Debug)]
@@ -50,7 +45,17 @@ impl Adam {
             OptimizerKind::Adam => (0.0, false),
             OptimizerKind::AdamW { weight_decay } => (weight_decay, true),
         };
-        Self { params, exp_avg, exp_avg_sq, step: 0, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay, decoupled }
+        Self {
+            params,
+            exp_avg,
+            exp_avg_sq,
+            step: 0,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay,
+            decoupled,
+        }
     }
 
     pub fn step_count(&self) -> i64 {
@@ -71,7 +76,12 @@ impl Adam {
         let bc2_sqrt = (1.0 - self.beta2.powi(t)).sqrt();
         let (b1, b2) = (self.beta1, self.beta2);
         tch::no_grad(|| {
-            for (((_, p), m), v) in self.params.iter_mut().zip(&mut self.exp_avg).zip(&mut self.exp_avg_sq) {
+            for (((_, p), m), v) in self
+                .params
+                .iter_mut()
+                .zip(&mut self.exp_avg)
+                .zip(&mut self.exp_avg_sq)
+            {
                 let mut g = p.grad();
                 if !g.defined() {
                     continue;
@@ -104,14 +114,24 @@ impl Adam {
     }
 
     pub fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
-        let step = state.get("step").ok_or_else(|| RlError::config("step", "missing from the optimizer state"))?;
+        let step = state
+            .get("step")
+            .ok_or_else(|| RlError::config("step", "missing from the optimizer state"))?;
         let mut new_m = Vec::new();
         let mut new_v = Vec::new();
         for (n, p) in &self.params {
-            for (key, out) in [(format!("exp_avg.{n}"), &mut new_m), (format!("exp_avg_sq.{n}"), &mut new_v)] {
-                let t = state.get(&key).ok_or_else(|| RlError::config(&key, "missing from the optimizer state"))?;
+            for (key, out) in [
+                (format!("exp_avg.{n}"), &mut new_m),
+                (format!("exp_avg_sq.{n}"), &mut new_v),
+            ] {
+                let t = state
+                    .get(&key)
+                    .ok_or_else(|| RlError::config(&key, "missing from the optimizer state"))?;
                 if t.size() != p.size() {
-                    return Err(RlError::config(&key, format!("shape {:?}, parameter has {:?}", t.size(), p.size())));
+                    return Err(RlError::config(
+                        &key,
+                        format!("shape {:?}, parameter has {:?}", t.size(), p.size()),
+                    ));
                 }
                 out.push(t.to_kind(p.kind()).copy());
             }
@@ -128,12 +148,22 @@ impl Adam {
 /// Returns the norm before clipping.
 pub fn clip_grad_norm(params: &[(String, Tensor)], max_norm: f64) -> f64 {
     tch::no_grad(|| {
-        let grads: Vec<Tensor> = params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).collect();
+        let grads: Vec<Tensor> = params
+            .iter()
+            .map(|(_, p)| p.grad())
+            .filter(|g| g.defined())
+            .collect();
         if grads.is_empty() {
             return 0.0;
         }
-        let sq: Vec<Tensor> = grads.iter().map(|g| g.square().sum(tch::Kind::Float)).collect();
-        let total = Tensor::stack(&sq, 0).sum(tch::Kind::Float).sqrt().double_value(&[]);
+        let sq: Vec<Tensor> = grads
+            .iter()
+            .map(|g| g.square().sum(tch::Kind::Float))
+            .collect();
+        let total = Tensor::stack(&sq, 0)
+            .sum(tch::Kind::Float)
+            .sqrt()
+            .double_value(&[]);
         let coef = max_norm / (total + 1e-6);
         if coef < 1.0 {
             for mut g in grads {

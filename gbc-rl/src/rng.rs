@@ -23,7 +23,14 @@ fn splitmix64(x: &mut u64) -> u64 {
 impl TrainerRng {
     pub fn seed_from_u64(seed: u64) -> Self {
         let mut x = seed;
-        Self { s: [splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x), splitmix64(&mut x)] }
+        Self {
+            s: [
+                splitmix64(&mut x),
+                splitmix64(&mut x),
+                splitmix64(&mut x),
+                splitmix64(&mut x),
+            ],
+        }
     }
 
     /// Restores a state written by [`TrainerRng::state`]. An all-zero state (the one fixed point
@@ -37,7 +44,10 @@ impl TrainerRng {
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        let result = self.s[0].wrapping_add(self.s[3]).rotate_left(23).wrapping_add(self.s[0]);
+        let result = self.s[0]
+            .wrapping_add(self.s[3])
+            .rotate_left(23)
+            .wrapping_add(self.s[0]);
         let t = self.s[1] << 17;
         self.s[2] ^= self.s[0];
         self.s[3] ^= self.s[1];
@@ -89,7 +99,9 @@ impl TrainerRng {
     /// A `[shape]` f32 tensor uniform in `[lo, hi)`.
     pub fn uniform_tensor(&mut self, shape: &[i64], lo: f64, hi: f64) -> Tensor {
         let n: i64 = shape.iter().product();
-        let v: Vec<f32> = (0..n.max(0)).map(|_| (lo + (hi - lo) * self.uniform()) as f32).collect();
+        let v: Vec<f32> = (0..n.max(0))
+            .map(|_| (lo + (hi - lo) * self.uniform()) as f32)
+            .collect();
         Tensor::from_slice(&v).reshape(shape)
     }
 

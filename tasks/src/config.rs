@@ -12,7 +12,8 @@ pub fn config_dir() -> PathBuf {
 
 /// The folder of the built-in robot assets (`assets/robots/NAME/robot.toml`).
 pub fn assets_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets")
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    dir.canonicalize().unwrap_or(dir)
 }
 
 /// Names of the built-in tasks (configs that are not only inherited from).
@@ -91,13 +92,20 @@ pub fn load_task(cli: &CliArgs, default_task: &str) -> Result<LoadedTask> {
         CoreError::Config {
             path: dir.clone(),
             field: "task".into(),
-            message: format!("no task named `{name}`{hint}; known tasks: {}", names.join(", ")),
+            message: format!(
+                "no task named `{name}`{hint}; known tasks: {}",
+                names.join(", ")
+            ),
         }
     })?;
     let mut table = config::load_with_inherits(&source, &resolve)?;
     config::apply_overrides(&mut table, &cli.overrides)?;
     let config: TaskConfig = config::from_table(table.clone(), &source)?;
-    Ok(LoadedTask { config, table, source })
+    Ok(LoadedTask {
+        config,
+        table,
+        source,
+    })
 }
 
 /// `assets/robots/NAME/robot.toml` for a robot name, or the path itself.
@@ -133,14 +141,26 @@ mod tests {
         let t = load_task(&cli(&["train.seed=7"]), "h1_2_imitate").unwrap();
         assert_eq!(t.config.train.seed, 7);
         assert_eq!(t.config.task.kind, "imitation");
-        assert_eq!(t.config.train.stages, vec!["dagger_stage1", "dagger_stage2"]);
+        assert_eq!(
+            t.config.train.stages,
+            vec!["dagger_stage1", "dagger_stage2"]
+        );
     }
 
     #[test]
     fn unknown_task_and_key_are_explained() {
-        let e = load_task(&cli(&["task=h1_2_imitat"]), "x").err().unwrap().to_string();
+        let e = load_task(&cli(&["task=h1_2_imitat"]), "x")
+            .err()
+            .unwrap()
+            .to_string();
         assert!(e.contains("did you mean `h1_2_imitate`?"), "{e}");
-        let e = load_task(&cli(&["train.sed=1"]), "h1_2_imitate").err().unwrap().to_string();
-        assert!(e.contains("train") && e.contains("did you mean `seed`?"), "{e}");
+        let e = load_task(&cli(&["train.sed=1"]), "h1_2_imitate")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("train") && e.contains("did you mean `seed`?"),
+            "{e}"
+        );
     }
 }

@@ -1,8 +1,9 @@
 //! `cargo gbc <command>`: the two-command set-up of the README.
 //!
 //! Provisions libtorch 2.13.0 (the version tch 0.26 is built against) from the PyPI `torch`
-//! wheel into `.libtorch/`, idempotently, then hands over to cargo. This crate links nothing
-//! heavy so that it builds before libtorch exists.
+//! wheel into `.libtorch/` and MuJoCo 3.17.0 (for mujoco-rs 7) from the PyPI `mujoco` wheel into
+//! `.mujoco/`, idempotently, then hands over to cargo (`test` turns on `gbc-envs/mujoco`). This
+//! crate links nothing heavy so that it builds before libtorch or MuJoCo exist.
 //!
 //! Commands: `setup`, `train [key=value ...]`, `test [cargo test args]`, `run BIN [args]`,
 //! `bench NAME [args]`.
@@ -18,19 +19,44 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let root = workspace_root();
     let result = match args.first().map(String::as_str) {
-        Some("setup") => provision_libtorch(&root).map(|_| ()),
-        Some("train") => provision_libtorch(&root).and_then(|_| {
-            cargo(&root, &["run", "--release", "--bin", "train", "--"], &args[1..])
-        }),
+        Some("setup") => provision_libtorch(&root).and_then(|_| provision_mujoco(&root)),
+        Some("train") => provision_libtorch(&root)
+            .and_then(|_| provision_mujoco(&root))
+            .and_then(|_| {
+                cargo(
+                    &root,
+                    &["run", "--release", "--bin", "train", "--"],
+                    &args[1..],
+                )
+            }),
         Some("test") => provision_libtorch(&root)
-            .and_then(|_| cargo(&root, &["test", "--workspace"], &args[1..])),
-        Some("run") if args.len() >= 2 => provision_libtorch(&root).and_then(|_| {
-            cargo(&root, &["run", "--release", "--bin", &args[1], "--"], &args[2..])
-        }),
-        Some("bench") if args.len() >= 2 => provision_libtorch(&root).and_then(|_| {
-            let bin = format!("bench-{}", args[1].trim_start_matches("bench-"));
-            cargo(&root, &["run", "--release", "--bin", &bin, "--"], &args[2..])
-        }),
+            .and_then(|_| provision_mujoco(&root))
+            .and_then(|_| {
+                cargo(
+                    &root,
+                    &["test", "--workspace", "--features", "gbc-envs/mujoco"],
+                    &args[1..],
+                )
+            }),
+        Some("run") if args.len() >= 2 => provision_libtorch(&root)
+            .and_then(|_| provision_mujoco(&root))
+            .and_then(|_| {
+                cargo(
+                    &root,
+                    &["run", "--release", "--bin", &args[1], "--"],
+                    &args[2..],
+                )
+            }),
+        Some("bench") if args.len() >= 2 => provision_libtorch(&root)
+            .and_then(|_| provision_mujoco(&root))
+            .and_then(|_| {
+                let bin = format!("bench-{}", args[1].trim_start_matches("bench-"));
+                cargo(
+                    &root,
+                    &["run", "--release", "--bin", &bin, "--"],
+                    &args[2..],
+                )
+            }),
         _ => {
             eprintln!(
                 "usage: cargo gbc <setup | train [key=value ...] | test [args] | run BIN [args] | bench NAME [args]>\n\
@@ -73,40 +99,139 @@ fn provision_libtorch(root: &Path) -> Result<(), String> {
     {
         return Ok(());
     }
-    let python = find_python().ok_or("no python3 found: it is needed once, to fetch the torch wheel with pip")?;
+    let python = find_python()
+        .ok_or("no python3 found: it is needed once, to fetch the torch wheel with pip")?;
     let tmp = root.join(".libtorch.partial");
     let _ = std::fs::remove_dir_all(&tmp);
     let cuda = want.contains("cuda=true");
     eprintln!(
         "cargo gbc: provisioning libtorch {TORCH_VERSION} ({}) from the PyPI torch wheel into {} (once; ~1.2 GB)",
-        if cuda { "CUDA, with dependencies" } else { "CPU subset" },
+        if cuda {
+            "CUDA, with dependencies"
+        } else {
+            "CPU subset"
+        },
         dest.display()
     );
     let mut cmd = Command::new(&python);
-    cmd.args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", "--target"])
-        .arg(&tmp)
-        .arg(format!("torch=={TORCH_VERSION}"));
+    cmd.args([
+        "-m",
+        "pip",
+        "install",
+        "--disable-pip-version-check",
+        "--quiet",
+        "--target",
+    ])
+    .arg(&tmp)
+    .arg(format!("torch=={TORCH_VERSION}"));
     if !cuda {
         cmd.arg("--no-deps").args(CPU_EXTRA_WHEELS);
     }
-    let status = cmd.status().map_err(|e| format!("running {python} -m pip: {e}"))?;
+    let status = cmd
+        .status()
+        .map_err(|e| format!("running {python} -m pip: {e}"))?;
     if !status.success() {
-        return Err(format!("pip install of torch=={TORCH_VERSION} failed ({status})"));
+        return Err(format!(
+            "pip install of torch=={TORCH_VERSION} failed ({status})"
+        ));
     }
     if !tmp.join("torch/lib/libtorch_cpu.so").is_file() {
-        return Err(format!("{} has no torch/lib/libtorch_cpu.so after pip install", tmp.display()));
+        return Err(format!(
+            "{} has no torch/lib/libtorch_cpu.so after pip install",
+            tmp.display()
+        ));
     }
     std::fs::write(tmp.join(".gbc-stamp"), &want).map_err(|e| e.to_string())?;
     let _ = std::fs::remove_dir_all(&dest);
-    std::fs::rename(&tmp, &dest).map_err(|e| format!("moving {} into place: {e}", tmp.display()))?;
-    eprintln!("cargo gbc: libtorch ready at {}", dest.join("torch").display());
+    std::fs::rename(&tmp, &dest)
+        .map_err(|e| format!("moving {} into place: {e}", tmp.display()))?;
+    eprintln!(
+        "cargo gbc: libtorch ready at {}",
+        dest.join("torch").display()
+    );
+    Ok(())
+}
+
+const MUJOCO_VERSION: &str = "3.17.0";
+
+/// Installs the MuJoCo shared library (the version mujoco-rs 7.0.0 is built for) from the PyPI
+/// `mujoco` wheel into `.mujoco/`, idempotently, temp folder + rename as for libtorch. Only
+/// `libmujoco.so.X` and the C headers are used; no Python is needed afterwards.
+///
+/// mujoco-rs links `-lmujoco` from `MUJOCO_DYNAMIC_LINK_DIR` (`.cargo/config.toml`:
+/// `.mujoco/lib`), which needs an unversioned `libmujoco.so`; the dynamic loader looks for the
+/// library's soname (`libmujoco.so.X`) through the rpath that `gbc-core/build.rs` bakes in. Both
+/// names are symlinks in `.mujoco/lib/` to the wheel's file.
+fn provision_mujoco(root: &Path) -> Result<(), String> {
+    let dest = root.join(".mujoco");
+    let stamp = dest.join(".gbc-stamp");
+    let want = format!("mujoco=={MUJOCO_VERSION}\n");
+    if dest.join("lib/libmujoco.so").is_file()
+        && std::fs::read_to_string(&stamp).is_ok_and(|s| s == want)
+    {
+        return Ok(());
+    }
+    let python = find_python()
+        .ok_or("no python3 found: it is needed once, to fetch the mujoco wheel with pip")?;
+    let tmp = root.join(".mujoco.partial");
+    let _ = std::fs::remove_dir_all(&tmp);
+    eprintln!(
+        "cargo gbc: provisioning MuJoCo {MUJOCO_VERSION} from the PyPI mujoco wheel into {} (once; ~30 MB)",
+        dest.display()
+    );
+    let status = Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--disable-pip-version-check",
+            "--quiet",
+            "--no-deps",
+            "--target",
+        ])
+        .arg(&tmp)
+        .arg(format!("mujoco=={MUJOCO_VERSION}"))
+        .status()
+        .map_err(|e| format!("running {python} -m pip: {e}"))?;
+    if !status.success() {
+        return Err(format!(
+            "pip install of mujoco=={MUJOCO_VERSION} failed ({status})"
+        ));
+    }
+    let so = format!("libmujoco.so.{MUJOCO_VERSION}");
+    if !tmp.join("mujoco").join(&so).is_file() {
+        return Err(format!(
+            "{} has no mujoco/{so} after pip install",
+            tmp.display()
+        ));
+    }
+    let lib = tmp.join("lib");
+    std::fs::create_dir_all(&lib).map_err(|e| format!("creating {}: {e}", lib.display()))?;
+    // Relative links, so that the folder stays valid after the rename below.
+    let link = |target: &str, name: &str| {
+        std::os::unix::fs::symlink(target, lib.join(name))
+            .map_err(|e| format!("linking {}: {e}", lib.join(name).display()))
+    };
+    link(&format!("../mujoco/{so}"), &so)?;
+    link(&so, "libmujoco.so")?;
+    std::fs::write(tmp.join(".gbc-stamp"), &want).map_err(|e| e.to_string())?;
+    let _ = std::fs::remove_dir_all(&dest);
+    std::fs::rename(&tmp, &dest)
+        .map_err(|e| format!("moving {} into place: {e}", tmp.display()))?;
+    eprintln!("cargo gbc: MuJoCo ready at {}", dest.join("lib").display());
     Ok(())
 }
 
 fn find_python() -> Option<String> {
-    ["python3", "python"].into_iter().map(String::from).find(|p| {
-        Command::new(p).arg("--version").output().is_ok_and(|o| o.status.success())
-    })
+    ["python3", "python"]
+        .into_iter()
+        .map(String::from)
+        .find(|p| {
+            Command::new(p)
+                .arg("--version")
+                .output()
+                .is_ok_and(|o| o.status.success())
+        })
 }
 
 fn cargo(root: &Path, fixed: &[&str], extra: &[String]) -> Result<(), String> {
@@ -118,5 +243,9 @@ fn cargo(root: &Path, fixed: &[&str], extra: &[String]) -> Result<(), String> {
         .args(extra)
         .status()
         .map_err(|e| format!("running cargo: {e}"))?;
-    if status.success() { Ok(()) } else { Err(format!("cargo exited with {status}")) }
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("cargo exited with {status}"))
+    }
 }

@@ -28,14 +28,20 @@ fn default_urdf() -> Result<PathBuf> {
     if shared.is_file() {
         return Ok(shared);
     }
-    bail!("no URDF given and neither {} nor {} exists", own.display(), shared.display())
+    bail!(
+        "no URDF given and neither {} nor {} exists",
+        own.display(),
+        shared.display()
+    )
 }
 
 /// Deterministic configurations uniform within the joint limits (unbounded joints: +-pi).
 fn configs(model: &RobotModel, batch: usize) -> Vec<f32> {
     let mut state = 0x5EED_u64;
     let mut next = || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (state >> 11) as f64 / (1u64 << 53) as f64
     };
     let mut q = Vec::with_capacity(batch * model.num_dofs());
@@ -66,7 +72,7 @@ fn rate(runs: usize, sync: &dyn Fn(), mut work: impl FnMut() -> Result<()>) -> R
         while start.elapsed().as_secs_f64() < MIN_RUN_S {
             work()?;
             iters += 1;
-            if iters % 4 == 0 {
+            if iters.is_multiple_of(4) {
                 sync();
             }
         }
@@ -99,13 +105,17 @@ fn main() -> Result<()> {
             },
             "--runs" => {
                 let v = args.next().context("--runs needs a value")?;
-                runs = v.parse().with_context(|| format!("--runs: {v:?} is not a count"))?;
+                runs = v
+                    .parse()
+                    .with_context(|| format!("--runs: {v:?} is not a count"))?;
                 if runs < 5 {
                     bail!("--runs: at least 5 (the figure is a median)");
                 }
             }
             _ if urdf.is_none() && !a.starts_with("--") => urdf = Some(PathBuf::from(a)),
-            _ => bail!("unexpected argument {a:?}; usage: bench-fk [URDF] [--device cpu|cuda] [--runs N]"),
+            _ => bail!(
+                "unexpected argument {a:?}; usage: bench-fk [URDF] [--device cpu|cuda] [--runs N]"
+            ),
         }
     }
     if device.is_cuda() && !tch::Cuda::is_available() {
@@ -118,6 +128,14 @@ fn main() -> Result<()> {
     let model = load_urdf_with(&urdf, &UrdfOptions::kinematics_only())
         .with_context(|| format!("loading {}", urdf.display()))?;
     tch::set_num_threads(2);
+    // libgomp's threads spin between ops by default; on a loaded machine (more runnable threads
+    // than cores) that makes every small libtorch op orders of magnitude slower. The policy is
+    // read when libgomp loads, so it can only be set from outside.
+    if std::env::var_os("OMP_WAIT_POLICY").is_none() {
+        eprintln!(
+            "bench-fk: OMP_WAIT_POLICY is unset (spinning OpenMP threads); on a busy machine run with OMP_WAIT_POLICY=PASSIVE"
+        );
+    }
     eprintln!(
         "bench-fk: {} ({} links, {} dofs), batch {BATCH}, {runs} runs, rayon threads {}, torch threads 2, tch device {device:?}",
         urdf.display(),
@@ -134,8 +152,17 @@ fn main() -> Result<()> {
     emit("cpu_f32_configs_per_s", cpu);
 
     // tch FK.
-    let fk = TchFk::new(&model, TchFkOptions { device, kind: Kind::Float, check_finite: true })?;
-    let qt = Tensor::from_slice(&q).reshape([BATCH as i64, model.num_dofs() as i64]).to_device(device);
+    let fk = TchFk::new(
+        &model,
+        TchFkOptions {
+            device,
+            kind: Kind::Float,
+            check_finite: true,
+        },
+    )?;
+    let qt = Tensor::from_slice(&q)
+        .reshape([BATCH as i64, model.num_dofs() as i64])
+        .to_device(device);
     let sync = move || {
         if let Device::Cuda(i) = device {
             tch::Cuda::synchronize(i as i64);
@@ -154,7 +181,7 @@ fn main() -> Result<()> {
         // A retargeting-like loss on positions and orientations.
         let loss = poses.pos.square().sum(Kind::Float) + poses.rot.select(-1, 0).sum(Kind::Float);
         loss.backward();
-        std::hint::black_box(qg.grad());
+        let _grad = std::hint::black_box(qg.grad());
         Ok(())
     })?;
     emit("tch_fwd_bwd_configs_per_s", fwd_bwd);

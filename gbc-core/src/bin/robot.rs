@@ -48,10 +48,17 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(e) => {
             let _ = e.print();
-            return if e.use_stderr() { ExitCode::from(1) } else { ExitCode::SUCCESS };
+            return if e.use_stderr() {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            };
         }
     };
-    let _ = tracing_subscriber::fmt().with_writer(std::io::stderr).with_target(false).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
     match run(cli) {
         Ok(text) => {
             println!("{text}");
@@ -66,10 +73,18 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<String> {
     let value = match cli.command {
-        Command::Info { urdf, no_meshes, skip_bad_meshes } => {
+        Command::Info {
+            urdf,
+            no_meshes,
+            skip_bad_meshes,
+        } => {
             let opts = UrdfOptions {
                 load_meshes: !no_meshes,
-                mesh_fallback: if skip_bad_meshes { MeshFallback::Skip } else { MeshFallback::Error },
+                mesh_fallback: if skip_bad_meshes {
+                    MeshFallback::Skip
+                } else {
+                    MeshFallback::Error
+                },
             };
             info(&load_urdf_with(&urdf, &opts)?)
         }
@@ -82,8 +97,10 @@ fn run(cli: Cli) -> Result<String> {
             fk(&model, &q)?
         }
     };
-    serde_json::to_string_pretty(&value)
-        .map_err(|e| CoreError::Invalid { context: "JSON output".to_string(), message: e.to_string() })
+    serde_json::to_string_pretty(&value).map_err(|e| CoreError::Invalid {
+        context: "JSON output".to_string(),
+        message: e.to_string(),
+    })
 }
 
 /// JSON has no infinity: an absent limit is written as `null`.
@@ -147,22 +164,34 @@ fn info(m: &RobotModel) -> Value {
 }
 
 fn read_joints(m: &RobotModel, path: &Path) -> Result<Vec<f64>> {
-    let bad = |field: String, message: String| CoreError::Config { path: path.to_path_buf(), field, message };
+    let bad = |field: String, message: String| CoreError::Config {
+        path: path.to_path_buf(),
+        field,
+        message,
+    };
     let text = std::fs::read_to_string(path).map_err(|e| CoreError::io(path, e))?;
     let v: Value = serde_json::from_str(&text)
         .map_err(|e| bad(format!("line {}", e.line()), format!("invalid JSON: {e}")))?;
     let Value::Object(map) = v else {
-        return Err(bad("(document)".into(), "expected an object {\"joint_name\": position}".into()));
+        return Err(bad(
+            "(document)".into(),
+            "expected an object {\"joint_name\": position}".into(),
+        ));
     };
     let mut q = vec![0.0; m.num_dofs()];
     for (name, value) in &map {
         let d = match m.joint_index(name) {
-            Some(j) => m.joints[j].dof.ok_or_else(|| bad(name.clone(), "is a fixed joint".into()))?,
+            Some(j) => m.joints[j]
+                .dof
+                .ok_or_else(|| bad(name.clone(), "is a fixed joint".into()))?,
             None => {
                 let hint = gbc_core::config::closest(name, m.dof_names())
                     .map(|c| format!(" (did you mean `{c}`?)"))
                     .unwrap_or_default();
-                return Err(bad(name.clone(), format!("no such joint in {}{hint}", m.source.display())));
+                return Err(bad(
+                    name.clone(),
+                    format!("no such joint in {}{hint}", m.source.display()),
+                ));
             }
         };
         q[d] = value

@@ -32,11 +32,17 @@ pub struct LinkPose {
 }
 
 impl LinkPose {
-    pub const IDENTITY: LinkPose = LinkPose { pos: [0.0; 3], quat: [1.0, 0.0, 0.0, 0.0] };
+    pub const IDENTITY: LinkPose = LinkPose {
+        pos: [0.0; 3],
+        quat: [1.0, 0.0, 0.0, 0.0],
+    };
 
     /// From the flat 7-float layout `[x, y, z, qw, qx, qy, qz]`.
     pub fn from_array(a: &[f32; 7]) -> LinkPose {
-        LinkPose { pos: [a[0], a[1], a[2]], quat: [a[3], a[4], a[5], a[6]] }
+        LinkPose {
+            pos: [a[0], a[1], a[2]],
+            quat: [a[3], a[4], a[5], a[6]],
+        }
     }
 
     pub fn to_array(&self) -> [f32; 7] {
@@ -86,7 +92,10 @@ impl FkTree {
         };
         let n = model.links.len();
         if n == 0 || model.joints.len() != n - 1 {
-            return Err(invalid(format!("{n} links but {} joints", model.joints.len())));
+            return Err(invalid(format!(
+                "{n} links but {} joints",
+                model.joints.len()
+            )));
         }
         let mut joints = Vec::with_capacity(n - 1);
         for (j, joint) in model.joints.iter().enumerate() {
@@ -104,11 +113,17 @@ impl FkTree {
                 (JointKind::Revolute | JointKind::Continuous, Some(d)) => (FkJointKind::Rotate, d),
                 (JointKind::Prismatic, Some(d)) => (FkJointKind::Translate, d),
                 (_, None) => {
-                    return Err(invalid(format!("actuated joint {} has no dof index", joint.name)));
+                    return Err(invalid(format!(
+                        "actuated joint {} has no dof index",
+                        joint.name
+                    )));
                 }
             };
             if kind != FkJointKind::Fixed && dof >= model.dofs.len() {
-                return Err(invalid(format!("joint {} has dof {dof} out of range", joint.name)));
+                return Err(invalid(format!(
+                    "joint {} has dof {dof} out of range",
+                    joint.name
+                )));
             }
             joints.push(FkJoint {
                 parent: joint.parent,
@@ -119,7 +134,11 @@ impl FkTree {
                 dof,
             });
         }
-        Ok(FkTree { num_links: n, num_dofs: model.dofs.len(), joints })
+        Ok(FkTree {
+            num_links: n,
+            num_dofs: model.dofs.len(),
+            joints,
+        })
     }
 
     /// Link poses of one configuration. `root`: the root link pose `[x, y, z, qw, qx, qy, qz]`,
@@ -140,18 +159,25 @@ impl FkTree {
     pub fn forward_batch(&self, roots: Option<&[f32]>, q: &[f32], out: &mut [f32]) -> Result<()> {
         let nd = self.num_dofs;
         let stride = self.num_links * POSE_DIM;
-        let batch = if stride == 0 { 0 } else { out.len() / stride };
+        let batch = out.len().checked_div(stride).unwrap_or(0);
         self.check(batch, q.len(), out.len())?;
-        if let Some(r) = roots {
-            if r.len() != batch * POSE_DIM {
-                return Err(self.size_err(format!("roots has {} floats, expected {}", r.len(), batch * 7)));
-            }
+        if let Some(r) = roots
+            && r.len() != batch * POSE_DIM
+        {
+            return Err(self.size_err(format!(
+                "roots has {} floats, expected {}",
+                r.len(),
+                batch * POSE_DIM
+            )));
         }
-        out.par_chunks_mut(stride).with_min_len(64).enumerate().for_each(|(b, o)| {
-            let qb = &q[b * nd..(b + 1) * nd];
-            let root = roots.map(|r| &r[b * POSE_DIM..(b + 1) * POSE_DIM]);
-            self.forward_flat(root, qb, o);
-        });
+        out.par_chunks_mut(stride)
+            .with_min_len(64)
+            .enumerate()
+            .for_each(|(b, o)| {
+                let qb = &q[b * nd..(b + 1) * nd];
+                let root = roots.map(|r| &r[b * POSE_DIM..(b + 1) * POSE_DIM]);
+                self.forward_flat(root, qb, o);
+            });
         Ok(())
     }
 
@@ -178,7 +204,11 @@ impl FkTree {
         // Joint frame in the world.
         let rot = quat_mul(parent.quat, j.origin_quat);
         let t = quat_rotate(parent.quat, j.origin_pos);
-        let mut pos = [parent.pos[0] + t[0], parent.pos[1] + t[1], parent.pos[2] + t[2]];
+        let mut pos = [
+            parent.pos[0] + t[0],
+            parent.pos[1] + t[1],
+            parent.pos[2] + t[2],
+        ];
         let quat = match j.kind {
             FkJointKind::Fixed => rot,
             FkJointKind::Rotate => {
@@ -194,11 +224,17 @@ impl FkTree {
             }
         };
         // Renormalizing keeps long chains unit-norm in f32 (and costs 4 mul + 1 sqrt).
-        LinkPose { pos, quat: quat_normalize(quat) }
+        LinkPose {
+            pos,
+            quat: quat_normalize(quat),
+        }
     }
 
     fn size_err(&self, message: String) -> CoreError {
-        CoreError::Invalid { context: "FkTree::forward".to_string(), message }
+        CoreError::Invalid {
+            context: "FkTree::forward".to_string(),
+            message,
+        }
     }
 
     fn check(&self, batch: usize, q_len: usize, out_len: usize) -> Result<()> {
@@ -227,7 +263,12 @@ pub fn forward_f64(model: &RobotModel, root: Option<&Pose>, q: &[f64]) -> Result
 }
 
 /// [`forward_f64`] into a caller-provided buffer of `model.links.len()` poses.
-pub fn forward_f64_into(model: &RobotModel, root: Option<&Pose>, q: &[f64], out: &mut [Pose]) -> Result<()> {
+pub fn forward_f64_into(
+    model: &RobotModel,
+    root: Option<&Pose>,
+    q: &[f64],
+    out: &mut [Pose],
+) -> Result<()> {
     if q.len() != model.dofs.len() || out.len() != model.links.len() {
         return Err(CoreError::Invalid {
             context: "forward_f64".to_string(),
@@ -256,9 +297,13 @@ pub fn forward_f64_into(model: &RobotModel, root: Option<&Pose>, q: &[f64], out:
 pub fn joint_motion(kind: JointKind, axis: DVec3, q: f64) -> Pose {
     match kind {
         JointKind::Fixed => Pose::IDENTITY,
-        JointKind::Revolute | JointKind::Continuous => {
-            Pose { translation: DVec3::ZERO, rotation: DQuat::from_axis_angle(axis, q) }
-        }
-        JointKind::Prismatic => Pose { translation: axis * q, rotation: DQuat::IDENTITY },
+        JointKind::Revolute | JointKind::Continuous => Pose {
+            translation: DVec3::ZERO,
+            rotation: DQuat::from_axis_angle(axis, q),
+        },
+        JointKind::Prismatic => Pose {
+            translation: axis * q,
+            rotation: DQuat::IDENTITY,
+        },
     }
 }

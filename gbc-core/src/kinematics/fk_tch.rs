@@ -92,13 +92,19 @@ pub struct TchFk {
     body_t: Tensor,
     body_dir: Tensor,
     has_prismatic: bool,
+    /// Per actuated body, repeated for the 3 rows `i` of the parent rotation (`[3 N, rows, 3]`):
+    /// rows 0-8 `M^T, (M K)^T, (M K^2)^T`, row 9 the translation, row 10 (prismatic only) the
+    /// direction. `Y @ R_parent[i]` (one gemm per depth, B columns) gives row `i` of all the
+    /// products `R_parent M`, `R_parent M K`, ... at once.
+    body_y: Tensor,
     depths: Vec<Depth>,
     /// Per link: its anchor body in the concatenation `[root, depth 1, depth 2, ...]`.
     link_anchor: Tensor,
     link_anchor_idx: Vec<i64>,
     /// Per link: anchor body <- link frame (`[L, 3, 3]`, `[L, 3]`).
-    link_rot: Tensor,
-    link_trans: Tensor,
+    /// Per link, repeated 3x (`[3 L, 4, 3]`): rows 0-2 the offset rotation transposed, row 3
+    /// the offset translation (same gemm trick as `body_y`).
+    link_y: Tensor,
     link_trans_host: Vec<DVec3>,
     /// True when no link hangs off a fixed joint (the per-link offsets are all identity).
     links_are_bodies: bool,
@@ -276,6 +282,27 @@ impl TchFk {
             dir3.extend(dir.to_array());
         }
         let n = order.len() as i64;
+        // Rows of `body_y` (see the field): `rows(&X.transpose())` is `X^T` row-major.
+        let body_rows: i64 = if has_prismatic { 11 } else { 10 };
+        let mut y = Vec::with_capacity((n * 3 * body_rows * 3) as usize);
+        for (k, &b) in order.iter().enumerate() {
+            let mut rows_b: Vec<f64> = Vec::with_capacity((body_rows * 3) as usize);
+            for mat in [&m9, &mk9, &mk29] {
+                let m = DMat3::from_cols_array_2d(&[
+                    [mat[k * 9], mat[k * 9 + 3], mat[k * 9 + 6]],
+                    [mat[k * 9 + 1], mat[k * 9 + 4], mat[k * 9 + 7]],
+                    [mat[k * 9 + 2], mat[k * 9 + 5], mat[k * 9 + 8]],
+                ]);
+                rows_b.extend(rows(&m.transpose()));
+            }
+            rows_b.extend(bodies[b].merged.translation.to_array());
+            if has_prismatic {
+                rows_b.extend_from_slice(&dir3[k * 3..k * 3 + 3]);
+            }
+            for _ in 0..3 {
+                y.extend_from_slice(&rows_b);
+            }
+        }
         let to = |v: &[f64], shape: &[i64]| {
             Tensor::from_slice(v)
                 .reshape(shape)
@@ -286,29 +313,32 @@ impl TchFk {
         let link_anchor_idx: Vec<i64> = anchor.iter().map(|&a| position[a] as i64).collect();
         let link_trans_host: Vec<DVec3> = offset.iter().map(|p| p.translation).collect();
         let links_are_bodies = offset.iter().all(|p| *p == Pose::IDENTITY);
-        let lr: Vec<f64> = offset
-            .iter()
-            .flat_map(|p| rows(&DMat3::from_quat(p.rotation)))
-            .collect();
-        let lt: Vec<f64> = link_trans_host.iter().flat_map(|t| t.to_array()).collect();
         let l = num_links as i64;
+        let mut ly = Vec::with_capacity(num_links * 36);
+        for p in &offset {
+            let mut rows_l = rows(&DMat3::from_quat(p.rotation).transpose()).to_vec();
+            rows_l.extend(p.translation.to_array());
+            for _ in 0..3 {
+                ly.extend_from_slice(&rows_l);
+            }
+        }
 
         Ok(TchFk {
             opts,
             num_links,
             num_dofs: model.dofs.len(),
             body_dof: Tensor::from_slice(&dof_idx).to_device(opts.device),
-            body_m: to(&m9, &[n, 3, 3]),
-            body_mk: to(&mk9, &[n, 3, 3]),
-            body_mk2: to(&mk29, &[n, 3, 3]),
-            body_t: to(&t3, &[n, 3]),
-            body_dir: to(&dir3, &[n, 3]),
+            body_m: to(&m9, &[n, 3, 3, 1]),
+            body_mk: to(&mk9, &[n, 3, 3, 1]),
+            body_mk2: to(&mk29, &[n, 3, 3, 1]),
+            body_t: to(&t3, &[n, 3, 1]),
+            body_dir: to(&dir3, &[n, 3, 1]),
             has_prismatic,
+            body_y: to(&y, &[n * 3, body_rows, 3]),
             depths,
             link_anchor: Tensor::from_slice(&link_anchor_idx).to_device(opts.device),
             link_anchor_idx,
-            link_rot: to(&lr, &[l, 3, 3]),
-            link_trans: to(&lt, &[l, 3]),
+            link_y: to(&ly, &[l * 3, 4, 3]),
             link_trans_host,
             links_are_bodies,
         })
@@ -329,7 +359,7 @@ impl TchFk {
     /// Poses of all links. `q`: `[B, dof]` in `RobotModel::dofs` order; `root`: optional world
     /// pose of the root link, position `[B, 3]` and quaternion `[B, 4]` (`w, x, y, z`; normalized
     /// here, so its gradient is tangent to the unit sphere). Without a root the root link sits at
-    /// the origin with identity orientation.
+    /// the origin with identity orientation. `with_quat` adds [`LinkPoses::quat`].
     pub fn forward(
         &self,
         q: &Tensor,
@@ -337,17 +367,19 @@ impl TchFk {
         with_quat: bool,
     ) -> Result<LinkPoses> {
         let (body_r, body_t) = self.bodies(q, root)?;
+        let ar = body_r.index_select(0, &self.link_anchor); // [L, 3, 3, B]
+        let at = body_t.index_select(0, &self.link_anchor); // [L, 3, B]
         let (pos, rot) = if self.links_are_bodies {
-            (
-                body_t.index_select(1, &self.link_anchor),
-                body_r.index_select(1, &self.link_anchor),
-            )
+            (at, ar)
         } else {
-            let ar = body_r.index_select(1, &self.link_anchor);
-            let at = body_t.index_select(1, &self.link_anchor);
-            let pos = at + mat_vec(&ar, &self.link_trans);
-            (pos, mat_mul(&ar, &self.link_rot))
+            let l = self.num_links as i64;
+            let b = ar.size()[3];
+            let out = self.link_y.bmm(&ar.view([l * 3, 3, b])); // [3 L, 4, B]
+            let rot = out.narrow(1, 0, 3).reshape([l, 3, 3, b]);
+            (at + out.select(1, 3).view([l, 3, b]), rot)
         };
+        let pos = pos.permute([2, 0, 1]).contiguous();
+        let rot = rot.permute([3, 0, 1, 2]).contiguous();
         let quat = with_quat.then(|| matrix_to_quat(&rot));
         Ok(LinkPoses { pos, rot, quat })
     }
@@ -372,23 +404,29 @@ impl TchFk {
         let (body_r, body_t) = self.bodies(q, root)?;
         let idx: Vec<i64> = links.iter().map(|&l| self.link_anchor_idx[l]).collect();
         let idx = Tensor::from_slice(&idx).to_device(self.opts.device);
-        let at = body_t.index_select(1, &idx);
-        let fixed = links
+        let pos = body_t.index_select(0, &idx); // [n, 3, B]
+        if links
             .iter()
-            .any(|&l| self.link_trans_host[l] != DVec3::ZERO);
-        if !fixed {
-            return Ok(at);
+            .any(|&l| self.link_trans_host[l] != DVec3::ZERO)
+        {
+            let (n, b) = (links.len() as i64, pos.size()[2]);
+            let ar = body_r.index_select(0, &idx).view([n * 3, 3, b]);
+            let rows: Vec<f64> = links
+                .iter()
+                .flat_map(|&l| {
+                    let t = self.link_trans_host[l].to_array();
+                    [t, t, t].into_iter().flatten()
+                })
+                .collect();
+            let rows = Tensor::from_slice(&rows)
+                .reshape([n * 3, 1, 3])
+                .to_kind(self.opts.kind)
+                .to_device(self.opts.device);
+            return Ok((pos + rows.bmm(&ar).view([n, 3, b]))
+                .permute([2, 0, 1])
+                .contiguous());
         }
-        let ar = body_r.index_select(1, &idx);
-        let lt: Vec<f64> = links
-            .iter()
-            .flat_map(|&l| self.link_trans_host[l].to_array())
-            .collect();
-        let lt = Tensor::from_slice(&lt)
-            .reshape([links.len() as i64, 3])
-            .to_kind(self.opts.kind)
-            .to_device(self.opts.device);
-        Ok(at + mat_vec(&ar, &lt))
+        Ok(pos.permute([2, 0, 1]).contiguous())
     }
 
     fn check_input(&self, name: &str, t: &Tensor, batch: Option<i64>, width: i64) -> Result<i64> {
@@ -422,75 +460,95 @@ impl TchFk {
         Ok(size[0])
     }
 
-    /// World rotations `[B, 1 + N, 3, 3]` and positions `[B, 1 + N, 3]` of the root and the
-    /// actuated bodies in depth order.
+    /// World rotations `[1 + N, 3, 3, B]` and positions `[1 + N, 3, B]` of the root and the
+    /// actuated bodies in depth order. The batch is the innermost dimension so that every op of
+    /// the chain is a vectorized elementwise op over B (tiny batched 3x3 matmuls are slow on
+    /// the CPU).
     fn bodies(&self, q: &Tensor, root: Option<(&Tensor, &Tensor)>) -> Result<(Tensor, Tensor)> {
         let b = self.check_input("q", q, None, self.num_dofs as i64)?;
         let root = match root {
             Some((p, r)) => {
                 self.check_input("root position", p, Some(b), 3)?;
                 self.check_input("root quaternion", r, Some(b), 4)?;
-                Some((p.unsqueeze(1), quat_to_matrix(r).unsqueeze(1)))
+                let t = p.transpose(0, 1).unsqueeze(0); // [1, 3, B]
+                let r = quat_to_matrix(r).permute([1, 2, 0]).unsqueeze(0); // [1, 3, 3, B]
+                Some((t, r))
             }
             None => None,
         };
-        let dev = (self.opts.kind, self.opts.device);
+        let n = self.body_m.size()[0];
 
-        // Local transforms of all actuated bodies at once (parent body <- body).
-        let theta = q.index_select(1, &self.body_dof); // [B, N]
-        let s = theta.sin().unsqueeze(-1).unsqueeze(-1);
-        let c = (1.0f64 - theta.cos()).unsqueeze(-1).unsqueeze(-1);
-        let local_r = &self.body_m + s * &self.body_mk + c * &self.body_mk2; // [B, N, 3, 3]
-        let local_t = if self.has_prismatic {
-            &self.body_t + theta.unsqueeze(-1) * &self.body_dir // [B, N, 3]
-        } else {
-            self.body_t.unsqueeze(0).expand([b, -1, -1], false)
+        // Joint angles and Rodrigues coefficients of all actuated bodies at once.
+        let theta = q
+            .index_select(1, &self.body_dof)
+            .transpose(0, 1)
+            .contiguous(); // [N, B]
+        let s = theta.sin().view([n, 1, 1, b]);
+        let c = (theta.cos() * -1.0 + 1.0).view([n, 1, 1, b]);
+        // Local transforms (parent body <- body) of a depth, used only below the identity root.
+        let local_r = |start: i64, len: i64| {
+            let m = |t: &Tensor| t.narrow(0, start, len);
+            m(&self.body_m) + m(&s) * m(&self.body_mk) + m(&c) * m(&self.body_mk2)
+        };
+        let local_t = |start: i64, len: i64| {
+            let t = self.body_t.narrow(0, start, len);
+            if self.has_prismatic {
+                let td = theta.narrow(0, start, len).view([len, 1, b]);
+                t + td * self.body_dir.narrow(0, start, len)
+            } else {
+                t.expand([len, 3, b], false).contiguous()
+            }
         };
 
-        let (root_t, root_r) = match &root {
-            Some((t, r)) => (t.shallow_clone(), r.shallow_clone()),
-            None => (
-                Tensor::zeros([b, 1, 3], dev),
-                Tensor::eye(3, dev).expand([b, 1, 3, 3], false),
-            ),
+        let (mut all_r, mut all_t) = match &root {
+            Some((t, r)) => (vec![r.shallow_clone()], vec![t.shallow_clone()]),
+            None => {
+                let dev = (self.opts.kind, self.opts.device);
+                let eye = Tensor::eye(3, dev)
+                    .view([1, 3, 3, 1])
+                    .expand([1, 3, 3, b], false);
+                (vec![eye], vec![Tensor::zeros([1, 3, b], dev)])
+            }
         };
-        let mut all_r = vec![root_r.shallow_clone()];
-        let mut all_t = vec![root_t.shallow_clone()];
         let mut prev: Option<(Tensor, Tensor)> = None;
         for depth in &self.depths {
-            let lr = local_r.narrow(1, depth.start, depth.len);
-            let lt = local_t.narrow(1, depth.start, depth.len);
-            let (pr, pt) = match (&depth.parent, &prev, &root) {
-                (Some(idx), Some((r, t)), _) => (r.index_select(1, idx), t.index_select(1, idx)),
-                (None, _, Some((t, r))) => (r.shallow_clone(), t.shallow_clone()),
-                (None, _, None) => {
-                    // Parent is the root at the identity: the local transform is the world one.
-                    let (wr, wt) = (lr.shallow_clone(), lt.shallow_clone());
-                    all_r.push(wr.shallow_clone());
-                    all_t.push(wt.shallow_clone());
-                    prev = Some((wr, wt));
-                    continue;
+            let (start, len) = (depth.start, depth.len);
+            let parent = match (&depth.parent, &prev, &root) {
+                (Some(idx), Some((r, t)), _) => {
+                    Some((r.index_select(0, idx), t.index_select(0, idx)))
                 }
-                (Some(_), None, _) => unreachable!("depth > 1 always follows depth 1"),
+                (None, _, Some((t, r))) => Some((
+                    r.expand([len, 3, 3, b], false).contiguous(),
+                    t.expand([len, 3, b], false),
+                )),
+                _ => None,
             };
-            let wr = mat_mul(&pr, &lr);
-            let wt = pt + mat_vec(&pr, &lt);
+            let (wr, wt) = match parent {
+                Some((pr, pt)) => {
+                    // Row i of R_parent times [M | M K | M K^2 | t | dir], one gemm.
+                    let y = self.body_y.narrow(0, start * 3, len * 3);
+                    let out = y.bmm(&pr.view([len * 3, 3, b])); // [3 len, rows, B]
+                    let p = out.narrow(1, 0, 9).view([len, 3, 3, 3, b]); // [n, i, which, k, B]
+                    let (sd, cd) = (s.narrow(0, start, len), c.narrow(0, start, len));
+                    let wr = p.select(2, 0) + sd * p.select(2, 1) + cd * p.select(2, 2);
+                    let wt = pt + out.select(1, 9).view([len, 3, b]);
+                    let wt = if self.has_prismatic {
+                        let td = theta.narrow(0, start, len).view([len, 1, b]);
+                        wt + td * out.select(1, 10).view([len, 3, b])
+                    } else {
+                        wt
+                    };
+                    (wr, wt)
+                }
+                // The root at the identity: the local transform is the world one.
+                None => (local_r(start, len), local_t(start, len)),
+            };
             all_r.push(wr.shallow_clone());
             all_t.push(wt.shallow_clone());
             prev = Some((wr, wt));
         }
-        Ok((Tensor::cat(&all_r, 1), Tensor::cat(&all_t, 1)))
+        Ok((Tensor::cat(&all_r, 0), Tensor::cat(&all_t, 0)))
     }
-}
-
-/// Batched 3x3 product `a @ b` over broadcast leading dims.
-fn mat_mul(a: &Tensor, b: &Tensor) -> Tensor {
-    a.matmul(b)
-}
-
-/// Batched `m @ v` with `m: [..., 3, 3]`, `v: [..., 3]` (broadcast).
-fn mat_vec(m: &Tensor, v: &Tensor) -> Tensor {
-    (m * v.unsqueeze(-2)).sum_dim_intlist(-1, false, None::<Kind>)
 }
 
 /// Rotation matrices `[..., 3, 3]` of quaternions `[..., 4]` (`w, x, y, z`, normalized first).

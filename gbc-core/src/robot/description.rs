@@ -129,13 +129,58 @@ use std::path::{Path, PathBuf};
 /// The 52 SMPL+H joints in SMPL+H order: 22 body joints, then 15 left-hand and 15 right-hand
 /// joints (index, middle, pinky, ring, thumb; 1 = proximal).
 pub const SMPL_H_JOINT_NAMES: [&str; 52] = [
-    "Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee", "R_Knee", "Spine2", "L_Ankle", "R_Ankle",
-    "Spine3", "L_Foot", "R_Foot", "Neck", "L_Collar", "R_Collar", "Head", "L_Shoulder",
-    "R_Shoulder", "L_Elbow", "R_Elbow", "L_Wrist", "R_Wrist", //
-    "L_Index1", "L_Index2", "L_Index3", "L_Middle1", "L_Middle2", "L_Middle3", "L_Pinky1",
-    "L_Pinky2", "L_Pinky3", "L_Ring1", "L_Ring2", "L_Ring3", "L_Thumb1", "L_Thumb2", "L_Thumb3",
-    "R_Index1", "R_Index2", "R_Index3", "R_Middle1", "R_Middle2", "R_Middle3", "R_Pinky1",
-    "R_Pinky2", "R_Pinky3", "R_Ring1", "R_Ring2", "R_Ring3", "R_Thumb1", "R_Thumb2", "R_Thumb3",
+    "Pelvis",
+    "L_Hip",
+    "R_Hip",
+    "Spine1",
+    "L_Knee",
+    "R_Knee",
+    "Spine2",
+    "L_Ankle",
+    "R_Ankle",
+    "Spine3",
+    "L_Foot",
+    "R_Foot",
+    "Neck",
+    "L_Collar",
+    "R_Collar",
+    "Head",
+    "L_Shoulder",
+    "R_Shoulder",
+    "L_Elbow",
+    "R_Elbow",
+    "L_Wrist",
+    "R_Wrist", //
+    "L_Index1",
+    "L_Index2",
+    "L_Index3",
+    "L_Middle1",
+    "L_Middle2",
+    "L_Middle3",
+    "L_Pinky1",
+    "L_Pinky2",
+    "L_Pinky3",
+    "L_Ring1",
+    "L_Ring2",
+    "L_Ring3",
+    "L_Thumb1",
+    "L_Thumb2",
+    "L_Thumb3",
+    "R_Index1",
+    "R_Index2",
+    "R_Index3",
+    "R_Middle1",
+    "R_Middle2",
+    "R_Middle3",
+    "R_Pinky1",
+    "R_Pinky2",
+    "R_Pinky3",
+    "R_Ring1",
+    "R_Ring2",
+    "R_Ring3",
+    "R_Thumb1",
+    "R_Thumb2",
+    "R_Thumb3",
 ];
 
 /// A robot: its URDF model, its `robot.toml` and that description resolved to indices.
@@ -202,7 +247,12 @@ pub fn load_robot_with(toml_path: &Path, opts: &UrdfOptions) -> Result<Robot> {
     };
     let model = load_urdf_with(&dir.join(&desc.urdf), opts)?;
     let resolved = resolve(&desc, &model, toml_path)?;
-    Ok(Robot { model, desc, resolved, dir })
+    Ok(Robot {
+        model,
+        desc,
+        resolved,
+        dir,
+    })
 }
 
 /// A full-match regex: `^(?:pattern)$`.
@@ -215,7 +265,11 @@ fn full_regex(pattern: &str, field: &str, path: &Path) -> Result<Regex> {
 }
 
 /// Resolves `desc` against `model`; `path` (the robot.toml) is what errors name.
-pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Result<ResolvedDescription> {
+pub fn resolve(
+    desc: &RobotDescription,
+    model: &RobotModel,
+    path: &Path,
+) -> Result<ResolvedDescription> {
     let err = |field: String, message: String| CoreError::Description {
         path: path.to_path_buf(),
         field,
@@ -238,7 +292,10 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
             }
         }
         if !any {
-            return Err(err(field, format!("`{}` matches no actuated joint", g.joints)));
+            return Err(err(
+                field,
+                format!("`{}` matches no actuated joint", g.joints),
+            ));
         }
         for (what, v) in [
             ("stiffness", g.stiffness),
@@ -247,13 +304,19 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
             ("friction", g.friction),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(err(format!("pd_gains[{gi}].{what}"), format!("{v} must be finite and >= 0")));
+                return Err(err(
+                    format!("pd_gains[{gi}].{what}"),
+                    format!("{v} must be finite and >= 0"),
+                ));
             }
         }
-        if let Some(e) = g.effort_limit {
-            if e.is_nan() || e <= 0.0 {
-                return Err(err(format!("pd_gains[{gi}].effort_limit"), format!("{e} must be > 0")));
-            }
+        if let Some(e) = g.effort_limit
+            && (e.is_nan() || e <= 0.0)
+        {
+            return Err(err(
+                format!("pd_gains[{gi}].effort_limit"),
+                format!("{e} must be > 0"),
+            ));
         }
     }
     let mut gains = Vec::with_capacity(nd);
@@ -289,13 +352,13 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
                     continue;
                 }
                 any = true;
-                if let Some(prev) = set_by[d] {
-                    if q[d] != value {
-                        return Err(err(
-                            f,
-                            format!("joint `{name}` is also set by `{prev}` to a different angle"),
-                        ));
-                    }
+                if let Some(prev) = set_by[d]
+                    && q[d] != value
+                {
+                    return Err(err(
+                        f,
+                        format!("joint `{name}` is also set by `{prev}` to a different angle"),
+                    ));
                 }
                 set_by[d] = Some(pattern);
                 q[d] = value;
@@ -314,7 +377,10 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
         .map(|(i, p)| resolve_pose(&format!("calibration_poses[{i}]"), p))
         .collect::<Result<Vec<_>>>()?;
     if !desc.default_root_height.is_finite() {
-        return Err(err("default_root_height".to_string(), "not finite".to_string()));
+        return Err(err(
+            "default_root_height".to_string(),
+            "not finite".to_string(),
+        ));
     }
 
     let link = |field: &str, name: &str| -> Result<usize> {
@@ -322,14 +388,21 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
             let hint = crate::config::closest(name, link_names.iter().copied())
                 .map(|c| format!(" (did you mean `{c}`?)"))
                 .unwrap_or_default();
-            err(field.to_string(), format!("no link named `{name}` in the URDF{hint}"))
+            err(
+                field.to_string(),
+                format!("no link named `{name}` in the URDF{hint}"),
+            )
         })
     };
     let base_link = match &desc.base_link {
         Some(n) => link("base_link", n)?,
         None => 0,
     };
-    let torso_link = desc.torso_link.as_deref().map(|n| link("torso_link", n)).transpose()?;
+    let torso_link = desc
+        .torso_link
+        .as_deref()
+        .map(|n| link("torso_link", n))
+        .transpose()?;
     let feet = desc
         .feet
         .iter()
@@ -362,7 +435,12 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
         .pairs
         .iter()
         .enumerate()
-        .map(|(i, [pat, rep])| Ok((full_regex(pat, &format!("symmetry.pairs[{i}]"), path)?, rep.as_str())))
+        .map(|(i, [pat, rep])| {
+            Ok((
+                full_regex(pat, &format!("symmetry.pairs[{i}]"), path)?,
+                rep.as_str(),
+            ))
+        })
         .collect::<Result<Vec<_>>>()?;
     let mirror_names = |kind: &str, names: &[&str]| -> Result<Vec<usize>> {
         let index: std::collections::HashMap<&str, usize> =
@@ -398,7 +476,11 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
                 break;
             }
         }
-        Ok(mirror.iter().enumerate().map(|(i, m)| m.unwrap_or(i)).collect())
+        Ok(mirror
+            .iter()
+            .enumerate()
+            .map(|(i, m)| m.unwrap_or(i))
+            .collect())
     };
     let dof_mirror = mirror_names("joint", &dof_names)?;
     let link_mirror = mirror_names("link", &link_names)?;
@@ -452,7 +534,11 @@ pub fn resolve(desc: &RobotDescription, model: &RobotModel, path: &Path) -> Resu
 }
 
 /// Expands the `[[mapping]]` entries by side (see the module doc).
-fn resolve_mapping(desc: &RobotDescription, link_names: &[&str], path: &Path) -> Result<Vec<MappingPair>> {
+fn resolve_mapping(
+    desc: &RobotDescription,
+    link_names: &[&str],
+    path: &Path,
+) -> Result<Vec<MappingPair>> {
     let [left, right] = &desc.symmetry.side_words;
     let mut out: Vec<MappingPair> = Vec::new();
     let mut mapped_by: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
@@ -463,15 +549,27 @@ fn resolve_mapping(desc: &RobotDescription, link_names: &[&str], path: &Path) ->
             message,
         };
         if !(e.weight.is_finite() && e.weight >= 0.0) {
-            return Err(err("weight", format!("{} must be finite and >= 0", e.weight)));
+            return Err(err(
+                "weight",
+                format!("{} must be finite and >= 0", e.weight),
+            ));
         }
         let hre = full_regex(&e.human, &format!("mapping[{ei}].human"), path)?;
         let rre = full_regex(&e.robot, &format!("mapping[{ei}].robot"), path)?;
-        let humans: Vec<&str> = SMPL_H_JOINT_NAMES.iter().copied().filter(|h| hre.is_match(h)).collect();
+        let humans: Vec<&str> = SMPL_H_JOINT_NAMES
+            .iter()
+            .copied()
+            .filter(|h| hre.is_match(h))
+            .collect();
         if humans.is_empty() {
-            return Err(err("human", format!("`{}` matches no SMPL+H joint", e.human)));
+            return Err(err(
+                "human",
+                format!("`{}` matches no SMPL+H joint", e.human),
+            ));
         }
-        let robots: Vec<usize> = (0..link_names.len()).filter(|&l| rre.is_match(link_names[l])).collect();
+        let robots: Vec<usize> = (0..link_names.len())
+            .filter(|&l| rre.is_match(link_names[l]))
+            .collect();
         if robots.is_empty() {
             return Err(err("robot", format!("`{}` matches no robot link", e.robot)));
         }
@@ -511,9 +609,16 @@ fn resolve_mapping(desc: &RobotDescription, link_names: &[&str], path: &Path) ->
                 }
             };
             if let Some(prev) = mapped_by.insert(h, ei) {
-                return Err(err("human", format!("human joint `{h}` is already mapped by mapping[{prev}]")));
+                return Err(err(
+                    "human",
+                    format!("human joint `{h}` is already mapped by mapping[{prev}]"),
+                ));
             }
-            out.push(MappingPair { human: h.to_string(), link, weight: e.weight });
+            out.push(MappingPair {
+                human: h.to_string(),
+                link,
+                weight: e.weight,
+            });
         }
     }
     Ok(out)

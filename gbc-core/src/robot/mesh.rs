@@ -32,7 +32,11 @@ pub fn read_mesh_vertices(path: &Path) -> Result<Vec<DVec3>, MeshError> {
     if !path.is_file() {
         return Err(MeshError::NotFound);
     }
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     match ext.as_str() {
         "stl" => read_stl_vertices(path),
         "obj" => {
@@ -68,9 +72,9 @@ pub fn parse_obj_vertices(text: &str) -> Result<Vec<DVec3>, MeshError> {
         }
         let mut c = [0.0f64; 3];
         for slot in &mut c {
-            let tok = it
-                .next()
-                .ok_or_else(|| MeshError::Read(format!("line {}: vertex needs 3 numbers", i + 1)))?;
+            let tok = it.next().ok_or_else(|| {
+                MeshError::Read(format!("line {}: vertex needs 3 numbers", i + 1))
+            })?;
             *slot = tok
                 .parse::<f64>()
                 .ok()
@@ -89,7 +93,9 @@ pub fn convex_hull_points(points: &[DVec3], scale: DVec3) -> Result<Vec<DVec3>, 
         return Err(MeshError::Read(format!("non-finite vertex {bad}")));
     }
     if !scale.is_finite() || scale.cmpeq(DVec3::ZERO).any() {
-        return Err(MeshError::Degenerate(format!("scale {scale} has a zero or non-finite entry")));
+        return Err(MeshError::Degenerate(format!(
+            "scale {scale} has a zero or non-finite entry"
+        )));
     }
     let pts: Vec<parry3d::math::Vector3> = points
         .iter()
@@ -99,16 +105,39 @@ pub fn convex_hull_points(points: &[DVec3], scale: DVec3) -> Result<Vec<DVec3>, 
         })
         .collect();
     if pts.len() < 4 {
-        return Err(MeshError::Degenerate(format!("{} vertices (need at least 4)", pts.len())));
+        return Err(MeshError::Degenerate(format!(
+            "{} vertices (need at least 4)",
+            pts.len()
+        )));
     }
     // parry's quickhull can still panic on pathological (e.g. all-coplanar) input despite the
     // `try_` name; a bad mesh file must give an error, never abort the program.
     let hull = std::panic::catch_unwind(|| parry3d::transformation::try_convex_hull(&pts));
-    let (verts, _faces) = match hull {
+    let (verts, faces) = match hull {
         Ok(Ok(h)) => h,
-        Ok(Err(e)) => return Err(MeshError::Degenerate(format!("{e:?}"))),
+        Ok(Err(e)) => return Err(MeshError::Degenerate(e.to_string())),
         Err(_) => return Err(MeshError::Degenerate("hull computation failed".to_string())),
     };
+    // A flat (coplanar) mesh gives a zero-volume "hull" that no simulator can collide with.
+    let vol: f64 = faces
+        .iter()
+        .map(|f| {
+            let [a, b, c] = f.map(|i| verts[i as usize].as_dvec3());
+            a.dot(b.cross(c)) / 6.0
+        })
+        .sum();
+    let (lo, hi) = verts
+        .iter()
+        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v.as_dvec3()), hi.max(v.as_dvec3()))
+        });
+    let extent = (hi - lo).max_element();
+    // (NaN volume or extent also lands here.)
+    if vol.abs().partial_cmp(&(1e-9 * extent.powi(3))) != Some(std::cmp::Ordering::Greater) {
+        return Err(MeshError::Degenerate(format!(
+            "the mesh is flat (hull volume {vol:.3e})"
+        )));
+    }
     let mut out: Vec<DVec3> = Vec::with_capacity(verts.len());
     let mut seen = std::collections::HashSet::with_capacity(verts.len());
     for v in verts {
@@ -116,9 +145,6 @@ pub fn convex_hull_points(points: &[DVec3], scale: DVec3) -> Result<Vec<DVec3>, 
         if seen.insert(key) {
             out.push(DVec3::new(v.x as f64, v.y as f64, v.z as f64));
         }
-    }
-    if out.len() < 4 {
-        return Err(MeshError::Degenerate(format!("hull has {} vertices (flat mesh)", out.len())));
     }
     Ok(out)
 }
@@ -152,6 +178,11 @@ mod tests {
         assert!(convex_hull_points(&flat, DVec3::ONE).is_err());
         assert!(convex_hull_points(&flat[..2], DVec3::ONE).is_err());
         assert!(parse_obj_vertices("v 1 2\n").is_err());
-        assert_eq!(parse_obj_vertices("# c\nv 1 2 3\nvn 0 0 1\nf 1 1 1\n").unwrap().len(), 1);
+        assert_eq!(
+            parse_obj_vertices("# c\nv 1 2 3\nvn 0 0 1\nf 1 1 1\n")
+                .unwrap()
+                .len(),
+            1
+        );
     }
 }

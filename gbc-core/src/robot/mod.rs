@@ -2,6 +2,7 @@
 
 pub mod description;
 pub mod mesh;
+pub mod mjcf;
 pub mod model;
 pub mod simplify;
 pub mod urdf;

@@ -13,14 +13,20 @@ pub struct Pose {
 }
 
 impl Pose {
-    pub const IDENTITY: Pose = Pose { translation: DVec3::ZERO, rotation: DQuat::IDENTITY };
+    pub const IDENTITY: Pose = Pose {
+        translation: DVec3::ZERO,
+        rotation: DQuat::IDENTITY,
+    };
 
     /// URDF `<origin xyz rpy>`: R = Rz(yaw) Ry(pitch) Rx(roll).
     pub fn from_xyz_rpy(xyz: [f64; 3], rpy: [f64; 3]) -> Pose {
         let rotation = DQuat::from_rotation_z(rpy[2])
             * DQuat::from_rotation_y(rpy[1])
             * DQuat::from_rotation_x(rpy[0]);
-        Pose { translation: DVec3::from_array(xyz), rotation }
+        Pose {
+            translation: DVec3::from_array(xyz),
+            rotation,
+        }
     }
 
     /// `self * other`: maps points of `other`'s child frame into `self`'s parent frame.
@@ -37,7 +43,10 @@ impl Pose {
 
     pub fn inverse(&self) -> Pose {
         let r = self.rotation.conjugate();
-        Pose { translation: -(r * self.translation), rotation: r }
+        Pose {
+            translation: -(r * self.translation),
+            rotation: r,
+        }
     }
 }
 
@@ -98,19 +107,35 @@ pub struct Inertial {
 }
 
 impl Inertial {
-    pub const ZERO: Inertial = Inertial { mass: 0.0, origin: Pose::IDENTITY, inertia: [0.0; 6] };
+    pub const ZERO: Inertial = Inertial {
+        mass: 0.0,
+        origin: Pose::IDENTITY,
+        inertia: [0.0; 6],
+    };
 }
 
 /// Collision geometry. Cylinders and capsules are along the local z axis (URDF convention);
 /// `length` is the length of the cylindrical part.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shape {
-    Box { half_extents: DVec3 },
-    Sphere { radius: f64 },
-    Cylinder { radius: f64, length: f64 },
-    Capsule { radius: f64, length: f64 },
+    Box {
+        half_extents: DVec3,
+    },
+    Sphere {
+        radius: f64,
+    },
+    Cylinder {
+        radius: f64,
+        length: f64,
+    },
+    Capsule {
+        radius: f64,
+        length: f64,
+    },
     /// Convex hull of a mesh, vertices in the collision frame (mesh scale applied).
-    ConvexHull { points: Vec<DVec3> },
+    ConvexHull {
+        points: Vec<DVec3>,
+    },
 }
 
 #[derive(Clone, Debug)]
@@ -162,11 +187,17 @@ impl RobotModel {
 
     /// Index in the `q` vector of the actuated joint called `name`.
     pub fn dof_index(&self, name: &str) -> Option<usize> {
-        self.joints.iter().find(|j| j.name == name).and_then(|j| j.dof)
+        self.joints
+            .iter()
+            .find(|j| j.name == name)
+            .and_then(|j| j.dof)
     }
 
     pub fn dof_names(&self) -> Vec<&str> {
-        self.dofs.iter().map(|&j| self.joints[j].name.as_str()).collect()
+        self.dofs
+            .iter()
+            .map(|&j| self.joints[j].name.as_str())
+            .collect()
     }
 
     pub fn total_mass(&self) -> f64 {

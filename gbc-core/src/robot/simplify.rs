@@ -18,9 +18,10 @@
 //!
 //! The output URDF is the source XML text with only two kinds of edits: each mesh `<collision>`
 //! is replaced by one `<collision>` per fitted primitive, and each mesh `<visual>` is dropped
-//! (primitive visuals stay). Everything else — inertials, joints, limits, comments, formatting —
-//! is copied byte for byte. The XML is scanned and written by hand (no XML crate) for exactly that
-//! reason: a parse-and-serialize round trip would reformat numbers and drop comments.
+//! (primitive visuals stay), as are comments that hold mesh elements. Everything else —
+//! inertials, joints, limits, other comments, formatting — is copied byte for byte. The XML is
+//! scanned and written by hand (no XML crate) for exactly that reason: a parse-and-serialize
+//! round trip would reformat numbers and drop comments.
 
 use crate::error::{CoreError, Result};
 use crate::robot::model::{Pose, RobotModel, Shape};
@@ -109,8 +110,13 @@ pub struct LinkFit {
     pub parts: Vec<usize>,
     /// Volume of the hull's bounding box in its best frame (sum over meshes), for comparison.
     pub obb_volume: f64,
-    /// Fraction of hull vertices inside (within 1 mm of) the fitted primitives.
+    /// Volume of the mesh hulls (union), estimated on a grid.
+    pub hull_volume: f64,
+    /// Fraction of the mesh hulls' volume inside the primitives.
     pub coverage: f64,
+    /// Primitive volume outside the mesh hulls, as a fraction of the hull volume (overlapping
+    /// primitives count twice, so an upper bound).
+    pub excess: f64,
     pub is_foot: bool,
 }
 
@@ -128,7 +134,11 @@ fn shape_volume(shape: &Shape) -> f64 {
         Shape::Sphere { radius } => 4.0 / 3.0 * PI * radius.powi(3),
         Shape::Capsule { radius, length } | Shape::Cylinder { radius, length } => {
             PI * radius * radius * length
-                + if matches!(shape, Shape::Capsule { .. }) { 4.0 / 3.0 * PI * radius.powi(3) } else { 0.0 }
+                + if matches!(shape, Shape::Capsule { .. }) {
+                    4.0 / 3.0 * PI * radius.powi(3)
+                } else {
+                    0.0
+                }
         }
         Shape::ConvexHull { .. } => 0.0,
     }
@@ -162,7 +172,11 @@ fn box_in_frame(points: &[DVec3], rotation: DMat3) -> Obb {
         lo = lo.min(l);
         hi = hi.max(l);
     }
-    Obb { center: rotation * ((lo + hi) * 0.5), rotation, half_extents: (hi - lo) * 0.5 }
+    Obb {
+        center: rotation * ((lo + hi) * 0.5),
+        rotation,
+        half_extents: (hi - lo) * 0.5,
+    }
 }
 
 /// Eigenvectors (columns, right-handed) of a symmetric 3x3 matrix by cyclic Jacobi rotations.
@@ -184,18 +198,14 @@ fn symmetric_eigenvectors(m: DMat3) -> DMat3 {
             let c = 1.0 / (t * t + 1.0).sqrt();
             let s = t * c;
             // A <- J^T A J with J the rotation in the (p, q) plane.
-            for k in 0..3 {
-                let akp = a[k][p];
-                let akq = a[k][q];
-                a[k][p] = c * akp - s * akq;
-                a[k][q] = s * akp + c * akq;
+            for row in a.iter_mut() {
+                let (akp, akq) = (row[p], row[q]);
+                row[p] = c * akp - s * akq;
+                row[q] = s * akp + c * akq;
             }
-            for k in 0..3 {
-                let apk = a[p][k];
-                let aqk = a[q][k];
-                a[p][k] = c * apk - s * aqk;
-                a[q][k] = s * apk + c * aqk;
-            }
+            let (rp, rq) = (a[p], a[q]);
+            a[p] = std::array::from_fn(|k| c * rp[k] - s * rq[k]);
+            a[q] = std::array::from_fn(|k| s * rp[k] + c * rq[k]);
             for row in &mut v {
                 let vp = row[p];
                 let vq = row[q];
@@ -241,15 +251,30 @@ pub fn fit_obb(points: &[DVec3]) -> Obb {
 /// Re-express a box with the axis permutation / signs closest to the identity, so the written
 /// `rpy` is small and readable for boxes that are (nearly) aligned with their frame.
 fn canonicalize(obb: Obb) -> Obb {
-    let cols = [obb.rotation.col(0), obb.rotation.col(1), obb.rotation.col(2)];
+    let cols = [
+        obb.rotation.col(0),
+        obb.rotation.col(1),
+        obb.rotation.col(2),
+    ];
     let h = [obb.half_extents.x, obb.half_extents.y, obb.half_extents.z];
-    let perms = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+    let perms = [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ];
     let mut best = obb;
     let mut best_trace = f64::NEG_INFINITY;
     for perm in perms {
         for signs in 0..8u8 {
             let s = |i: usize| if signs & (1 << i) != 0 { -1.0 } else { 1.0 };
-            let r = DMat3::from_cols(cols[perm[0]] * s(0), cols[perm[1]] * s(1), cols[perm[2]] * s(2));
+            let r = DMat3::from_cols(
+                cols[perm[0]] * s(0),
+                cols[perm[1]] * s(1),
+                cols[perm[2]] * s(2),
+            );
             if r.determinant() < 0.0 {
                 continue;
             }
@@ -269,7 +294,11 @@ fn canonicalize(obb: Obb) -> Obb {
 
 /// The primitive for one box given the shape rules (or a forced kind). Returns the primitive's
 /// pose in the points' frame.
-fn primitive_from_obb(obb: &Obb, kind: Option<PrimitiveKind>, opts: &SimplifyOptions) -> (Pose, Shape) {
+fn primitive_from_obb(
+    obb: &Obb,
+    kind: Option<PrimitiveKind>,
+    opts: &SimplifyOptions,
+) -> (Pose, Shape) {
     let h = obb.half_extents;
     let mut order = [0usize, 1, 2];
     order.sort_by(|&i, &j| h[j].total_cmp(&h[i]));
@@ -284,12 +313,20 @@ fn primitive_from_obb(obb: &Obb, kind: Option<PrimitiveKind>, opts: &SimplifyOpt
     let rotation = DQuat::from_mat3(&obb.rotation).normalize();
     match kind {
         PrimitiveKind::Box => (
-            Pose { translation: obb.center, rotation },
+            Pose {
+                translation: obb.center,
+                rotation,
+            },
             Shape::Box { half_extents: h },
         ),
         PrimitiveKind::Sphere => (
-            Pose { translation: obb.center, rotation: DQuat::IDENTITY },
-            Shape::Sphere { radius: (a + b + c) / 3.0 },
+            Pose {
+                translation: obb.center,
+                rotation: DQuat::IDENTITY,
+            },
+            Shape::Sphere {
+                radius: (a + b + c) / 3.0,
+            },
         ),
         PrimitiveKind::Capsule => {
             let radius = 0.5 * (b + c);
@@ -300,7 +337,13 @@ fn primitive_from_obb(obb: &Obb, kind: Option<PrimitiveKind>, opts: &SimplifyOpt
             }
             // Shortest turn of z onto the long axis: rpy stays small for near-vertical limbs.
             let rot = DQuat::from_rotation_arc(DVec3::Z, axis).normalize();
-            (Pose { translation: obb.center, rotation: rot }, Shape::Capsule { radius, length })
+            (
+                Pose {
+                    translation: obb.center,
+                    rotation: rot,
+                },
+                Shape::Capsule { radius, length },
+            )
         }
     }
 }
@@ -345,8 +388,11 @@ fn hull_in_plane(points: &[DVec3], n: DVec3) -> Vec<DVec3> {
     }
     let u = n.any_orthonormal_vector();
     let v = n.cross(u);
-    let mut idx: Vec<(f64, f64, usize)> =
-        points.iter().enumerate().map(|(i, p)| (u.dot(*p), v.dot(*p), i)).collect();
+    let mut idx: Vec<(f64, f64, usize)> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (u.dot(*p), v.dot(*p), i))
+        .collect();
     idx.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
     let cross = |o: (f64, f64, usize), a: (f64, f64, usize), b: (f64, f64, usize)| {
         (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
@@ -354,10 +400,15 @@ fn hull_in_plane(points: &[DVec3], n: DVec3) -> Vec<DVec3> {
     let mut hull: Vec<(f64, f64, usize)> = Vec::new();
     for pass in 0..2 {
         let start = hull.len();
-        let iter: Box<dyn Iterator<Item = &(f64, f64, usize)>> =
-            if pass == 0 { Box::new(idx.iter()) } else { Box::new(idx.iter().rev()) };
+        let iter: Box<dyn Iterator<Item = &(f64, f64, usize)>> = if pass == 0 {
+            Box::new(idx.iter())
+        } else {
+            Box::new(idx.iter().rev())
+        };
         for &p in iter {
-            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0 {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
                 hull.pop();
             }
             hull.push(p);
@@ -368,13 +419,24 @@ fn hull_in_plane(points: &[DVec3], n: DVec3) -> Vec<DVec3> {
 }
 
 /// Fit one convex hull (points in their own frame) with `parts` slabs along its long axis.
-fn fit_parts(points: &[DVec3], parts: usize, kind: Option<PrimitiveKind>, opts: &SimplifyOptions) -> Vec<(Pose, Shape)> {
+fn fit_parts(
+    points: &[DVec3],
+    parts: usize,
+    kind: Option<PrimitiveKind>,
+    opts: &SimplifyOptions,
+) -> Vec<(Pose, Shape)> {
     let whole = fit_obb(points);
     if parts <= 1 {
         return vec![primitive_from_obb(&whole, kind, opts)];
     }
     let h = whole.half_extents;
-    let long = if h.x >= h.y && h.x >= h.z { 0 } else if h.y >= h.z { 1 } else { 2 };
+    let long = if h.x >= h.y && h.x >= h.z {
+        0
+    } else if h.y >= h.z {
+        1
+    } else {
+        2
+    };
     let axis = whole.rotation.col(long);
     let c = axis.dot(whole.center);
     let len = 2.0 * h[long];
@@ -410,6 +472,64 @@ fn inside(pose: &Pose, shape: &Shape, p: DVec3, tol: f64) -> bool {
             l.z.abs() <= 0.5 * length + tol && l.truncate().length() <= radius + tol
         }
         Shape::ConvexHull { .. } => false,
+    }
+}
+
+struct VolumeFit {
+    hull_volume: f64,
+    covered: f64,
+    excess: f64,
+}
+
+/// Fit quality by sampling the cell centres of a regular 24^3 grid over the hulls' bounding box
+/// (deterministic, ~1e-3 relative for smooth shapes).
+fn volume_fit(hulls: &[Vec<DVec3>], prims: &[FittedPrimitive]) -> VolumeFit {
+    use parry3d::query::PointQuery;
+    let polys: Vec<_> = hulls
+        .iter()
+        .filter_map(|h| {
+            let pts: Vec<parry3d::math::Vector> = h
+                .iter()
+                .map(|p| parry3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32))
+                .collect();
+            parry3d::shape::ConvexPolyhedron::from_convex_hull(&pts)
+        })
+        .collect();
+    let all: Vec<DVec3> = hulls.iter().flatten().copied().collect();
+    let bb = box_in_frame(&all, DMat3::IDENTITY);
+    let n = 24usize;
+    let lo = bb.center - bb.half_extents;
+    let cell = bb.half_extents * (2.0 / n as f64);
+    let (mut in_hull, mut in_both) = (0usize, 0usize);
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let p = lo + cell * DVec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5);
+                let pf = parry3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32);
+                if !polys.iter().any(|h| h.contains_local_point(pf)) {
+                    continue;
+                }
+                in_hull += 1;
+                if prims.iter().any(|pr| inside(&pr.origin, &pr.shape, p, 0.0)) {
+                    in_both += 1;
+                }
+            }
+        }
+    }
+    let dv = cell.x * cell.y * cell.z;
+    let hull_volume = in_hull as f64 * dv;
+    if in_hull == 0 {
+        return VolumeFit {
+            hull_volume,
+            covered: 0.0,
+            excess: 0.0,
+        };
+    }
+    let prim_volume: f64 = prims.iter().map(|p| p.volume()).sum();
+    VolumeFit {
+        hull_volume,
+        covered: in_both as f64 / in_hull as f64,
+        excess: ((prim_volume - in_both as f64 * dv) / hull_volume).max(0.0),
     }
 }
 
@@ -476,8 +596,13 @@ pub fn fit_model(model: &RobotModel, opts: &SimplifyOptions) -> Result<Vec<LinkF
             let aabb = box_in_frame(&link_points, DMat3::IDENTITY);
             obb_volume = fit_obb(&link_points).volume();
             primitives.push(FittedPrimitive {
-                origin: Pose { translation: aabb.center, rotation: DQuat::IDENTITY },
-                shape: Shape::Box { half_extents: aabb.half_extents },
+                origin: Pose {
+                    translation: aabb.center,
+                    rotation: DQuat::IDENTITY,
+                },
+                shape: Shape::Box {
+                    half_extents: aabb.half_extents,
+                },
             });
             parts.push(1);
         } else {
@@ -504,17 +629,20 @@ pub fn fit_model(model: &RobotModel, opts: &SimplifyOptions) -> Result<Vec<LinkF
                 }));
             }
         }
-        let covered = link_points
+        let hulls_link: Vec<Vec<DVec3>> = meshes
             .iter()
-            .filter(|p| primitives.iter().any(|pr| inside(&pr.origin, &pr.shape, **p, 1e-3)))
-            .count();
+            .map(|(c, pts)| pts.iter().map(|p| c.origin.transform_point(*p)).collect())
+            .collect();
+        let q = volume_fit(&hulls_link, &primitives);
         fits.push(LinkFit {
             link: link.name.clone(),
             sources: meshes.iter().map(|(c, _)| c.source.clone()).collect(),
             primitives,
             parts,
             obb_volume,
-            coverage: covered as f64 / link_points.len() as f64,
+            hull_volume: q.hull_volume,
+            coverage: q.covered,
+            excess: q.excess,
             is_foot,
         });
     }
@@ -530,7 +658,13 @@ pub fn simplify_urdf(
     opts: &SimplifyOptions,
 ) -> Result<Simplified> {
     let fits = fit_model(model, opts)?;
-    let urdf = rewrite_urdf(source_xml, &model.source, source_name, &fits, opts.keep_mesh_visuals)?;
+    let urdf = rewrite_urdf(
+        source_xml,
+        &model.source,
+        source_name,
+        &fits,
+        opts.keep_mesh_visuals,
+    )?;
     Ok(Simplified { urdf, fits })
 }
 
@@ -553,13 +687,20 @@ struct Element {
 
 impl Element {
     fn attr(&self, key: &str) -> Option<&str> {
-        self.attrs.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str())
+        self.attrs
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
     }
 }
 
 fn xml_err(path: &Path, offset: usize, text: &str, message: impl Into<String>) -> CoreError {
     let line = text[..offset.min(text.len())].matches('\n').count() + 1;
-    CoreError::Urdf { path: path.to_path_buf(), element: format!("line {line}"), message: message.into() }
+    CoreError::Urdf {
+        path: path.to_path_buf(),
+        element: format!("line {line}"),
+        message: message.into(),
+    }
 }
 
 fn unescape(s: &str) -> String {
@@ -570,9 +711,14 @@ fn unescape(s: &str) -> String {
         .replace("&amp;", "&")
 }
 
-/// Scan `text` into elements (comments, processing instructions, CDATA and DOCTYPE skipped).
-fn scan_xml(text: &str, path: &Path) -> Result<Vec<Element>> {
+/// Elements and comment byte ranges of a scanned document.
+type Scanned = (Vec<Element>, Vec<(usize, usize)>);
+
+/// Scan `text` into elements (comments, processing instructions, CDATA and DOCTYPE skipped) and
+/// the byte ranges of the comments.
+fn scan_xml_with_comments(text: &str, path: &Path) -> Result<Scanned> {
     let bytes = text.as_bytes();
+    let mut comments = Vec::new();
     let mut elems: Vec<Element> = Vec::new();
     let mut stack: Vec<usize> = Vec::new();
     let mut i = 0;
@@ -580,26 +726,42 @@ fn scan_xml(text: &str, path: &Path) -> Result<Vec<Element>> {
     while let Some(lt) = find(i, "<") {
         let rest = &text[lt..];
         if rest.starts_with("<!--") {
-            i = find(lt + 4, "-->").ok_or_else(|| xml_err(path, lt, text, "unterminated comment"))? + 3;
+            i = find(lt + 4, "-->")
+                .ok_or_else(|| xml_err(path, lt, text, "unterminated comment"))?
+                + 3;
+            comments.push((lt, i));
         } else if rest.starts_with("<?") {
             i = find(lt + 2, "?>").ok_or_else(|| xml_err(path, lt, text, "unterminated <?"))? + 2;
         } else if rest.starts_with("<![CDATA[") {
-            i = find(lt + 9, "]]>").ok_or_else(|| xml_err(path, lt, text, "unterminated CDATA"))? + 3;
+            i = find(lt + 9, "]]>").ok_or_else(|| xml_err(path, lt, text, "unterminated CDATA"))?
+                + 3;
         } else if rest.starts_with("<!") {
             i = find(lt + 2, ">").ok_or_else(|| xml_err(path, lt, text, "unterminated <!"))? + 1;
         } else if rest.starts_with("</") {
-            let gt = find(lt, ">").ok_or_else(|| xml_err(path, lt, text, "unterminated end tag"))?;
+            let gt =
+                find(lt, ">").ok_or_else(|| xml_err(path, lt, text, "unterminated end tag"))?;
             let name = text[lt + 2..gt].trim();
-            let top = stack.pop().ok_or_else(|| xml_err(path, lt, text, format!("</{name}> without a start tag")))?;
+            let top = stack
+                .pop()
+                .ok_or_else(|| xml_err(path, lt, text, format!("</{name}> without a start tag")))?;
             if elems[top].name != name {
-                return Err(xml_err(path, lt, text, format!("</{name}> closes <{}>", elems[top].name)));
+                return Err(xml_err(
+                    path,
+                    lt,
+                    text,
+                    format!("</{name}> closes <{}>", elems[top].name),
+                ));
             }
             elems[top].end = gt + 1;
             i = gt + 1;
         } else {
             // Start or empty tag: name, then attributes with quoted values (which may hold '>').
             let mut j = lt + 1;
-            while j < bytes.len() && !bytes[j].is_ascii_whitespace() && bytes[j] != b'>' && bytes[j] != b'/' {
+            while j < bytes.len()
+                && !bytes[j].is_ascii_whitespace()
+                && bytes[j] != b'>'
+                && bytes[j] != b'/'
+            {
                 j += 1;
             }
             let name = text[lt + 1..j].to_string();
@@ -625,7 +787,9 @@ fn scan_xml(text: &str, path: &Path) -> Result<Vec<Element>> {
                     j += 2;
                     break;
                 }
-                let eq = find(j, "=").ok_or_else(|| xml_err(path, j, text, format!("<{name}>: attribute without value")))?;
+                let eq = find(j, "=").ok_or_else(|| {
+                    xml_err(path, j, text, format!("<{name}>: attribute without value"))
+                })?;
                 let key = text[j..eq].trim().to_string();
                 let mut q = eq + 1;
                 while q < bytes.len() && bytes[q].is_ascii_whitespace() {
@@ -634,15 +798,37 @@ fn scan_xml(text: &str, path: &Path) -> Result<Vec<Element>> {
                 let quote = match bytes.get(q) {
                     Some(b'"') => "\"",
                     Some(b'\'') => "'",
-                    _ => return Err(xml_err(path, q, text, format!("<{name}>: attribute {key} not quoted"))),
+                    _ => {
+                        return Err(xml_err(
+                            path,
+                            q,
+                            text,
+                            format!("<{name}>: attribute {key} not quoted"),
+                        ));
+                    }
                 };
-                let close = find(q + 1, quote).ok_or_else(|| xml_err(path, q, text, format!("<{name}>: unterminated attribute {key}")))?;
+                let close = find(q + 1, quote).ok_or_else(|| {
+                    xml_err(
+                        path,
+                        q,
+                        text,
+                        format!("<{name}>: unterminated attribute {key}"),
+                    )
+                })?;
                 attrs.push((key, unescape(&text[q + 1..close])));
                 j = close + 1;
             }
             let idx = elems.len();
             let parent = stack.last().copied();
-            elems.push(Element { name, attrs, start: lt, end: j, start_tag_end: j, parent, children: Vec::new() });
+            elems.push(Element {
+                name,
+                attrs,
+                start: lt,
+                end: j,
+                start_tag_end: j,
+                parent,
+                children: Vec::new(),
+            });
             if let Some(p) = parent {
                 elems[p].children.push(idx);
             }
@@ -653,9 +839,14 @@ fn scan_xml(text: &str, path: &Path) -> Result<Vec<Element>> {
         }
     }
     if let Some(&open) = stack.last() {
-        return Err(xml_err(path, elems[open].start, text, format!("<{}> is never closed", elems[open].name)));
+        return Err(xml_err(
+            path,
+            elems[open].start,
+            text,
+            format!("<{}> is never closed", elems[open].name),
+        ));
     }
-    Ok(elems)
+    Ok((elems, comments))
 }
 
 fn contains_mesh(elems: &[Element], e: usize) -> bool {
@@ -666,7 +857,10 @@ fn contains_mesh(elems: &[Element], e: usize) -> bool {
 fn line_indent(text: &str, pos: usize) -> Option<&str> {
     let line_start = text[..pos].rfind('\n').map_or(0, |k| k + 1);
     let prefix = &text[line_start..pos];
-    prefix.chars().all(|c| c == ' ' || c == '\t').then_some(prefix)
+    prefix
+        .chars()
+        .all(|c| c == ' ' || c == '\t')
+        .then_some(prefix)
 }
 
 /// Byte range to delete for an element: whole lines when it stands on lines of its own.
@@ -674,9 +868,15 @@ fn removal_span(text: &str, start: usize, end: usize) -> (usize, usize) {
     let line_start = text[..start].rfind('\n').map_or(0, |k| k + 1);
     let after = &text[end..];
     let line_end = after.find('\n').map(|k| end + k + 1).unwrap_or(text.len());
-    let own_line_before = text[line_start..start].chars().all(|c| c == ' ' || c == '\t');
+    let own_line_before = text[line_start..start]
+        .chars()
+        .all(|c| c == ' ' || c == '\t');
     let own_line_after = text[end..line_end].trim().is_empty();
-    if own_line_before && own_line_after { (line_start, line_end) } else { (start, end) }
+    if own_line_before && own_line_after {
+        (line_start, line_end)
+    } else {
+        (start, end)
+    }
 }
 
 /// Numbers written with up to 6 decimals (1 um / 1 urad), no trailing zeros, no "-0".
@@ -719,10 +919,18 @@ fn primitive_xml(p: &FittedPrimitive, indent: &str, name_attr: &str) -> String {
         ),
         Shape::Sphere { radius } => format!("<sphere radius=\"{}\"/>", fmt_num(*radius)),
         Shape::Capsule { radius, length } => {
-            format!("<capsule radius=\"{}\" length=\"{}\"/>", fmt_num(*radius), fmt_num(*length))
+            format!(
+                "<capsule radius=\"{}\" length=\"{}\"/>",
+                fmt_num(*radius),
+                fmt_num(*length)
+            )
         }
         Shape::Cylinder { radius, length } => {
-            format!("<cylinder radius=\"{}\" length=\"{}\"/>", fmt_num(*radius), fmt_num(*length))
+            format!(
+                "<cylinder radius=\"{}\" length=\"{}\"/>",
+                fmt_num(*radius),
+                fmt_num(*length)
+            )
         }
         Shape::ConvexHull { .. } => String::new(),
     };
@@ -738,11 +946,13 @@ fn primitive_xml(p: &FittedPrimitive, indent: &str, name_attr: &str) -> String {
 }
 
 fn xml_escape_attr(s: &str) -> String {
-    s.replace('&', "&amp;").replace('"', "&quot;").replace('<', "&lt;")
+    s.replace('&', "&amp;")
+        .replace('"', "&quot;")
+        .replace('<', "&lt;")
 }
 
 /// Replace the mesh collisions of the links in `fits` by their primitives and drop mesh visuals
-/// (unless `keep_mesh_visuals`). A foot's primitive replaces its first mesh collision and its
+/// and comments that contain mesh elements (unless `keep_mesh_visuals`). A foot's primitive replaces its first mesh collision and its
 /// other mesh collisions are removed.
 pub fn rewrite_urdf(
     text: &str,
@@ -751,11 +961,15 @@ pub fn rewrite_urdf(
     fits: &[LinkFit],
     keep_mesh_visuals: bool,
 ) -> Result<String> {
-    let elems = scan_xml(text, path)?;
+    let (elems, comments) = scan_xml_with_comments(text, path)?;
     let root = elems
         .iter()
         .position(|e| e.parent.is_none())
-        .ok_or_else(|| CoreError::Urdf { path: path.to_path_buf(), element: "robot".into(), message: "no root element".into() })?;
+        .ok_or_else(|| CoreError::Urdf {
+            path: path.to_path_buf(),
+            element: "robot".into(),
+            message: "no root element".into(),
+        })?;
     if elems[root].name != "robot" {
         return Err(CoreError::Urdf {
             path: path.to_path_buf(),
@@ -765,6 +979,15 @@ pub fn rewrite_urdf(
     }
     // (start, end, replacement), applied back to front.
     let mut edits: Vec<(usize, usize, String)> = Vec::new();
+    // Commented-out mesh elements are dead references to files the output must not need.
+    if !keep_mesh_visuals {
+        for &(s, e) in &comments {
+            if text[s..e].contains("<mesh") {
+                let (s, e) = removal_span(text, s, e);
+                edits.push((s, e, String::new()));
+            }
+        }
+    }
     let mut seen = vec![false; fits.len()];
     for &l in &elems[root].children {
         let link = &elems[l];
@@ -785,13 +1008,22 @@ pub fn rewrite_urdf(
         }
         let Some(fi) = fit else {
             if let Some(&c) = mesh_collisions.first() {
-                return Err(xml_err(path, elems[c].start, text, format!("link {name}: mesh collision without a fit")));
+                return Err(xml_err(
+                    path,
+                    elems[c].start,
+                    text,
+                    format!("link {name}: mesh collision without a fit"),
+                ));
             }
             continue;
         };
         seen[fi] = true;
         let f = &fits[fi];
-        let expected = if f.is_foot { mesh_collisions.len().min(1) } else { f.sources.len() };
+        let expected = if f.is_foot {
+            mesh_collisions.len().min(1)
+        } else {
+            f.sources.len()
+        };
         if mesh_collisions.len() != f.sources.len() || expected == 0 {
             return Err(xml_err(
                 path,
@@ -820,7 +1052,10 @@ pub fn rewrite_urdf(
                 .attr("name")
                 .map(|n| format!(" name=\"{}\"", xml_escape_attr(n)))
                 .unwrap_or_default();
-            let mut rep: String = per_mesh[k].iter().map(|p| primitive_xml(p, indent, &name_attr)).collect();
+            let mut rep: String = per_mesh[k]
+                .iter()
+                .map(|p| primitive_xml(p, indent, &name_attr))
+                .collect();
             if (s, e) == (col.start, col.end) {
                 // Not on its own line: keep the surrounding layout.
                 rep = rep.trim().to_string();
@@ -874,7 +1109,11 @@ mod tests {
             for j in -1..=1 {
                 for k in -1..=1 {
                     if i * j * k != 0 || (i == 0) as i32 + (j == 0) as i32 + (k == 0) as i32 == 1 {
-                        pts.push(pose.transform_point(DVec3::new(i as f64 * h.x, j as f64 * h.y, k as f64 * h.z)));
+                        pts.push(pose.transform_point(DVec3::new(
+                            i as f64 * h.x,
+                            j as f64 * h.y,
+                            k as f64 * h.z,
+                        )));
                     }
                 }
             }
@@ -909,7 +1148,12 @@ mod tests {
         RobotModel {
             name: "t".into(),
             source: "t.urdf".into(),
-            links: vec![Link { name: name.into(), parent_joint: None, inertial: Inertial::ZERO, collisions }],
+            links: vec![Link {
+                name: name.into(),
+                parent_joint: None,
+                inertial: Inertial::ZERO,
+                collisions,
+            }],
             joints: vec![],
             dofs: vec![],
         }
@@ -917,7 +1161,12 @@ mod tests {
 
     #[test]
     fn rpy_round_trip() {
-        for rpy in [[0.3, -0.2, 1.1], [0.0, 0.0, 0.0], [-2.5, 1.2, -0.7], [0.1, std::f64::consts::FRAC_PI_2, 0.0]] {
+        for rpy in [
+            [0.3, -0.2, 1.1],
+            [0.0, 0.0, 0.0],
+            [-2.5, 1.2, -0.7],
+            [0.1, std::f64::consts::FRAC_PI_2, 0.0],
+        ] {
             let q = Pose::from_xyz_rpy([0.0; 3], rpy).rotation;
             let back = Pose::from_xyz_rpy([0.0; 3], quat_to_rpy(q)).rotation;
             assert!(q.dot(back).abs() > 1.0 - 1e-12, "{rpy:?}");
@@ -931,7 +1180,12 @@ mod tests {
         let obb = fit_obb(&box_points(h, &pose));
         let mut got = obb.half_extents.to_array();
         got.sort_by(f64::total_cmp);
-        assert!((got[0] - 0.05).abs() < 1e-9 && (got[1] - 0.1).abs() < 1e-9 && (got[2] - 0.3).abs() < 1e-9, "{got:?}");
+        assert!(
+            (got[0] - 0.05).abs() < 1e-9
+                && (got[1] - 0.1).abs() < 1e-9
+                && (got[2] - 0.3).abs() < 1e-9,
+            "{got:?}"
+        );
         assert!((obb.center - pose.translation).length() < 1e-9);
         assert!((obb.volume() - 8.0 * 0.3 * 0.1 * 0.05).abs() < 1e-12);
     }
@@ -944,20 +1198,37 @@ mod tests {
         let pose = Pose::from_xyz_rpy([0.0, 0.0, -0.2], [0.2, 0.1, 0.0]);
         let pts = cylinder_points(0.04, 0.15, &pose);
         let (p, s) = primitive_from_obb(&fit_obb(&pts), None, &opts);
-        let Shape::Capsule { radius, length } = s else { panic!("expected a capsule, got {s:?}") };
+        let Shape::Capsule { radius, length } = s else {
+            panic!("expected a capsule, got {s:?}")
+        };
         assert!((radius - 0.04).abs() < 5e-4, "{radius}");
         assert!((length - (0.3 - 0.08)).abs() < 1e-3, "{length}");
         let axis = p.rotation * DVec3::Z;
         assert!(axis.dot(pose.rotation * DVec3::Z).abs() > 1.0 - 1e-6);
         assert!((p.translation - pose.translation).length() < 1e-6);
         // A sphere.
-        let (p, s) = primitive_from_obb(&fit_obb(&sphere_points(0.07, DVec3::new(0.01, 0.02, 0.03))), None, &opts);
-        let Shape::Sphere { radius } = s else { panic!("expected a sphere, got {s:?}") };
+        let (p, s) = primitive_from_obb(
+            &fit_obb(&sphere_points(0.07, DVec3::new(0.01, 0.02, 0.03))),
+            None,
+            &opts,
+        );
+        let Shape::Sphere { radius } = s else {
+            panic!("expected a sphere, got {s:?}")
+        };
         assert!((radius - 0.07).abs() < 2e-3, "{radius}");
         assert!((p.translation - DVec3::new(0.01, 0.02, 0.03)).length() < 1e-6);
         // A 3:2:1 block is a box.
-        let (_, s) = primitive_from_obb(&fit_obb(&box_points(DVec3::new(0.3, 0.2, 0.1), &Pose::IDENTITY)), None, &opts);
-        assert_eq!(s, Shape::Box { half_extents: DVec3::new(0.3, 0.2, 0.1) });
+        let (_, s) = primitive_from_obb(
+            &fit_obb(&box_points(DVec3::new(0.3, 0.2, 0.1), &Pose::IDENTITY)),
+            None,
+            &opts,
+        );
+        assert_eq!(
+            s,
+            Shape::Box {
+                half_extents: DVec3::new(0.3, 0.2, 0.1)
+            }
+        );
     }
 
     #[test]
@@ -968,7 +1239,10 @@ mod tests {
         assert!((lower.half_extents - DVec3::new(0.5, 1.0, 1.0)).length() < 1e-12);
         // An L-shaped (non-convex) pair of boxes splits better than it boxes as a whole:
         // here a long thin bar: 3 parts of a bar give the same volume as 1, so no split is kept.
-        let opts = SimplifyOptions { max_parts: 3, ..Default::default() };
+        let opts = SimplifyOptions {
+            max_parts: 3,
+            ..Default::default()
+        };
         let bar = box_points(DVec3::new(0.5, 0.1, 0.1), &Pose::IDENTITY);
         assert_eq!(fit_parts(&bar, 3, Some(PrimitiveKind::Box), &opts).len(), 3);
         let v3 = total_volume(&fit_parts(&bar, 3, Some(PrimitiveKind::Box), &opts));
@@ -980,9 +1254,16 @@ mod tests {
         // A wedge (triangle prism): its box wastes half its volume; two slabs waste a quarter.
         let mut pts = Vec::new();
         for y in [-0.05, 0.05] {
-            pts.extend([DVec3::new(0.0, y, 0.0), DVec3::new(0.4, y, 0.0), DVec3::new(0.0, y, 0.2)]);
+            pts.extend([
+                DVec3::new(0.0, y, 0.0),
+                DVec3::new(0.4, y, 0.0),
+                DVec3::new(0.0, y, 0.2),
+            ]);
         }
-        let opts = SimplifyOptions { max_parts: 2, ..Default::default() };
+        let opts = SimplifyOptions {
+            max_parts: 2,
+            ..Default::default()
+        };
         let one = total_volume(&fit_parts(&pts, 1, Some(PrimitiveKind::Box), &opts));
         let two = total_volume(&fit_parts(&pts, 2, Some(PrimitiveKind::Box), &opts));
         assert!(two < 0.8 * one, "one {one} two {two}");
@@ -993,25 +1274,49 @@ mod tests {
         // A foot mesh turned by 20 degrees about z inside a collision frame 3 cm down.
         let origin = Pose::from_xyz_rpy([0.02, 0.0, -0.03], [0.0, 0.0, 0.35]);
         let pts = box_points(DVec3::new(0.1, 0.04, 0.02), &Pose::IDENTITY);
-        let lowest = pts.iter().map(|p| origin.transform_point(*p).z).fold(f64::INFINITY, f64::min);
+        let lowest = pts
+            .iter()
+            .map(|p| origin.transform_point(*p).z)
+            .fold(f64::INFINITY, f64::min);
         let model = one_link_model(
             "foot",
-            vec![Collision { origin, shape: Shape::ConvexHull { points: pts }, source: "mesh:foot.stl".into() }],
+            vec![Collision {
+                origin,
+                shape: Shape::ConvexHull { points: pts },
+                source: "mesh:foot.stl".into(),
+            }],
         );
-        let opts = SimplifyOptions { feet: vec!["foot".into()], ..Default::default() };
+        let opts = SimplifyOptions {
+            feet: vec!["foot".into()],
+            ..Default::default()
+        };
         let fits = fit_model(&model, &opts).unwrap();
         let p = &fits[0].primitives[0];
         assert_eq!(p.origin.rotation, DQuat::IDENTITY);
-        let Shape::Box { half_extents } = p.shape else { panic!() };
+        let Shape::Box { half_extents } = p.shape else {
+            panic!()
+        };
         assert!((p.origin.translation.z - half_extents.z - lowest).abs() < 1e-12);
         assert!((lowest - (-0.05)).abs() < 1e-12);
-        assert_eq!(fits[0].coverage, 1.0);
+        // The rotated foot box is inside its axis-aligned bound: all covered, and the excess is
+        // the bound's extra volume: (0.2 cos + 0.08 sin)(0.2 sin + 0.08 cos) / (0.2 * 0.08) - 1.
+        assert!(fits[0].coverage > 0.99, "{}", fits[0].coverage);
+        let (c, s) = (0.35f64.cos(), 0.35f64.sin());
+        let want = (0.2 * c + 0.08 * s) * (0.2 * s + 0.08 * c) / (0.2 * 0.08) - 1.0;
+        assert!(
+            (fits[0].excess - want).abs() < 0.05,
+            "{} vs {want}",
+            fits[0].excess
+        );
     }
 
     #[test]
     fn unknown_foot_is_an_error() {
         let model = one_link_model("a", vec![]);
-        let opts = SimplifyOptions { feet: vec!["b".into()], ..Default::default() };
+        let opts = SimplifyOptions {
+            feet: vec!["b".into()],
+            ..Default::default()
+        };
         let e = fit_model(&model, &opts).unwrap_err().to_string();
         assert!(e.contains("link b"), "{e}");
     }
@@ -1046,18 +1351,23 @@ mod tests {
 
     #[test]
     fn rewrite_replaces_mesh_collisions_and_keeps_the_rest() {
-        let h = DVec3::new(0.2, 0.1, 0.05);
+        let h = DVec3::new(0.2, 0.15, 0.1);
         let model = one_link_model(
             "a",
             vec![
                 Collision {
                     origin: Pose::IDENTITY,
-                    shape: Shape::ConvexHull { points: box_points(h, &Pose::IDENTITY) },
+                    shape: Shape::ConvexHull {
+                        points: box_points(h, &Pose::IDENTITY),
+                    },
                     source: "mesh:a.stl".into(),
                 },
                 Collision {
                     origin: Pose::IDENTITY,
-                    shape: Shape::Cylinder { radius: 0.04, length: 0.2 },
+                    shape: Shape::Cylinder {
+                        radius: 0.04,
+                        length: 0.2,
+                    },
                     source: "cylinder".into(),
                 },
             ],
@@ -1065,22 +1375,47 @@ mod tests {
         let out = simplify_urdf(SRC, "t.urdf", &model, &SimplifyOptions::default()).unwrap();
         let u = &out.urdf;
         assert!(!u.contains("<mesh filename=\"a.stl\""), "{u}");
-        assert!(u.contains("<!-- <link name=\"commented\"><collision><geometry><mesh filename=\"x.stl\"/>"));
+        assert!(
+            !u.contains("commented"),
+            "a comment holding a mesh is dropped: {u}"
+        );
         assert!(u.contains("<mass value=\"1.234E+00\"/>"));
         assert!(u.contains("<sphere radius=\"0.1\"/>"));
         assert!(u.contains("<cylinder radius=\"0.04\" length=\"0.2\"/>"));
-        assert!(u.contains("<collision name=\"c0\">\n      <origin xyz=\"0 0 0\" rpy=\"0 0 0\"/>\n      <geometry>\n        <box size=\"0.4 0.2 0.1\"/>"), "{u}");
-        // Removing the header comment, the mesh visual and the replacement gives back the
-        // source's other lines unchanged.
-        let parsed = crate::robot::urdf::load_urdf_str(u, Path::new("."), Path::new("out.urdf")).unwrap();
+        assert!(u.contains("<collision name=\"c0\">\n      <origin xyz=\"0 0 0\" rpy=\"0 0 0\"/>\n      <geometry>\n        <box size=\"0.4 0.3 0.2\"/>"), "{u}");
+        // Every other source line is still there, in order.
+        let mut rest = u.lines();
+        for line in SRC.lines().filter(|l| {
+            !l.contains("mesh")
+                && !l.contains("commented")
+                && !l.contains("c0")
+                && !l.contains("<visual>")
+        }) {
+            if line.trim() == "</visual>"
+                || line.trim().starts_with("<origin xyz=\"0 0 0\"")
+                || line.trim().starts_with("<geometry>")
+                || line.trim().starts_with("</geometry>")
+                || line.trim() == "</collision>"
+            {
+                continue;
+            }
+            assert!(rest.any(|l| l == line), "line lost or reordered: {line}");
+        }
+        let parsed =
+            crate::robot::urdf::load_urdf_str(u, Path::new("."), Path::new("out.urdf")).unwrap();
         assert_eq!(parsed.links[0].collisions.len(), 2);
-        assert_eq!(parsed.links[0].collisions[0].shape, Shape::Box { half_extents: h });
+        assert_eq!(
+            parsed.links[0].collisions[0].shape,
+            Shape::Box { half_extents: h }
+        );
         assert_eq!(parsed.links[0].inertial.mass, 1.234);
     }
 
     #[test]
     fn xml_errors_name_the_line() {
-        let e = scan_xml("<robot>\n<link name=\"a\">\n</robot>", Path::new("x.urdf")).unwrap_err().to_string();
+        let e = scan_xml_with_comments("<robot>\n<link name=\"a\">\n</robot>", Path::new("x.urdf"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("x.urdf") && e.contains("line 3"), "{e}");
     }
 

@@ -39,14 +39,20 @@ pub struct UrdfOptions {
 
 impl Default for UrdfOptions {
     fn default() -> Self {
-        UrdfOptions { load_meshes: true, mesh_fallback: MeshFallback::Error }
+        UrdfOptions {
+            load_meshes: true,
+            mesh_fallback: MeshFallback::Error,
+        }
     }
 }
 
 impl UrdfOptions {
     /// Kinematics and inertia only: mesh collisions are not read.
     pub fn kinematics_only() -> Self {
-        UrdfOptions { load_meshes: false, ..Default::default() }
+        UrdfOptions {
+            load_meshes: false,
+            ..Default::default()
+        }
     }
 }
 
@@ -83,7 +89,13 @@ pub fn load_urdf_str_with(
     };
     let urdf = parse(text).map_err(|(e, m)| err(e, m))?;
     let base_dir = std::fs::canonicalize(base_dir).unwrap_or_else(|_| base_dir.to_path_buf());
-    Builder { source, base_dir: &base_dir, opts, mesh_cache: HashMap::new() }.build(&urdf)
+    Builder {
+        source,
+        base_dir: &base_dir,
+        opts,
+        mesh_cache: HashMap::new(),
+    }
+    .build(&urdf)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -95,7 +107,10 @@ pub fn load_urdf_str_with(
 fn parse(text: &str) -> std::result::Result<urdf_rs::Robot, (String, String)> {
     let mut root = parse_xml(text)?;
     if root.name != "robot" {
-        return Err((format!("<{}>", root.name), "the root element must be <robot>".to_string()));
+        return Err((
+            format!("<{}>", root.name),
+            "the root element must be <robot>".to_string(),
+        ));
     }
     name_unnamed_materials(&mut root);
     let fixed = root.to_string();
@@ -104,10 +119,14 @@ fn parse(text: &str) -> std::result::Result<urdf_rs::Robot, (String, String)> {
         Err(whole) => {
             // Find the first top-level element that fails on its own.
             for child in root.children.iter() {
-                let xml::Xml::ElementNode(el) = child else { continue };
+                let xml::Xml::ElementNode(el) = child else {
+                    continue;
+                };
                 let probe = format!("<robot name=\"probe\">{el}</robot>");
                 if let Err(e) = urdf_rs::read_from_string(&probe) {
-                    return Err((describe(&el.name, el.get_attribute("name", None)), e.to_string()));
+                    let m = e.to_string();
+                    let m = m.strip_prefix("custom: ").unwrap_or(&m).to_string();
+                    return Err((describe(&el.name, el.get_attribute("name", None)), m));
                 }
             }
             Err(("<robot>".to_string(), whole.to_string()))
@@ -129,7 +148,11 @@ fn parse_xml(text: &str) -> std::result::Result<xml::Element, (String, String)> 
     // Open elements, for messages about truncated files and syntax errors.
     let mut open: Vec<String> = Vec::new();
     let path = |open: &[String]| {
-        if open.is_empty() { "(document)".to_string() } else { open.join(" > ") }
+        if open.is_empty() {
+            "(document)".to_string()
+        } else {
+            open.join(" > ")
+        }
     };
     for event in parser {
         // An end tag is checked against the element it closes, so name that one on error.
@@ -137,7 +160,9 @@ fn parse_xml(text: &str) -> std::result::Result<xml::Element, (String, String)> 
         match &event {
             Ok(xml::Event::ElementStart(tag)) => open.push(describe(
                 &tag.name,
-                tag.attributes.get(&("name".to_string(), None)).map(|s| s.as_str()),
+                tag.attributes
+                    .get(&("name".to_string(), None))
+                    .map(|s| s.as_str()),
             )),
             Ok(xml::Event::ElementEnd(_)) => closing = true,
             Err(e) => return Err((path(&open), format!("malformed XML: {e}"))),
@@ -153,7 +178,10 @@ fn parse_xml(text: &str) -> std::result::Result<xml::Element, (String, String)> 
     if open.is_empty() {
         Err(("(document)".to_string(), "no XML element found".to_string()))
     } else {
-        Err((path(&open), "file ends inside this element (truncated?)".to_string()))
+        Err((
+            path(&open),
+            "file ends inside this element (truncated?)".to_string(),
+        ))
     }
 }
 
@@ -218,10 +246,16 @@ impl Builder<'_> {
                 return Err(self.err(el, "duplicate joint name"));
             }
             let p = *link_of.get(j.parent.link.as_str()).ok_or_else(|| {
-                self.err(&el, format!("parent link \"{}\" does not exist", j.parent.link))
+                self.err(
+                    &el,
+                    format!("parent link \"{}\" does not exist", j.parent.link),
+                )
             })?;
             let c = *link_of.get(j.child.link.as_str()).ok_or_else(|| {
-                self.err(&el, format!("child link \"{}\" does not exist", j.child.link))
+                self.err(
+                    &el,
+                    format!("child link \"{}\" does not exist", j.child.link),
+                )
             })?;
             if p == c {
                 return Err(self.err(el, format!("link \"{}\" is its own parent", j.parent.link)));
@@ -245,8 +279,11 @@ impl Builder<'_> {
                 return Err(self.err("<robot>", "no root link: every link is a child (cycle)"));
             }
             many => {
-                let names: Vec<String> =
-                    many.iter().take(5).map(|&i| format!("\"{}\"", urdf.links[i].name)).collect();
+                let names: Vec<String> = many
+                    .iter()
+                    .take(5)
+                    .map(|&i| format!("\"{}\"", urdf.links[i].name))
+                    .collect();
                 return Err(self.err(
                     "<robot>",
                     format!(
@@ -295,7 +332,12 @@ impl Builder<'_> {
             let ul = &urdf.links[l];
             let parent_joint = if k == 0 { None } else { Some(k - 1) };
             if let Some(ji) = parent_of[l] {
-                let joint = self.joint(&urdf.joints[ji], &link_of, &new_index, dof_of_urdf_joint[ji])?;
+                let joint = self.joint(
+                    &urdf.joints[ji],
+                    &link_of,
+                    &new_index,
+                    dof_of_urdf_joint[ji],
+                )?;
                 debug_assert_eq!(joint.child, k);
                 if let Some(d) = joint.dof {
                     dofs[d] = joints.len();
@@ -355,7 +397,10 @@ impl Builder<'_> {
         } else if kind.is_actuated() {
             return Err(self.err(
                 format!("{el} <axis>"),
-                format!("axis xyz=\"{} {} {}\" has zero length or is not finite", raw.x, raw.y, raw.z),
+                format!(
+                    "axis xyz=\"{} {} {}\" has zero length or is not finite",
+                    raw.x, raw.y, raw.z
+                ),
             ));
         } else {
             DVec3::X
@@ -368,9 +413,12 @@ impl Builder<'_> {
                 Ok(())
             }
         };
-        for (name, v) in
-            [("lower", lim.lower), ("upper", lim.upper), ("velocity", lim.velocity), ("effort", lim.effort)]
-        {
+        for (name, v) in [
+            ("lower", lim.lower),
+            ("upper", lim.upper),
+            ("velocity", lim.velocity),
+            ("effort", lim.effort),
+        ] {
             check(name, v)?;
         }
         // 0 or absent means "no limit" for velocity / effort (URDF 1.0 writes 0 for absent).
@@ -392,7 +440,10 @@ impl Builder<'_> {
             velocity: unlimited(lim.velocity),
             effort: unlimited(lim.effort),
         };
-        let (damping, friction) = j.dynamics.as_ref().map_or((0.0, 0.0), |d| (d.damping, d.friction));
+        let (damping, friction) = j
+            .dynamics
+            .as_ref()
+            .map_or((0.0, 0.0), |d| (d.damping, d.friction));
         if !damping.is_finite() || !friction.is_finite() {
             return Err(self.err(format!("{el} <dynamics>"), "damping / friction not finite"));
         }
@@ -430,7 +481,11 @@ impl Builder<'_> {
         if inertia.iter().any(|v| !v.is_finite()) {
             return Err(self.err(&el, "non-finite inertia"));
         }
-        Ok(Inertial { mass: m, origin, inertia })
+        Ok(Inertial {
+            mass: m,
+            origin,
+            inertia,
+        })
     }
 
     fn collisions(&mut self, l: &urdf_rs::Link) -> Result<Vec<Collision>> {
@@ -453,11 +508,19 @@ impl Builder<'_> {
                         positive("box size y", size[1])?,
                         positive("box size z", size[2])?,
                     );
-                    (Shape::Box { half_extents: 0.5 * s }, "box")
+                    (
+                        Shape::Box {
+                            half_extents: 0.5 * s,
+                        },
+                        "box",
+                    )
                 }
-                urdf_rs::Geometry::Sphere { radius } => {
-                    (Shape::Sphere { radius: positive("sphere radius", *radius)? }, "sphere")
-                }
+                urdf_rs::Geometry::Sphere { radius } => (
+                    Shape::Sphere {
+                        radius: positive("sphere radius", *radius)?,
+                    },
+                    "sphere",
+                ),
                 urdf_rs::Geometry::Cylinder { radius, length } => (
                     Shape::Cylinder {
                         radius: positive("cylinder radius", *radius)?,
@@ -469,7 +532,11 @@ impl Builder<'_> {
                     Shape::Capsule {
                         radius: positive("capsule radius", *radius)?,
                         // A sphere-like capsule (length 0) is legal.
-                        length: if *length == 0.0 { 0.0 } else { positive("capsule length", *length)? },
+                        length: if *length == 0.0 {
+                            0.0
+                        } else {
+                            positive("capsule length", *length)?
+                        },
                     },
                     "capsule",
                 ),
@@ -514,7 +581,10 @@ impl Builder<'_> {
         };
         let resolved = resolve_mesh_path(filename, self.base_dir).map_err(|tried| {
             let tried: Vec<String> = tried.iter().map(|p| p.display().to_string()).collect();
-            mesh_err(PathBuf::from(filename), format!("file not found (looked at: {})", tried.join(", ")))
+            mesh_err(
+                PathBuf::from(filename),
+                format!("file not found (looked at: {})", tried.join(", ")),
+            )
         })?;
         let key = (resolved.clone(), scale.to_array().map(f64::to_bits));
         let hull = self
@@ -532,7 +602,8 @@ impl Builder<'_> {
                     .map_err(|e| e.to_string())
             })
             .clone();
-        hull.map(|h| (h, resolved.clone())).map_err(|m| mesh_err(resolved, m))
+        hull.map(|h| (h, resolved.clone()))
+            .map_err(|m| mesh_err(resolved, m))
     }
 }
 
@@ -540,7 +611,10 @@ impl Builder<'_> {
 /// folder named `PKG` at or above `urdf_dir` (ROS workspaces), then as `REST` relative to
 /// `urdf_dir` and its parent (URDFs copied out of their package). `file://` and plain paths are
 /// relative to `urdf_dir` unless absolute. On failure returns the candidates tried.
-pub fn resolve_mesh_path(filename: &str, urdf_dir: &Path) -> std::result::Result<PathBuf, Vec<PathBuf>> {
+pub fn resolve_mesh_path(
+    filename: &str,
+    urdf_dir: &Path,
+) -> std::result::Result<PathBuf, Vec<PathBuf>> {
     let mut candidates: Vec<PathBuf> = Vec::new();
     if let Some(rest) = filename.strip_prefix("package://") {
         let (pkg, rel) = rest.split_once('/').unwrap_or((rest, ""));
@@ -560,8 +634,14 @@ pub fn resolve_mesh_path(filename: &str, urdf_dir: &Path) -> std::result::Result
     } else {
         let plain = filename.strip_prefix("file://").unwrap_or(filename);
         let p = Path::new(plain);
-        candidates.push(if p.is_absolute() { p.to_path_buf() } else { urdf_dir.join(p) });
+        candidates.push(if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            urdf_dir.join(p)
+        });
     }
+    let mut seen = std::collections::HashSet::new();
+    candidates.retain(|c| seen.insert(c.clone()));
     match candidates.iter().find(|c| c.is_file()) {
         Some(found) => Ok(found.clone()),
         None => Err(candidates),

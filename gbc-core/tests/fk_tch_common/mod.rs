@@ -9,9 +9,16 @@ use std::f64::consts::FRAC_PI_2;
 use tch::{Device, Kind, Tensor};
 
 pub fn link(name: &str, parent_joint: Option<usize>) -> Link {
-    Link { name: name.into(), parent_joint, inertial: Inertial::ZERO, collisions: Vec::new() }
+    Link {
+        name: name.into(),
+        parent_joint,
+        inertial: Inertial::ZERO,
+        collisions: Vec::new(),
+    }
 }
 
+// One call per URDF <joint>, its fields in URDF order: clearer than a builder here.
+#[allow(clippy::too_many_arguments)]
 pub fn joint(
     name: &str,
     kind: JointKind,
@@ -29,7 +36,12 @@ pub fn joint(
         child,
         origin: Pose::from_xyz_rpy(xyz, rpy),
         axis: DVec3::from_array(axis).normalize(),
-        limits: JointLimits { lower: -3.0, upper: 3.0, velocity: 10.0, effort: 10.0 },
+        limits: JointLimits {
+            lower: -3.0,
+            upper: 3.0,
+            velocity: 10.0,
+            effort: 10.0,
+        },
         damping: 0.0,
         friction: 0.0,
         dof,
@@ -49,7 +61,16 @@ pub fn chain_model() -> RobotModel {
         link("l5", Some(4)),
     ];
     let joints = vec![
-        joint("yaw", JointKind::Revolute, 0, 1, [0.0, 0.0, 1.0], [0.0; 3], [0.0, 0.0, 1.0], Some(0)),
+        joint(
+            "yaw",
+            JointKind::Revolute,
+            0,
+            1,
+            [0.0, 0.0, 1.0],
+            [0.0; 3],
+            [0.0, 0.0, 1.0],
+            Some(0),
+        ),
         joint(
             "slide",
             JointKind::Prismatic,
@@ -60,8 +81,26 @@ pub fn chain_model() -> RobotModel {
             [0.0, 0.0, 1.0],
             Some(2),
         ),
-        joint("tool", JointKind::Fixed, 2, 3, [0.0, 0.5, 0.0], [0.0, 0.0, FRAC_PI_2], [1.0, 0.0, 0.0], None),
-        joint("wrist", JointKind::Revolute, 3, 4, [0.2, 0.0, 0.0], [0.0; 3], [1.0, 0.0, 0.0], Some(1)),
+        joint(
+            "tool",
+            JointKind::Fixed,
+            2,
+            3,
+            [0.0, 0.5, 0.0],
+            [0.0, 0.0, FRAC_PI_2],
+            [1.0, 0.0, 0.0],
+            None,
+        ),
+        joint(
+            "wrist",
+            JointKind::Revolute,
+            3,
+            4,
+            [0.2, 0.0, 0.0],
+            [0.0; 3],
+            [1.0, 0.0, 0.0],
+            Some(1),
+        ),
         joint(
             "elbow",
             JointKind::Continuous,
@@ -87,12 +126,14 @@ pub fn reference_fk(model: &RobotModel, q: &[f64], root: Pose) -> Vec<Pose> {
     let mut world = vec![root; model.links.len()];
     for j in &model.joints {
         let motion = match (j.kind, j.dof) {
-            (JointKind::Prismatic, Some(d)) => {
-                Pose { translation: j.axis * q[d], rotation: DQuat::IDENTITY }
-            }
-            (JointKind::Revolute | JointKind::Continuous, Some(d)) => {
-                Pose { translation: DVec3::ZERO, rotation: DQuat::from_axis_angle(j.axis, q[d]) }
-            }
+            (JointKind::Prismatic, Some(d)) => Pose {
+                translation: j.axis * q[d],
+                rotation: DQuat::IDENTITY,
+            },
+            (JointKind::Revolute | JointKind::Continuous, Some(d)) => Pose {
+                translation: DVec3::ZERO,
+                rotation: DQuat::from_axis_angle(j.axis, q[d]),
+            },
             _ => Pose::IDENTITY,
         };
         world[j.child] = world[j.parent].mul(&j.origin).mul(&motion);
@@ -122,13 +163,21 @@ impl Rng {
 }
 
 pub fn f64_opts() -> TchFkOptions {
-    TchFkOptions { device: Device::Cpu, kind: Kind::Double, check_finite: true }
+    TchFkOptions {
+        device: Device::Cpu,
+        kind: Kind::Double,
+        check_finite: true,
+    }
 }
 
 /// Max |J_autograd - J_fd| / max |J_fd| of d link positions / d q, per config, on `model`.
 pub fn jacobian_rel_error(model: &RobotModel, configs: usize, seed: u64) -> f64 {
     let fk = TchFk::new(model, f64_opts()).expect("fk");
-    let (b, n, l) = (configs as i64, model.num_dofs() as i64, model.links.len() as i64);
+    let (b, n, l) = (
+        configs as i64,
+        model.num_dofs() as i64,
+        model.links.len() as i64,
+    );
     let mut rng = Rng(seed);
     let q0: Vec<f64> = (0..b * n).map(|_| rng.next(-1.5, 1.5)).collect();
     let q = tensor(&q0, &[b, n], Kind::Double).set_requires_grad(true);
@@ -151,12 +200,16 @@ pub fn jacobian_rel_error(model: &RobotModel, configs: usize, seed: u64) -> f64 
     let mut worst = 0.0f64;
     let mut jac_fd = vec![0.0; jac_ad.len()];
     for d in 0..n {
-        let mut shifted = |delta: f64| {
+        let shifted = |delta: f64| {
             let mut v = q0.clone();
             for i in 0..b {
                 v[(i * n + d) as usize] += delta;
             }
-            to_vec(&fk.forward(&tensor(&v, &[b, n], Kind::Double), None, false).expect("fd").pos)
+            to_vec(
+                &fk.forward(&tensor(&v, &[b, n], Kind::Double), None, false)
+                    .expect("fd")
+                    .pos,
+            )
         };
         let (plus, minus) = (shifted(h), shifted(-h));
         for i in 0..b * l * 3 {
@@ -165,12 +218,17 @@ pub fn jacobian_rel_error(model: &RobotModel, configs: usize, seed: u64) -> f64 
     }
     let per = (l * 3 * n) as usize;
     for i in 0..b as usize {
-        let (a, f) = (&jac_ad[i * per..(i + 1) * per], &jac_fd[i * per..(i + 1) * per]);
+        let (a, f) = (
+            &jac_ad[i * per..(i + 1) * per],
+            &jac_fd[i * per..(i + 1) * per],
+        );
         let scale = f.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let err = a.iter().zip(f).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        let err = a
+            .iter()
+            .zip(f)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
         assert!(scale > 0.0);
         worst = worst.max(err / scale);
     }
     worst
 }
-

@@ -9,6 +9,8 @@
 
 pub mod batch;
 pub mod fidelity;
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
 pub mod pd;
 pub mod rapier_world;
 mod world;

@@ -19,6 +19,8 @@ use rapier3d::prelude::*;
 
 /// Collider `user_data` of the ground; robot colliders carry `link index + 1`.
 const GROUND_USER_DATA: u128 = 0;
+/// Half size of the ground box (m).
+const GROUND_HALF_EXTENT: f32 = 500.0;
 
 /// What one DoF of the model is in the rapier multibody.
 #[derive(Clone, Debug)]
@@ -264,9 +266,11 @@ pub(crate) fn build(
 
     let floating = matches!(options.base, BaseMode::Floating);
     let g = options.gravity;
-    let mut params = IntegrationParameters::default();
-    params.dt = options.dt as f32;
-    params.num_solver_iterations = options.substeps;
+    let params = IntegrationParameters {
+        dt: options.dt as f32,
+        num_solver_iterations: options.substeps,
+        ..Default::default()
+    };
     let mut sim = Sim {
         gravity: Vector::new(g[0] as f32, g[1] as f32, g[2] as f32),
         params,
@@ -346,7 +350,10 @@ pub(crate) fn build(
 
     if let Some(ground) = options.ground {
         let gb = sim.bodies.insert(RigidBodyBuilder::fixed().build());
-        let c = ColliderBuilder::halfspace(nalgebra::Unit::new_unchecked(Vector::Z))
+        // A thick box rather than a half-space: box-vs-hull contacts are clipped polygon
+        // manifolds (flat feet rest on their whole sole).
+        let c = ColliderBuilder::cuboid(GROUND_HALF_EXTENT, GROUND_HALF_EXTENT, 1.0)
+            .position(Pose::from_translation(Vector::new(0.0, 0.0, -1.0)))
             .friction(ground.friction as f32)
             .restitution(ground.restitution as f32)
             .collision_groups(InteractionGroups::new(

@@ -39,7 +39,11 @@ pub fn forward_kinematics_quat(
 }
 
 /// FK of one frame from axis-angle local rotations (AMASS convention).
-pub fn forward_kinematics(skel: &HumanSkeleton, axis_angle: &[DVec3; NUM_JOINTS], root: DVec3) -> Pose {
+pub fn forward_kinematics(
+    skel: &HumanSkeleton,
+    axis_angle: &[DVec3; NUM_JOINTS],
+    root: DVec3,
+) -> Pose {
     let mut q = [DQuat::IDENTITY; NUM_JOINTS];
     for (q, v) in q.iter_mut().zip(axis_angle.iter()) {
         *q = axis_angle_to_quat(*v);
@@ -63,9 +67,13 @@ pub fn forward_kinematics_batch(
 /// Batched FK in f32 on flat arrays: `axis_angle` is `[frames, 52, 3]` row-major, `root` is
 /// `[frames, 3]`; returns `[frames, 52, 3]`. Computed in f64 internally (no drift over long
 /// chains); `None` if the lengths disagree.
-pub fn forward_kinematics_f32(skel: &HumanSkeleton, axis_angle: &[f32], root: &[f32]) -> Option<Vec<f32>> {
+pub fn forward_kinematics_f32(
+    skel: &HumanSkeleton,
+    axis_angle: &[f32],
+    root: &[f32],
+) -> Option<Vec<f32>> {
     let frames = root.len() / 3;
-    if root.len() % 3 != 0 || axis_angle.len() != frames * NUM_JOINTS * 3 {
+    if !root.len().is_multiple_of(3) || axis_angle.len() != frames * NUM_JOINTS * 3 {
         return None;
     }
     let mut out = Vec::with_capacity(frames * NUM_JOINTS * 3);
@@ -73,9 +81,17 @@ pub fn forward_kinematics_f32(skel: &HumanSkeleton, axis_angle: &[f32], root: &[
         let mut aa = [DVec3::ZERO; NUM_JOINTS];
         for (j, v) in aa.iter_mut().enumerate() {
             let k = (f * NUM_JOINTS + j) * 3;
-            *v = DVec3::new(axis_angle[k] as f64, axis_angle[k + 1] as f64, axis_angle[k + 2] as f64);
+            *v = DVec3::new(
+                axis_angle[k] as f64,
+                axis_angle[k + 1] as f64,
+                axis_angle[k + 2] as f64,
+            );
         }
-        let r = DVec3::new(root[3 * f] as f64, root[3 * f + 1] as f64, root[3 * f + 2] as f64);
+        let r = DVec3::new(
+            root[3 * f] as f64,
+            root[3 * f + 1] as f64,
+            root[3 * f + 2] as f64,
+        );
         for p in forward_kinematics(skel, &aa, r).positions {
             out.extend_from_slice(&[p.x as f32, p.y as f32, p.z as f32]);
         }

@@ -73,11 +73,17 @@ pub fn forward_kinematics(axis_angle: &Tensor, root: &Tensor, offsets: &Tensor) 
 }
 
 /// Like [`forward_kinematics`], also returning the global rotation matrices `[B, J, 3, 3]`.
-pub fn forward_kinematics_full(axis_angle: &Tensor, root: &Tensor, offsets: &Tensor) -> (Tensor, Tensor) {
+pub fn forward_kinematics_full(
+    axis_angle: &Tensor,
+    root: &Tensor,
+    offsets: &Tensor,
+) -> (Tensor, Tensor) {
     let b = axis_angle.size()[0];
     let local = rodrigues(axis_angle); // [B, J, 3, 3]
     let offsets = if offsets.dim() == 2 {
-        offsets.unsqueeze(0).expand([b, NUM_JOINTS as i64, 3], false)
+        offsets
+            .unsqueeze(0)
+            .expand([b, NUM_JOINTS as i64, 3], false)
     } else {
         offsets.shallow_clone()
     };

@@ -34,20 +34,65 @@ pub const NUM_BODY_JOINTS: usize = 22;
 
 /// The 52 SMPL+H joint names, exactly as SMPL spells them.
 pub const SMPLH_JOINT_NAMES: [&str; NUM_JOINTS] = [
-    "Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee", "R_Knee", "Spine2", "L_Ankle", "R_Ankle",
-    "Spine3", "L_Foot", "R_Foot", "Neck", "L_Collar", "R_Collar", "Head", "L_Shoulder",
-    "R_Shoulder", "L_Elbow", "R_Elbow", "L_Wrist", "R_Wrist", "L_Index1", "L_Index2", "L_Index3",
-    "L_Middle1", "L_Middle2", "L_Middle3", "L_Pinky1", "L_Pinky2", "L_Pinky3", "L_Ring1",
-    "L_Ring2", "L_Ring3", "L_Thumb1", "L_Thumb2", "L_Thumb3", "R_Index1", "R_Index2", "R_Index3",
-    "R_Middle1", "R_Middle2", "R_Middle3", "R_Pinky1", "R_Pinky2", "R_Pinky3", "R_Ring1",
-    "R_Ring2", "R_Ring3", "R_Thumb1", "R_Thumb2", "R_Thumb3",
+    "Pelvis",
+    "L_Hip",
+    "R_Hip",
+    "Spine1",
+    "L_Knee",
+    "R_Knee",
+    "Spine2",
+    "L_Ankle",
+    "R_Ankle",
+    "Spine3",
+    "L_Foot",
+    "R_Foot",
+    "Neck",
+    "L_Collar",
+    "R_Collar",
+    "Head",
+    "L_Shoulder",
+    "R_Shoulder",
+    "L_Elbow",
+    "R_Elbow",
+    "L_Wrist",
+    "R_Wrist",
+    "L_Index1",
+    "L_Index2",
+    "L_Index3",
+    "L_Middle1",
+    "L_Middle2",
+    "L_Middle3",
+    "L_Pinky1",
+    "L_Pinky2",
+    "L_Pinky3",
+    "L_Ring1",
+    "L_Ring2",
+    "L_Ring3",
+    "L_Thumb1",
+    "L_Thumb2",
+    "L_Thumb3",
+    "R_Index1",
+    "R_Index2",
+    "R_Index3",
+    "R_Middle1",
+    "R_Middle2",
+    "R_Middle3",
+    "R_Pinky1",
+    "R_Pinky2",
+    "R_Pinky3",
+    "R_Ring1",
+    "R_Ring2",
+    "R_Ring3",
+    "R_Thumb1",
+    "R_Thumb2",
+    "R_Thumb3",
 ];
 
 /// Parent of every joint (`-1` for the root), as in SMPL+H's `kintree_table[0]`.
 pub const SMPLH_PARENTS: [i32; NUM_JOINTS] = [
     -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 22, 23, 20, 25,
-    26, 20, 28, 29, 20, 31, 32, 20, 34, 35, 21, 37, 38, 21, 40, 41, 21, 43, 44, 21, 46, 47, 21,
-    49, 50,
+    26, 20, 28, 29, 20, 31, 32, 20, 34, 35, 21, 37, 38, 21, 40, 41, 21, 43, 44, 21, 46, 47, 21, 49,
+    50,
 ];
 
 /// Parent index of joint `j`, `None` for the root.
@@ -178,10 +223,19 @@ impl Segment {
         let mut v = Vec::with_capacity(NUM_SEGMENTS);
         for kind in SegmentKind::ALL {
             if kind.is_sided() {
-                v.push(Segment { kind, side: Side::Left });
-                v.push(Segment { kind, side: Side::Right });
+                v.push(Segment {
+                    kind,
+                    side: Side::Left,
+                });
+                v.push(Segment {
+                    kind,
+                    side: Side::Right,
+                });
             } else {
-                v.push(Segment { kind, side: Side::Center });
+                v.push(Segment {
+                    kind,
+                    side: Side::Center,
+                });
             }
         }
         v
@@ -223,30 +277,21 @@ fn center(kind: SegmentKind) -> Segment {
 pub fn unit_rest_offsets() -> [(DVec3, Segment); NUM_JOINTS] {
     use SegmentKind as K;
     let mut out = [(DVec3::ZERO, center(K::Pelvis)); NUM_JOINTS];
-    // (left-side offset, kind) per joint, then mirrored for the right side.
-    let body: [(usize, [f64; 3], SegmentKind); 21] = [
-        (1, [0.052, -0.032, 0.0], K::Pelvis),    // hip 0.529H above the floor (Winter 0.530H)
+    // (joint, offset, kind) for the central and left joints; right joints mirror x.
+    let body: [(usize, [f64; 3], SegmentKind); 13] = [
+        (1, [0.052, -0.032, 0.0], K::Pelvis), // hip 0.529H above the floor (Winter 0.530H)
         (3, [0.0, 0.065, -0.010], K::LowerSpine),
-        (4, [0.0, -0.245, 0.0], K::Thigh),       // 0.530H - 0.285H
+        (4, [0.0, -0.245, 0.0], K::Thigh), // 0.530H - 0.285H
         (6, [0.0, 0.080, 0.004], K::MidSpine),
-        (7, [0.0, -0.246, 0.0], K::Shank),       // 0.285H - 0.039H
+        (7, [0.0, -0.246, 0.0], K::Shank), // 0.285H - 0.039H
         (9, [0.0, 0.033, 0.012], K::UpperSpine),
-        (10, [0.0, -0.027, 0.076], K::Foot),     // ball of the foot, half the 0.152H foot length
+        (10, [0.0, -0.027, 0.076], K::Foot), // ball of the foot, half the 0.152H foot length
         (12, [0.0, 0.100, -0.012], K::Neck),
         (13, [0.045, 0.070, -0.004], K::Collar),
         (15, [0.0, 0.052, 0.018], K::Head),
         (16, [0.085, 0.010, -0.006], K::Clavicle), // shoulder 0.819H high, 0.13H = 0.259H/2 wide
         (18, [0.186, 0.0, 0.0], K::UpperArm),
         (20, [0.146, 0.0, 0.0], K::Forearm),
-        // Placeholders for right-side / central joints are filled below by mirroring.
-        (2, [0.052, -0.032, 0.0], K::Pelvis),
-        (5, [0.0, -0.245, 0.0], K::Thigh),
-        (8, [0.0, -0.246, 0.0], K::Shank),
-        (11, [0.0, -0.027, 0.076], K::Foot),
-        (14, [0.045, 0.070, -0.004], K::Collar),
-        (17, [0.085, 0.010, -0.006], K::Clavicle),
-        (19, [0.186, 0.0, 0.0], K::UpperArm),
-        (21, [0.146, 0.0, 0.0], K::Forearm),
     ];
     // Hand (left), relative to the wrist / previous phalanx; palm down, fingers along +x, the
     // thumb towards +z (forward). Middle finger: 0.055 + 0.022 + 0.015 + tip = 0.108H (Winter).
@@ -268,15 +313,17 @@ pub fn unit_rest_offsets() -> [(DVec3, Segment); NUM_JOINTS] {
         [0.014, 0.0, 0.008],
     ];
     for (j, off, kind) in body {
-        let name = SMPLH_JOINT_NAMES[j];
         let v = DVec3::from_array(off);
-        out[j] = if name.starts_with("R_") {
-            (DVec3::new(-v.x, v.y, v.z), sided(kind, false))
-        } else if name.starts_with("L_") {
-            (v, sided(kind, true))
-        } else {
-            (v, center(kind))
-        };
+        match SMPLH_JOINT_NAMES[j].strip_prefix("L_") {
+            Some(rest) => {
+                out[j] = (v, sided(kind, true));
+                let right = format!("R_{rest}");
+                if let Some(r) = joint_index(&right) {
+                    out[r] = (DVec3::new(-v.x, v.y, v.z), sided(kind, false));
+                }
+            }
+            None => out[j] = (v, center(kind)),
+        }
     }
     for (k, off) in hand.iter().enumerate() {
         let v = DVec3::from_array(*off);
@@ -399,7 +446,8 @@ impl HumanSkeleton {
         // (the ratio of Winter's proportions used by the parametric model).
         let sole = |ankle: usize, foot: usize| {
             let drop = (pos[ankle].y - pos[foot].y).max(0.0);
-            let ball = drop * UNIT_BALL_SOLE_HEIGHT / (UNIT_ANKLE_SOLE_HEIGHT - UNIT_BALL_SOLE_HEIGHT);
+            let ball =
+                drop * UNIT_BALL_SOLE_HEIGHT / (UNIT_ANKLE_SOLE_HEIGHT - UNIT_BALL_SOLE_HEIGHT);
             (drop + ball, ball)
         };
         let (la, lb) = sole(joint::L_ANKLE, joint::L_FOOT);

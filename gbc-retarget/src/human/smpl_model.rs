@@ -51,19 +51,37 @@ impl SmplModel {
         let num_betas = sd.shape[2] as usize;
         let jr = npz.require("J_regressor")?;
         if jr.shape.len() != 2 || jr.shape[1] as usize != v {
-            return Err(shape_err("J_regressor", &format!("[J, {v}] (dense)"), &jr.shape));
+            return Err(shape_err(
+                "J_regressor",
+                &format!("[J, {v}] (dense)"),
+                &jr.shape,
+            ));
         }
         let num_joints = jr.shape[0] as usize;
         let kt = npz.require("kintree_table")?;
         if kt.shape.len() != 2 || kt.shape[0] != 2 || kt.shape[1] as usize != num_joints {
-            return Err(shape_err("kintree_table", &format!("[2, {num_joints}]"), &kt.shape));
+            return Err(shape_err(
+                "kintree_table",
+                &format!("[2, {num_joints}]"),
+                &kt.shape,
+            ));
         }
         // SMPL stores the root's parent as 2^32-1 (uint32 -1); normalise to -1.
         let parents: Vec<i64> = kt.data[..num_joints]
             .iter()
-            .map(|&p| if p < 0.0 || p >= num_joints as f64 { -1 } else { p as i64 })
+            .map(|&p| {
+                if p < 0.0 || p >= num_joints as f64 {
+                    -1
+                } else {
+                    p as i64
+                }
+            })
             .collect();
-        for (key, a) in [("v_template", &vt.data), ("shapedirs", &sd.data), ("J_regressor", &jr.data)] {
+        for (key, a) in [
+            ("v_template", &vt.data),
+            ("shapedirs", &sd.data),
+            ("J_regressor", &jr.data),
+        ] {
             if let Some(i) = a.iter().position(|x| !x.is_finite()) {
                 return Err(RetargetError::Invalid {
                     path: path.to_path_buf(),
@@ -74,7 +92,11 @@ impl SmplModel {
         }
         Ok(Self {
             path: path.to_path_buf(),
-            v_template: vt.data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            v_template: vt
+                .data
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect(),
             shapedirs: sd.data,
             num_betas,
             j_regressor: jr.data,
@@ -90,7 +112,11 @@ impl SmplModel {
             return Err(RetargetError::Invalid {
                 path: self.path.clone(),
                 field: "betas".into(),
-                msg: format!("{} betas given, the model has {}", betas.len(), self.num_betas),
+                msg: format!(
+                    "{} betas given, the model has {}",
+                    betas.len(),
+                    self.num_betas
+                ),
             });
         }
         let b = self.num_betas;
@@ -115,7 +141,10 @@ impl SmplModel {
         Ok((0..self.num_joints)
             .map(|j| {
                 let row = &self.j_regressor[j * v..(j + 1) * v];
-                row.iter().zip(verts.iter()).map(|(w, p)| *p * *w).sum::<DVec3>()
+                row.iter()
+                    .zip(verts.iter())
+                    .map(|(w, p)| *p * *w)
+                    .sum::<DVec3>()
             })
             .collect())
     }
@@ -123,7 +152,11 @@ impl SmplModel {
     /// The rest skeleton for `betas`; requires the SMPL+H tree (52 joints, SMPL+H parents).
     pub fn skeleton(&self, betas: &[f64]) -> Result<HumanSkeleton> {
         let parents_ok = self.num_joints == NUM_JOINTS
-            && self.parents.iter().zip(SMPLH_PARENTS.iter()).all(|(a, b)| *a == *b as i64);
+            && self
+                .parents
+                .iter()
+                .zip(SMPLH_PARENTS.iter())
+                .all(|(a, b)| *a == *b as i64);
         if !parents_ok {
             return Err(RetargetError::Invalid {
                 path: self.path.clone(),

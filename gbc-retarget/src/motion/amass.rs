@@ -44,7 +44,11 @@ pub fn read_amass_with(path: impl AsRef<Path>, opts: &AmassOptions) -> Result<Mo
     };
     let poses = npz.require("poses")?;
     if poses.shape.len() != 2 {
-        return Err(shape_err("poses", "[N, 156] or [N, 66]".into(), &poses.shape));
+        return Err(shape_err(
+            "poses",
+            "[N, 156] or [N, 66]".into(),
+            &poses.shape,
+        ));
     }
     let (n, width) = (poses.shape[0] as usize, poses.shape[1] as usize);
     let has_hands = match width {
@@ -179,7 +183,11 @@ pub fn write_amass(clip: &MotionClip, path: impl AsRef<Path>) -> Result<()> {
             .map_err(io)?;
         a.extend(poses).map_err(io)?;
         a.finish().map_err(io)?;
-        let trans: Vec<f64> = clip.root_translation.iter().flat_map(|v| v.to_array()).collect();
+        let trans: Vec<f64> = clip
+            .root_translation
+            .iter()
+            .flat_map(|v| v.to_array())
+            .collect();
         let mut a = w
             .array::<f64>("trans", opts())
             .map_err(io)?

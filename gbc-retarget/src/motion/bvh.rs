@@ -21,9 +21,15 @@
 //!    every mapped SMPL bone follows its BVH bone exactly while the twist comes from `G_b`;
 //! 4. local rotations `L_j = G_parent(j)⁻¹ · G_j`; unmapped joints get identity local rotations.
 //!
+//! Ankles and feet are the exception: both rest poses stand on flat feet, but the foot "bones"
+//! differ (SMPL's ankle → ball is pitched ~20° down, a CMU ankle → toe joint ~10°), so matching
+//! their directions would tilt the SMPL foot. Their rest alignment only matches the heading
+//! (rotation about the vertical) and they get no swing correction: flat maps to flat.
+//!
 //! The root follows the BVH root joint (metres, then scaled by the leg-length ratio SMPL/BVH so
-//! that the SMPL skeleton's feet land where the BVH feet did) and the clip is put on the ground
-//! (5th percentile of the per-frame lowest sole height → 0) and turned to face +x at the start.
+//! that the SMPL skeleton's feet land where the BVH feet did), put on the ground
+//! ([`ground_height`]: the median sole height of stationary feet → 0) and turned to face +x at
+//! the start.
 //!
 //! Units: [`BvhUnits::Auto`] picks metres, centimetres, millimetres, inches or CMU skeleton units
 //! (0.45 inch: `(1/0.45)·2.54/100` m) from the rest-pose hip height (assumed 0.9 m ± a factor of
@@ -116,11 +122,20 @@ impl<'a> Tokens<'a> {
             .enumerate()
             .flat_map(|(i, l)| l.split_whitespace().map(move |t| (i + 1, t)))
             .collect();
-        Self { items, pos: 0, path }
+        Self {
+            items,
+            pos: 0,
+            path,
+        }
     }
+    /// Line of the token consumed last (the one an error is about).
     fn line(&self) -> usize {
         self.items
-            .get(self.pos.min(self.items.len().saturating_sub(1)))
+            .get(
+                self.pos
+                    .saturating_sub(1)
+                    .min(self.items.len().saturating_sub(1)),
+            )
             .map_or(0, |t| t.0)
     }
     fn err(&self, msg: impl Into<String>) -> RetargetError {
@@ -147,7 +162,6 @@ impl<'a> Tokens<'a> {
         if t.eq_ignore_ascii_case(want) {
             Ok(())
         } else {
-            self.pos -= 1;
             Err(self.err(format!("expected `{want}`, found `{t}`")))
         }
     }
@@ -155,14 +169,15 @@ impl<'a> Tokens<'a> {
         let t = self.next(what)?;
         match t.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
-            _ => {
-                self.pos -= 1;
-                Err(self.err(format!("expected a finite number for {what}, found `{t}`")))
-            }
+            _ => Err(self.err(format!("expected a finite number for {what}, found `{t}`"))),
         }
     }
     fn vec3(&mut self, what: &str) -> Result<DVec3> {
-        Ok(DVec3::new(self.number(what)?, self.number(what)?, self.number(what)?))
+        Ok(DVec3::new(
+            self.number(what)?,
+            self.number(what)?,
+            self.number(what)?,
+        ))
     }
 }
 
@@ -233,13 +248,16 @@ impl Bvh {
         let offset = t.vec3("OFFSET")?;
         t.expect("CHANNELS")?;
         let n = t.number("CHANNELS count")?;
-        if !(n == 3.0 || n == 6.0 || (parent.is_none() && n >= 3.0 && n <= 6.0)) {
+        if n.fract() != 0.0
+            || !(n == 3.0 || n == 6.0 || (parent.is_none() && (3.0..=6.0).contains(&n)))
+        {
             return Err(t.err(format!("joint `{name}`: {n} channels (expected 3 or 6)")));
         }
         let mut channels = Vec::new();
         for _ in 0..n as usize {
             let c = t.next("a channel name")?;
-            let ch = Channel::parse(c).ok_or_else(|| t.err(format!("joint `{name}`: unknown channel `{c}`")))?;
+            let ch = Channel::parse(c)
+                .ok_or_else(|| t.err(format!("joint `{name}`: unknown channel `{c}`")))?;
             if channels.contains(&ch) {
                 return Err(t.err(format!("joint `{name}`: channel `{c}` repeated")));
             }
@@ -270,7 +288,9 @@ impl Bvh {
                     t.expect("}")?;
                     joints[idx].end_sites.push(o);
                 }
-                other => return Err(t.err(format!("expected JOINT, End Site or `}}`, found `{other}`"))),
+                other => {
+                    return Err(t.err(format!("expected JOINT, End Site or `}}`, found `{other}`")));
+                }
             }
         }
     }
@@ -345,7 +365,11 @@ impl Bvh {
             if d.length() > eps {
                 return Some((c, DVec3::ZERO, d));
             }
-            if let Some(e) = self.joints[c].end_sites.iter().find(|e| (d + **e).length() > eps) {
+            if let Some(e) = self.joints[c]
+                .end_sites
+                .iter()
+                .find(|e| (d + **e).length() > eps)
+            {
                 return Some((c, *e, d + *e));
             }
             let mut kids: Vec<usize> = self.children(c).collect();
@@ -492,11 +516,13 @@ impl JointMap {
     pub fn resolve(&self, bvh: &Bvh) -> Result<[Option<usize>; NUM_JOINTS]> {
         let mut out = [None; NUM_JOINTS];
         for (j, name) in &self.entries {
-            let b = bvh.joint_index(name).ok_or_else(|| RetargetError::UnknownBvhJoint {
-                path: self.source.clone(),
-                smpl: SMPLH_JOINT_NAMES[*j].to_string(),
-                joint: name.clone(),
-            })?;
+            let b = bvh
+                .joint_index(name)
+                .ok_or_else(|| RetargetError::UnknownBvhJoint {
+                    path: self.source.clone(),
+                    smpl: SMPLH_JOINT_NAMES[*j].to_string(),
+                    joint: name.clone(),
+                })?;
             out[*j] = Some(b);
         }
         if out[joint::PELVIS].is_none() {
@@ -586,6 +612,8 @@ pub struct BvhConversion {
     pub ground_shift: f64,
     /// Rotation about z applied to face +x (rad).
     pub heading_turn: f64,
+    /// Rotation taking BVH-coordinate directions to the clip world (axes, then heading turn).
+    pub bvh_to_world: DQuat,
 }
 
 /// The BVH bone an SMPL bone follows: from joint `start` to joint `end` plus `end_site` (an
@@ -655,17 +683,33 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
             let top = pos(joint::HEAD)
                 .or(pos(joint::NECK))
                 .or(pos(joint::SPINE3))
-                .ok_or_else(|| invalid("axes", "auto axes need Head, Neck or Spine3 in the joint map".into()))?;
+                .ok_or_else(|| {
+                    invalid(
+                        "axes",
+                        "auto axes need Head, Neck or Spine3 in the joint map".into(),
+                    )
+                })?;
             let left = match (pos(joint::L_HIP), pos(joint::R_HIP)) {
                 (Some(l), Some(r)) => l - r,
                 _ => match (pos(joint::L_SHOULDER), pos(joint::R_SHOULDER)) {
                     (Some(l), Some(r)) => l - r,
-                    _ => return Err(invalid("axes", "auto axes need L_/R_Hip or L_/R_Shoulder in the joint map".into())),
+                    _ => {
+                        return Err(invalid(
+                            "axes",
+                            "auto axes need L_/R_Hip or L_/R_Shoulder in the joint map".into(),
+                        ));
+                    }
                 },
             };
             let up = top - pelvis;
-            if up.length() < 1e-9 || left.length() < 1e-9 || up.normalize().cross(left.normalize()).length() < 0.5 {
-                return Err(invalid("axes", "cannot detect up/left from the rest pose; give BvhAxes::ToSmplBody".into()));
+            if up.length() < 1e-9
+                || left.length() < 1e-9
+                || up.normalize().cross(left.normalize()).length() < 0.5
+            {
+                return Err(invalid(
+                    "axes",
+                    "cannot detect up/left from the rest pose; give BvhAxes::ToSmplBody".into(),
+                ));
             }
             let up = snap_axis(up);
             let left = snap_axis(left - up * left.dot(up));
@@ -677,7 +721,9 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
     let up_bvh = to_body.inverse() * DVec3::Y;
     let metres_per_unit = match opts.units {
         BvhUnits::MetresPerUnit(s) if s.is_finite() && s > 0.0 => s,
-        BvhUnits::MetresPerUnit(s) => return Err(invalid("units", format!("{s} metres per unit must be > 0"))),
+        BvhUnits::MetresPerUnit(s) => {
+            return Err(invalid("units", format!("{s} metres per unit must be > 0")));
+        }
         BvhUnits::Auto => {
             let root = rest.positions[0];
             let mut lowest = 0.0f64;
@@ -689,7 +735,10 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
             }
             let hip_height = -lowest;
             if hip_height <= 0.0 {
-                return Err(invalid("units", "no joint below the root in the rest pose; give BvhUnits::MetresPerUnit".into()));
+                return Err(invalid(
+                    "units",
+                    "no joint below the root in the rest pose; give BvhUnits::MetresPerUnit".into(),
+                ));
             }
             let best = UNIT_CANDIDATES
                 .iter()
@@ -730,7 +779,11 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
             end,
             end_site,
         });
-        align[j] = shortest_arc(d_smpl, to_body * d_rest);
+        align[j] = if is_foot(j) {
+            heading_arc(d_smpl, to_body * d_rest)
+        } else {
+            shortest_arc(d_smpl, to_body * d_rest)
+        };
     }
 
     let w = SMPL_TO_WORLD * to_body;
@@ -749,6 +802,7 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
                     let mut g = w * pose.rotations[b] * to_body.inverse() * align[j];
                     if let (Some(t), Some(c)) = (&targets[j], primary_child(j))
                         && j != joint::PELVIS
+                        && !is_foot(j)
                     {
                         let want = w * (t.end_position(&pose) - pose.positions[b]);
                         let have = g * (smpl_rest[c] - smpl_rest[j]);
@@ -781,7 +835,10 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
             .chain(chain(joint::R_HIP, joint::R_KNEE, joint::R_ANKLE))
             .collect::<Vec<_>>();
         if bvh_leg.is_empty() {
-            return Err(invalid("joint map", "scale_to_skeleton needs L_/R_Hip, Knee and Ankle mapped".into()));
+            return Err(invalid(
+                "joint map",
+                "scale_to_skeleton needs L_/R_Hip, Knee and Ankle mapped".into(),
+            ));
         }
         let bvh_leg = bvh_leg.iter().sum::<f64>() / bvh_leg.len() as f64;
         let smpl_leg = 0.5 * (skel.leg_length(0) + skel.leg_length(1));
@@ -808,17 +865,15 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
     };
     let mut heading_turn = 0.0;
     if opts.face_forward_x {
-        let before = crate::human::frames::heading(crate::human::frames::axis_angle_to_quat(clip.rotations[0][0]));
+        let before = crate::human::frames::heading(crate::human::frames::axis_angle_to_quat(
+            clip.rotations[0][0],
+        ));
         clip.face_forward_x();
         heading_turn = -before;
     }
     let mut ground_shift = 0.0;
     if opts.ground {
-        let mut lows: Vec<f64> = (0..clip.num_frames())
-            .map(|f| lowest_sole(skel, &clip, f))
-            .collect();
-        lows.sort_by(f64::total_cmp);
-        ground_shift = -lows[lows.len() / 20];
+        ground_shift = -ground_height(skel, &clip);
         for t in &mut clip.root_translation {
             t.z += ground_shift;
         }
@@ -834,7 +889,69 @@ pub fn bvh_to_clip(bvh: &Bvh, opts: &BvhImport) -> Result<BvhConversion> {
         root_scale,
         ground_shift,
         heading_turn,
+        bvh_to_world: DQuat::from_rotation_z(heading_turn) * w,
     })
+}
+
+/// Ankles and feet: their rest alignment only matches the heading (see [`bvh_to_clip`]).
+fn is_foot(j: usize) -> bool {
+    matches!(
+        j,
+        joint::L_ANKLE | joint::R_ANKLE | joint::L_FOOT | joint::R_FOOT
+    )
+}
+
+/// Rotation about the body up axis (y) taking the horizontal part of `from` to that of `to`.
+fn heading_arc(from: DVec3, to: DVec3) -> DQuat {
+    let (a, b) = (DVec3::new(from.x, 0.0, from.z), DVec3::new(to.x, 0.0, to.z));
+    if a.length() < 1e-9 || b.length() < 1e-9 {
+        return DQuat::IDENTITY;
+    }
+    shortest_arc(a, b)
+}
+
+/// Ground height of a clip on `skel`: the median sole height of the feet while they stand
+/// still (ball-of-foot horizontal speed < 0.2 m/s), else the 5th percentile of the per-frame
+/// lowest sole.
+pub fn ground_height(skel: &HumanSkeleton, clip: &MotionClip) -> f64 {
+    let n = clip.num_frames();
+    let poses: Vec<_> = (0..n)
+        .map(|f| {
+            forward_kinematics_quat(skel, &clip.local_quats(f), clip.root_translation[f]).positions
+        })
+        .collect();
+    let mut stance = Vec::new();
+    let mut lows = Vec::with_capacity(n);
+    for f in 0..n {
+        let (a, b) = (f.saturating_sub(1), (f + 1).min(n - 1));
+        let dt = (b - a).max(1) as f64 / clip.fps;
+        let mut low = f64::INFINITY;
+        for side in 0..2 {
+            let (ankle, ball) = if side == 0 {
+                (joint::L_ANKLE, joint::L_FOOT)
+            } else {
+                (joint::R_ANKLE, joint::R_FOOT)
+            };
+            let p = &poses[f];
+            let h = (p[ankle].z - skel.ankle_sole_height[side])
+                .min(p[ball].z - skel.ball_sole_height[side]);
+            low = low.min(h);
+            let d = poses[b][ball] - poses[a][ball];
+            if DVec3::new(d.x, d.y, 0.0).length() / dt < 0.2 {
+                stance.push(h);
+            }
+        }
+        lows.push(low);
+    }
+    let pick = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q) as usize]
+    };
+    if stance.len() >= n / 10 && !stance.is_empty() {
+        pick(&mut stance, 0.5)
+    } else {
+        pick(&mut lows, 0.05)
+    }
 }
 
 /// Lowest sole point (m, world z) of frame `f`: min over both feet of ankle / ball joint heights

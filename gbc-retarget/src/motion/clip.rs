@@ -74,7 +74,11 @@ impl MotionClip {
                 ),
             });
         }
-        if let Some(f) = self.rotations.iter().position(|r| !r.iter().all(|v| v.is_finite())) {
+        if let Some(f) = self
+            .rotations
+            .iter()
+            .position(|r| !r.iter().all(|v| v.is_finite()))
+        {
             return Err(RetargetError::NonFinite {
                 path,
                 field: "rotations".into(),
@@ -126,9 +130,17 @@ impl MotionClip {
         };
         let yaw = heading(axis_angle_to_quat(first[0]));
         let turn = DQuat::from_rotation_z(-yaw);
-        let origin = self.root_translation.first().copied().unwrap_or(DVec3::ZERO);
+        let origin = self
+            .root_translation
+            .first()
+            .copied()
+            .unwrap_or(DVec3::ZERO);
         let origin = DVec3::new(origin.x, origin.y, 0.0);
-        for (r, t) in self.rotations.iter_mut().zip(self.root_translation.iter_mut()) {
+        for (r, t) in self
+            .rotations
+            .iter_mut()
+            .zip(self.root_translation.iter_mut())
+        {
             r[0] = quat_to_axis_angle(turn * axis_angle_to_quat(r[0]));
             *t = origin + turn * (*t - origin);
         }

@@ -2,10 +2,11 @@
 //! skeleton (no download, no randomness).
 //!
 //! Locomotion uses a stance/swing gait model: each foot is planted at an anchor for the stance
-//! phase (duty factor β of the gait cycle) and moves to the next anchor during swing along a
-//! minimum-jerk path with a sin² lift (zero velocity at lift-off and touch-down, so C1). An
-//! anchor is the point under the hip at mid-stance, taken from the pelvis path, so straight,
-//! backward, curved, sideways and in-place stepping all come from one model. The legs are solved
+//! phase (duty factor β of the gait cycle), flat first and then rolling toe-down about the
+//! planted ball of the foot (heel-off, the toes stay flat), and moves to the next anchor during
+//! swing along a minimum-jerk path with a sin² lift (zero velocity at lift-off and touch-down,
+//! so C1). An anchor is the point under the hip 40% into stance, taken from the pelvis path, so
+//! straight, backward, curved, sideways and in-place stepping all come from one model. The legs are solved
 //! with analytic two-bone IK from the hip to the ankle target (knee pole = pelvis forward), the
 //! pelvis height is the highest `c + a·cos(4πφ)` that keeps both legs reachable (lowest at
 //! double support, highest at mid-stance), the pelvis rotates and sways with the gait, the trunk
@@ -49,18 +50,106 @@ enum Kind {
 }
 
 const SPECS: [Spec; 12] = [
-    Spec { name: "walk_slow", duration: 8.0, kind: Kind::Walk { speed: 0.6, yaw_rate: 0.0, side_amp: 0.0, side_period: 1.0 } },
-    Spec { name: "walk", duration: 8.0, kind: Kind::Walk { speed: 1.0, yaw_rate: 0.0, side_amp: 0.0, side_period: 1.0 } },
-    Spec { name: "walk_fast", duration: 8.0, kind: Kind::Walk { speed: 1.4, yaw_rate: 0.0, side_amp: 0.0, side_period: 1.0 } },
-    Spec { name: "walk_backward", duration: 8.0, kind: Kind::Walk { speed: -0.5, yaw_rate: 0.0, side_amp: 0.0, side_period: 1.0 } },
-    Spec { name: "turn_in_place", duration: 8.0, kind: Kind::Walk { speed: 0.0, yaw_rate: PI / 4.0, side_amp: 0.0, side_period: 1.0 } },
-    Spec { name: "walk_turn_left", duration: 10.0, kind: Kind::Walk { speed: 0.9, yaw_rate: 0.4, side_amp: 0.0, side_period: 1.0 } },
-    Spec { name: "walk_turn_right", duration: 10.0, kind: Kind::Walk { speed: 0.9, yaw_rate: -0.4, side_amp: 0.0, side_period: 1.0 } },
-    Spec { name: "side_step", duration: 8.0, kind: Kind::Walk { speed: 0.0, yaw_rate: 0.0, side_amp: 0.275, side_period: 8.0 } },
-    Spec { name: "squat", duration: 7.5, kind: Kind::Squat },
-    Spec { name: "arm_swing", duration: 6.0, kind: Kind::ArmSwing },
-    Spec { name: "wave", duration: 6.0, kind: Kind::Wave },
-    Spec { name: "idle", duration: 10.0, kind: Kind::Idle },
+    Spec {
+        name: "walk_slow",
+        duration: 8.0,
+        kind: Kind::Walk {
+            speed: 0.6,
+            yaw_rate: 0.0,
+            side_amp: 0.0,
+            side_period: 1.0,
+        },
+    },
+    Spec {
+        name: "walk",
+        duration: 8.0,
+        kind: Kind::Walk {
+            speed: 1.0,
+            yaw_rate: 0.0,
+            side_amp: 0.0,
+            side_period: 1.0,
+        },
+    },
+    Spec {
+        name: "walk_fast",
+        duration: 8.0,
+        kind: Kind::Walk {
+            speed: 1.4,
+            yaw_rate: 0.0,
+            side_amp: 0.0,
+            side_period: 1.0,
+        },
+    },
+    Spec {
+        name: "walk_backward",
+        duration: 8.0,
+        kind: Kind::Walk {
+            speed: -0.5,
+            yaw_rate: 0.0,
+            side_amp: 0.0,
+            side_period: 1.0,
+        },
+    },
+    Spec {
+        name: "turn_in_place",
+        duration: 8.0,
+        kind: Kind::Walk {
+            speed: 0.0,
+            yaw_rate: PI / 4.0,
+            side_amp: 0.0,
+            side_period: 1.0,
+        },
+    },
+    Spec {
+        name: "walk_turn_left",
+        duration: 10.0,
+        kind: Kind::Walk {
+            speed: 0.9,
+            yaw_rate: 0.4,
+            side_amp: 0.0,
+            side_period: 1.0,
+        },
+    },
+    Spec {
+        name: "walk_turn_right",
+        duration: 10.0,
+        kind: Kind::Walk {
+            speed: 0.9,
+            yaw_rate: -0.4,
+            side_amp: 0.0,
+            side_period: 1.0,
+        },
+    },
+    Spec {
+        name: "side_step",
+        duration: 8.0,
+        kind: Kind::Walk {
+            speed: 0.0,
+            yaw_rate: 0.0,
+            side_amp: 0.275,
+            side_period: 8.0,
+        },
+    },
+    Spec {
+        name: "squat",
+        duration: 7.5,
+        kind: Kind::Squat,
+    },
+    Spec {
+        name: "arm_swing",
+        duration: 6.0,
+        kind: Kind::ArmSwing,
+    },
+    Spec {
+        name: "wave",
+        duration: 6.0,
+        kind: Kind::Wave,
+    },
+    Spec {
+        name: "idle",
+        duration: 10.0,
+        kind: Kind::Idle,
+    },
 ];
 
 /// Names of the built-in clips.
@@ -113,10 +202,18 @@ pub fn all() -> Vec<MotionClip> {
 
 /// Nominal forward speed (m/s) of a walking clip, `None` for other clips.
 pub fn nominal_speed(name: &str) -> Option<f64> {
-    SPECS.iter().find(|s| s.name == name).and_then(|s| match s.kind {
-        Kind::Walk { speed, yaw_rate, side_amp, .. } if yaw_rate == 0.0 && side_amp == 0.0 && speed != 0.0 => Some(speed),
-        _ => None,
-    })
+    SPECS
+        .iter()
+        .find(|s| s.name == name)
+        .and_then(|s| match s.kind {
+            Kind::Walk {
+                speed,
+                yaw_rate,
+                side_amp,
+                ..
+            } if yaw_rate == 0.0 && side_amp == 0.0 && speed != 0.0 => Some(speed),
+            _ => None,
+        })
 }
 
 // ---------------------------------------------------------------- pose description
@@ -137,8 +234,8 @@ struct FramePose {
     neck: DQuat,
     head: DQuat,
     arms: [Arm; 2],
-    /// Ankle targets (world) and foot yaw.
-    feet: [(DVec3, f64); 2],
+    /// Ankle targets (world), foot yaw and foot pitch (toe-down roll about the ball).
+    feet: [(DVec3, f64, f64); 2],
 }
 
 fn rx(a: f64) -> DQuat {
@@ -177,8 +274,15 @@ fn foot_lateral(heading: f64, half_width: f64) -> DVec2 {
     DVec2::new(-heading.sin(), heading.cos()) * half_width
 }
 
+/// Global rotation of a foot with heading `yaw` rolled toe-down by `pitch` (flat at 0).
+fn foot_rotation(yaw: f64, pitch: f64) -> DQuat {
+    rz(yaw) * SMPL_TO_WORLD * rx(pitch)
+}
+
 /// Two-bone leg IK: local rotations of hip, knee and ankle that put the ankle at `target` with
-/// the knee bending towards `pole` and the foot flat at `foot_yaw`.
+/// the knee bending towards the pelvis' forward direction and the foot at `foot_yaw`, rolled
+/// by `foot_pitch`.
+#[allow(clippy::too_many_arguments)]
 fn solve_leg(
     skel: &HumanSkeleton,
     hip_j: usize,
@@ -188,12 +292,15 @@ fn solve_leg(
     pelvis_rot: DQuat,
     target: DVec3,
     foot_yaw: f64,
+    foot_pitch: f64,
 ) -> [DQuat; 3] {
     let hip = pelvis_pos + pelvis_rot * skel.offsets[hip_j];
     let (ok, oa) = (skel.offsets[knee_j], skel.offsets[ankle_j]);
     let (a, b) = (ok.length(), oa.length());
     let mut dvec = target - hip;
-    let d = dvec.length().clamp((a - b).abs() + 1e-6, (a + b) * (1.0 - 1e-9));
+    let d = dvec
+        .length()
+        .clamp((a - b).abs() + 1e-6, (a + b) * (1.0 - 1e-9));
     if dvec.length() < 1e-9 {
         dvec = DVec3::NEG_Z;
     }
@@ -207,7 +314,7 @@ fn solve_leg(
     let n = u.cross(p);
     let g_hip = frame_from_two(ok, DVec3::NEG_X, knee - hip, n);
     let g_knee = frame_from_two(oa, DVec3::NEG_X, ankle - knee, n);
-    let g_foot = rz(foot_yaw) * SMPL_TO_WORLD;
+    let g_foot = foot_rotation(foot_yaw, foot_pitch);
     [
         pelvis_rot.inverse() * g_hip,
         g_hip.inverse() * g_knee,
@@ -234,8 +341,14 @@ fn assemble(skel: &HumanSkeleton, fp: &FramePose, pelvis_z: f64) -> ([DVec3; NUM
         (joint::R_HIP, joint::R_KNEE, joint::R_ANKLE),
     ];
     for (side, (h, k, a)) in legs.into_iter().enumerate() {
-        let (target, yaw) = fp.feet[side];
-        let [lh, lk, la] = solve_leg(skel, h, k, a, root, fp.pelvis_rot, target, yaw);
+        let (target, yaw, pitch) = fp.feet[side];
+        let [lh, lk, la] = solve_leg(skel, h, k, a, root, fp.pelvis_rot, target, yaw, pitch);
+        // The toes stay flat on the ground while the foot rolls over the ball.
+        q[if side == 0 {
+            joint::L_FOOT
+        } else {
+            joint::R_FOOT
+        }] = rx(-pitch);
         q[h] = lh;
         q[k] = lk;
         q[a] = la;
@@ -252,8 +365,12 @@ fn pelvis_ceiling(skel: &HumanSkeleton, fp: &FramePose, reach: f64) -> f64 {
     let mut ceiling = f64::INFINITY;
     for (side, hip_j) in [joint::L_HIP, joint::R_HIP].into_iter().enumerate() {
         let hip_rel = fp.pelvis_rot * skel.offsets[hip_j];
-        let (target, _) = fp.feet[side];
-        let dxy = DVec2::new(fp.pelvis_xy.x + hip_rel.x - target.x, fp.pelvis_xy.y + hip_rel.y - target.y).length();
+        let (target, _, _) = fp.feet[side];
+        let dxy = DVec2::new(
+            fp.pelvis_xy.x + hip_rel.x - target.x,
+            fp.pelvis_xy.y + hip_rel.y - target.y,
+        )
+        .length();
         let l = reach * skel.leg_length(side);
         let vertical = (l * l - dxy * dxy).max(0.0).sqrt();
         ceiling = ceiling.min(target.z + vertical - hip_rel.z);
@@ -265,7 +382,12 @@ fn build(spec: &Spec, skel: &HumanSkeleton, fps: f64) -> MotionClip {
     let n = (spec.duration * fps).round() as usize + 1;
     let times: Vec<f64> = (0..n).map(|i| i as f64 / fps).collect();
     let (rotations, root_translation) = match spec.kind {
-        Kind::Walk { speed, yaw_rate, side_amp, side_period } => walk(skel, &times, speed, yaw_rate, side_amp, side_period),
+        Kind::Walk {
+            speed,
+            yaw_rate,
+            side_amp,
+            side_period,
+        } => walk(skel, &times, speed, yaw_rate, side_amp, side_period),
         Kind::Squat | Kind::ArmSwing | Kind::Wave | Kind::Idle => standing(skel, &times, spec.kind),
     };
     MotionClip {
@@ -283,7 +405,14 @@ fn build(spec: &Spec, skel: &HumanSkeleton, fps: f64) -> MotionClip {
 type Frames = (Vec<[DVec3; NUM_JOINTS]>, Vec<DVec3>);
 
 /// Gait: stance/swing stepping along a pelvis path.
-fn walk(skel: &HumanSkeleton, times: &[f64], speed: f64, yaw_rate: f64, side_amp: f64, side_period: f64) -> Frames {
+fn walk(
+    skel: &HumanSkeleton,
+    times: &[f64],
+    speed: f64,
+    yaw_rate: f64,
+    side_amp: f64,
+    side_period: f64,
+) -> Frames {
     let leg = 0.5 * (skel.leg_length(0) + skel.leg_length(1));
     let s = speed.abs() / leg * 0.835; // speed normalised to a 1.70 m adult's leg
     // Stride frequency and duty factor grow/shrink with speed as in human walking (≈0.75 Hz and
@@ -312,30 +441,62 @@ fn walk(skel: &HumanSkeleton, times: &[f64], speed: f64, yaw_rate: f64, side_amp
         } else {
             0.0
         };
-        (xy + DVec2::new(-heading.sin(), heading.cos()) * side, heading)
+        (
+            xy + DVec2::new(-heading.sin(), heading.cos()) * side,
+            heading,
+        )
     };
-    // Foot (ankle) target and yaw of leg `side` (0 left) at time t.
-    let foot = move |side: usize, t: f64| -> (DVec3, f64) {
+    // Stance: the foot lands with the hip `PLANT` of the way through stance short of it
+    // (heel strike closer than toe-off, as in human gait), stays flat, then rolls toe-down about
+    // the ball (which stays planted) over the last `ROLL` of stance; swing carries it from the
+    // rolled pose to the next flat landing.
+    const PLANT: f64 = 0.4;
+    const ROLL: f64 = 0.45;
+    let roll_max = if moving {
+        (8.0 + 22.0 * s.min(1.5)).to_radians()
+    } else {
+        6f64.to_radians()
+    };
+    let foot_vec = |side: usize, yaw: f64, pitch: f64| {
+        let j = if side == 0 {
+            joint::L_FOOT
+        } else {
+            joint::R_FOOT
+        };
+        foot_rotation(yaw, pitch) * skel.offsets[j]
+    };
+    // Ankle target, yaw and pitch of leg `side` (0 left) at time t.
+    let foot = move |side: usize, t: f64| -> (DVec3, f64, f64) {
         let offset = if side == 0 { 0.0 } else { 0.5 };
         let cyc = t * freq + offset;
         let k = cyc.floor();
         let phi = cyc - k;
         let sign = if side == 0 { 1.0 } else { -1.0 };
         let anchor = |k: f64| {
-            let t_mid = (k - offset + duty / 2.0) / freq;
-            let (xy, h) = path(t_mid);
-            (xy + foot_lateral(h, sign * half_width), h)
+            let t_plant = (k - offset + PLANT * duty) / freq;
+            let (xy, h) = path(t_plant);
+            let a = xy + foot_lateral(h, sign * half_width);
+            (DVec3::new(a.x, a.y, ankle_h[side]), h)
+        };
+        // Ankle when rolled by `pitch` about the ball of the flat foot at `flat`.
+        let rolled = |flat: DVec3, yaw: f64, pitch: f64| {
+            flat + foot_vec(side, yaw, 0.0) - foot_vec(side, yaw, pitch)
         };
         let (a0, h0) = anchor(k);
-        if phi < duty {
-            (DVec3::new(a0.x, a0.y, ankle_h[side]), h0)
+        let roll_start = (1.0 - ROLL) * duty;
+        if phi < roll_start {
+            (a0, h0, 0.0)
+        } else if phi < duty {
+            let pitch = roll_max * min_jerk((phi - roll_start) / (duty - roll_start));
+            (rolled(a0, h0, pitch), h0, pitch)
         } else {
             let (a1, h1) = anchor(k + 1.0);
+            let start = rolled(a0, h0, roll_max);
             let u = (phi - duty) / (1.0 - duty);
             let m = min_jerk(u);
-            let xy = a0.lerp(a1, m);
             let lift = clearance * (PI * u).sin().powi(2);
-            (DVec3::new(xy.x, xy.y, ankle_h[side] + lift), h0 + (h1 - h0) * m)
+            let p = start.lerp(a1, m) + DVec3::Z * lift;
+            (p, h0 + (h1 - h0) * m, roll_max * (1.0 - m))
         }
     };
     let travel = (s + yaw_rate.abs() * 0.5).min(1.5);
@@ -356,12 +517,14 @@ fn walk(skel: &HumanSkeleton, times: &[f64], speed: f64, yaw_rate: f64, side_amp
         let spine = [ry(counter / 3.0), ry(counter / 3.0), ry(counter / 3.0)];
         let neck = ry(-(counter + yaw_osc) * 0.5);
         let head = ry(-(counter + yaw_osc) * 0.5);
-        // Left arm forward when the right leg is forward (anti-phase).
-        let swing_l = -arm_amp * c;
+        // Contralateral arm swing: the left arm is forward when the right leg is (walking
+        // backward reverses which leg is "forward"); the elbow bends more as the arm swings
+        // forward (linear in the swing, so it stays smooth).
+        let swing_l = -arm_amp * c * if speed < 0.0 { -1.0 } else { 1.0 };
         let elbow = (15.0 + 10.0 * travel).to_radians();
         let arms = [
-            hanging_arm(true, swing_l, 0.2, elbow + 0.4 * swing_l.max(0.0)),
-            hanging_arm(false, -swing_l, 0.2, elbow + 0.4 * (-swing_l).max(0.0)),
+            hanging_arm(true, swing_l, 0.2, elbow + 0.2 * (swing_l + arm_amp)),
+            hanging_arm(false, -swing_l, 0.2, elbow + 0.2 * (arm_amp - swing_l)),
         ];
         FramePose {
             pelvis_xy,
@@ -402,13 +565,24 @@ fn standing(skel: &HumanSkeleton, times: &[f64], kind: Kind) -> Frames {
     };
     let stand = skel.standing_pelvis_height();
     let feet = [
-        (DVec3::new(0.0, half_width, skel.ankle_sole_height[0]), 0.0),
-        (DVec3::new(0.0, -half_width, skel.ankle_sole_height[1]), 0.0),
+        (
+            DVec3::new(0.0, half_width, skel.ankle_sole_height[0]),
+            0.0,
+            0.0,
+        ),
+        (
+            DVec3::new(0.0, -half_width, skel.ankle_sole_height[1]),
+            0.0,
+            0.0,
+        ),
     ];
     let mut rot = Vec::with_capacity(times.len());
     let mut root = Vec::with_capacity(times.len());
     for &t in times {
-        let rest_arms = [hanging_arm(true, 0.0, 0.2, 0.2), hanging_arm(false, 0.0, 0.2, 0.2)];
+        let rest_arms = [
+            hanging_arm(true, 0.0, 0.2, 0.2),
+            hanging_arm(false, 0.0, 0.2, 0.2),
+        ];
         let mut fp = FramePose {
             pelvis_xy: DVec2::ZERO,
             pelvis_rot: pelvis_rotation(0.0, 0.0, 0.0),
@@ -429,14 +603,20 @@ fn standing(skel: &HumanSkeleton, times: &[f64], kind: Kind) -> Frames {
                 fp.neck = rx(-0.25 * u);
                 fp.head = rx(-0.2 * u);
                 let flex = 1.3 * u;
-                fp.arms = [hanging_arm(true, flex, 0.2, 0.2), hanging_arm(false, flex, 0.2, 0.2)];
+                fp.arms = [
+                    hanging_arm(true, flex, 0.2, 0.2),
+                    hanging_arm(false, flex, 0.2, 0.2),
+                ];
                 stand - 0.015 - depth
             }
             Kind::ArmSwing => {
                 let a = 0.9 * (TAU * 0.7 * t).sin();
-                fp.arms = [hanging_arm(true, a, 0.22, 0.35), hanging_arm(false, -a, 0.22, 0.35)];
+                fp.arms = [
+                    hanging_arm(true, a, 0.22, 0.35),
+                    hanging_arm(false, -a, 0.22, 0.35),
+                ];
                 fp.spine = [ry(0.04 * a), ry(0.04 * a), DQuat::IDENTITY];
-                stand - 0.015 - 0.01 * (TAU * 1.4 * t).cos().abs()
+                stand - 0.015 - 0.005 * (1.0 - (TAU * 1.4 * t).cos())
             }
             Kind::Wave => {
                 let w = (TAU * 1.6 * t).sin();
@@ -456,8 +636,11 @@ fn standing(skel: &HumanSkeleton, times: &[f64], kind: Kind) -> Frames {
                 fp.spine = [rx(breath), rx(-breath), DQuat::IDENTITY];
                 fp.head = ry(0.3 * (TAU * 0.08 * t).sin());
                 let a = 0.05 * (TAU * 0.2 * t).sin();
-                fp.arms = [hanging_arm(true, a, 0.2, 0.25), hanging_arm(false, -a, 0.2, 0.25)];
-                stand - 0.02 - 0.008 * (TAU * 0.2 * t).sin().abs()
+                fp.arms = [
+                    hanging_arm(true, a, 0.2, 0.25),
+                    hanging_arm(false, -a, 0.2, 0.25),
+                ];
+                stand - 0.02 - 0.004 * (1.0 - (TAU * 0.4 * t).cos())
             }
         };
         let (aa, r) = assemble(skel, &fp, z);

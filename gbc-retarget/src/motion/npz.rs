@@ -30,25 +30,19 @@ impl Npz {
         })
     }
 
-    pub fn keys(&self) -> Vec<String> {
-        self.archive.array_names().map(str::to_string).collect()
-    }
-
-    fn bad(&self, key: &str, msg: impl Into<String>) -> RetargetError {
-        RetargetError::BadArray {
-            path: self.path.clone(),
-            key: key.to_string(),
-            msg: msg.into(),
-        }
-    }
-
     /// Numeric array `key`, `Ok(None)` if absent.
     pub fn array(&mut self, key: &str) -> Result<Option<Array>> {
         let path = self.path.clone();
         let file = match self.archive.by_name(key) {
             Ok(Some(f)) => f,
             Ok(None) => return Ok(None),
-            Err(e) => return Err(self.bad(key, e.to_string())),
+            Err(e) => {
+                return Err(RetargetError::BadArray {
+                    path,
+                    key: key.to_string(),
+                    msg: e.to_string(),
+                });
+            }
         };
         let shape = file.shape().to_vec();
         let order = file.order();
@@ -103,7 +97,11 @@ impl Npz {
                         .into(),
                 ));
             }
-            (c, s) => return Err(bad(format!("unsupported dtype {c:?}{s}, expected float or int"))),
+            (c, s) => {
+                return Err(bad(format!(
+                    "unsupported dtype {c:?}{s}, expected float or int"
+                )));
+            }
         };
         let data = if order == Order::Fortran && shape.len() > 1 {
             fortran_to_c(&data, &shape)
@@ -127,7 +125,13 @@ impl Npz {
         let file = match self.archive.by_name(key) {
             Ok(Some(f)) => f,
             Ok(None) => return Ok(None),
-            Err(e) => return Err(self.bad(key, e.to_string())),
+            Err(e) => {
+                return Err(RetargetError::BadArray {
+                    path,
+                    key: key.to_string(),
+                    msg: e.to_string(),
+                });
+            }
         };
         if file.uses_pickled_array() {
             return Err(RetargetError::BadArray {
@@ -136,11 +140,13 @@ impl Npz {
                 msg: "is a pickled object array; save it as a numpy string (np.str_)".into(),
             });
         }
-        let v = file.into_vec::<String>().map_err(|e| RetargetError::BadArray {
-            path: path.clone(),
-            key: key.into(),
-            msg: format!("expected a numpy string (<U or |S): {e}"),
-        })?;
+        let v = file
+            .into_vec::<String>()
+            .map_err(|e| RetargetError::BadArray {
+                path: path.clone(),
+                key: key.into(),
+                msg: format!("expected a numpy string (<U or |S): {e}"),
+            })?;
         Ok(v.into_iter().next())
     }
 }

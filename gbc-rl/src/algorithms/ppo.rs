@@ -90,10 +90,21 @@ impl Default for PpoConfig {
 impl PpoConfig {
     pub fn validate(&self) -> Result<()> {
         let pos = |field: &str, v: f64| {
-            if v > 0.0 && v.is_finite() { Ok(()) } else { Err(RlError::config(field, format!("must be positive, got {v}"))) }
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(RlError::config(field, format!("must be positive, got {v}")))
+            }
         };
         let unit = |field: &str, v: f64| {
-            if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(RlError::config(field, format!("must be in [0, 1], got {v}"))) }
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(RlError::config(
+                    field,
+                    format!("must be in [0, 1], got {v}"),
+                ))
+            }
         };
         if self.num_learning_epochs == 0 {
             return Err(RlError::config("num_learning_epochs", "must be at least 1"));
@@ -110,7 +121,10 @@ impl PpoConfig {
         pos("min_learning_rate", self.min_learning_rate)?;
         pos("max_learning_rate", self.max_learning_rate)?;
         if self.min_learning_rate > self.max_learning_rate {
-            return Err(RlError::config("min_learning_rate", "exceeds max_learning_rate"));
+            return Err(RlError::config(
+                "min_learning_rate",
+                "exceeds max_learning_rate",
+            ));
         }
         if !(self.value_loss_coef >= 0.0 && self.entropy_coef.is_finite()) {
             return Err(RlError::config("value_loss_coef", "must be non-negative"));
@@ -132,7 +146,12 @@ pub fn adapt_learning_rate(lr: f64, kl: f64, desired: f64, min: f64, max: f64) -
 }
 
 /// Clipped surrogate loss: `mean(max(-A r, -A clip(r, 1 - c, 1 + c)))`, `r = exp(logp - logp_old)`.
-pub fn surrogate_loss(log_prob: &Tensor, old_log_prob: &Tensor, advantages: &Tensor, clip: f64) -> Tensor {
+pub fn surrogate_loss(
+    log_prob: &Tensor,
+    old_log_prob: &Tensor,
+    advantages: &Tensor,
+    clip: f64,
+) -> Tensor {
     let ratio = (log_prob - old_log_prob).exp();
     let surrogate = -advantages * &ratio;
     let clipped = -advantages * ratio.clamp(1.0 - clip, 1.0 + clip);
@@ -141,7 +160,13 @@ pub fn surrogate_loss(log_prob: &Tensor, old_log_prob: &Tensor, advantages: &Ten
 
 /// Value loss; clipped: `mean(max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2))`,
 /// unclipped: `mean((R - V)^2)`.
-pub fn value_loss(values: &Tensor, old_values: &Tensor, returns: &Tensor, clip: f64, clipped: bool) -> Tensor {
+pub fn value_loss(
+    values: &Tensor,
+    old_values: &Tensor,
+    returns: &Tensor,
+    clip: f64,
+    clipped: bool,
+) -> Tensor {
     if clipped {
         let v_clipped = old_values + (values - old_values).clamp(-clip, clip);
         let a = (values - returns).square();
@@ -178,10 +203,23 @@ impl Ppo {
         config.validate()?;
         let actor_params = policy.actor_parameters();
         let critic_params = policy.critic_parameters();
-        let mut all = actor_params.iter().map(|(n, t)| (n.clone(), t.shallow_clone())).collect::<Vec<_>>();
-        all.extend(critic_params.iter().map(|(n, t)| (n.clone(), t.shallow_clone())));
+        let mut all = actor_params
+            .iter()
+            .map(|(n, t)| (n.clone(), t.shallow_clone()))
+            .collect::<Vec<_>>();
+        all.extend(
+            critic_params
+                .iter()
+                .map(|(n, t)| (n.clone(), t.shallow_clone())),
+        );
         let optimizer = Adam::new(all, config.optimizer);
-        Ok(Self { learning_rate: config.learning_rate, config, optimizer, actor_params, critic_params })
+        Ok(Self {
+            learning_rate: config.learning_rate,
+            config,
+            optimizer,
+            actor_params,
+            critic_params,
+        })
     }
 
     /// Runs the epochs over `storage` (returns already computed). `iteration` only labels errors.
@@ -207,20 +245,37 @@ impl Ppo {
             let entropy = dist.entropy().mean(Kind::Float);
 
             let kl = tch::no_grad(|| {
-                gaussian_kl(&batch.old_mean, &batch.old_std, &dist.mean, &dist.std).mean(Kind::Float).double_value(&[])
+                gaussian_kl(&batch.old_mean, &batch.old_std, &dist.mean, &dist.std)
+                    .mean(Kind::Float)
+                    .double_value(&[])
             });
             if c.schedule == Schedule::Adaptive {
-                self.learning_rate =
-                    adapt_learning_rate(self.learning_rate, kl, c.desired_kl, c.min_learning_rate, c.max_learning_rate);
+                self.learning_rate = adapt_learning_rate(
+                    self.learning_rate,
+                    kl,
+                    c.desired_kl,
+                    c.min_learning_rate,
+                    c.max_learning_rate,
+                );
             }
 
-            let surrogate = surrogate_loss(&log_prob, &batch.old_log_prob, &advantages, c.clip_param);
-            let v_loss = value_loss(&values, &batch.values, &batch.returns, c.clip_param, c.use_clipped_value_loss);
+            let surrogate =
+                surrogate_loss(&log_prob, &batch.old_log_prob, &advantages, c.clip_param);
+            let v_loss = value_loss(
+                &values,
+                &batch.values,
+                &batch.returns,
+                c.clip_param,
+                c.use_clipped_value_loss,
+            );
             let loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
 
             let loss_value = loss.double_value(&[]);
             if !loss_value.is_finite() {
-                return Err(RlError::NonFinite { iteration, what: format!("PPO loss {loss_value}") });
+                return Err(RlError::NonFinite {
+                    iteration,
+                    what: format!("PPO loss {loss_value}"),
+                });
             }
             self.optimizer.zero_grad();
             loss.backward();

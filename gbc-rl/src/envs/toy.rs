@@ -40,13 +40,22 @@ pub struct PointMassConfig {
 
 impl Default for PointMassConfig {
     fn default() -> Self {
-        Self { num_envs: 256, episode_length: 32, step_size: 0.1, arena: 1.0, seed: 0, reference_fraction: 0.5 }
+        Self {
+            num_envs: 256,
+            episode_length: 32,
+            step_size: 0.1,
+            arena: 1.0,
+            seed: 0,
+            reference_fraction: 0.5,
+        }
     }
 }
 
 /// Return of the optimal policy from initial distance `d0` (see the module docs).
 pub fn optimal_return(d0: f64, step_size: f64, episode_length: usize) -> f64 {
-    -(1..=episode_length).map(|t| (d0 - t as f64 * step_size).max(0.0)).sum::<f64>()
+    -(1..=episode_length)
+        .map(|t| (d0 - t as f64 * step_size).max(0.0))
+        .sum::<f64>()
 }
 
 fn check_actions(actions: &Tensor, n: usize) -> Result<()> {
@@ -72,7 +81,11 @@ fn distance(a: &Tensor, b: &Tensor) -> Tensor {
 
 /// Where `done` (`[N]` bool) is true take `fresh`, else keep `old` (rows).
 fn select_rows(done: &Tensor, fresh: &Tensor, old: &Tensor) -> Tensor {
-    let d = if old.dim() == 2 { done.unsqueeze(1) } else { done.shallow_clone() };
+    let d = if old.dim() == 2 {
+        done.unsqueeze(1)
+    } else {
+        done.shallow_clone()
+    };
     fresh.where_self(&d, old)
 }
 
@@ -116,7 +129,13 @@ impl PointMass {
     }
 
     fn observations(&self) -> Observations {
-        Observations::new(vec![(POLICY_GROUP.to_string(), Tensor::cat(&[&self.pos, &self.goal], 1))], None)
+        Observations::new(
+            vec![(
+                POLICY_GROUP.to_string(),
+                Tensor::cat(&[&self.pos, &self.goal], 1),
+            )],
+            None,
+        )
     }
 
     /// `[N]` distance to the goal at the start of each current episode.
@@ -139,7 +158,13 @@ impl VecEnv for PointMass {
         2
     }
     fn observation_spec(&self) -> ObservationSpec {
-        ObservationSpec { groups: vec![ObsGroupSpec { name: POLICY_GROUP.into(), dim: 4 }], reference_dim: None }
+        ObservationSpec {
+            groups: vec![ObsGroupSpec {
+                name: POLICY_GROUP.into(),
+                dim: 4,
+            }],
+            reference_dim: None,
+        }
     }
     fn max_episode_length(&self) -> Option<usize> {
         Some(self.config.episode_length)
@@ -152,7 +177,8 @@ impl VecEnv for PointMass {
     fn step(&mut self, actions: &Tensor) -> Result<StepResult> {
         check_actions(actions, self.config.num_envs)?;
         let arena2 = 2.0 * self.config.arena;
-        self.pos = (&self.pos + displacement(actions, self.config.step_size)).clamp(-arena2, arena2);
+        self.pos =
+            (&self.pos + displacement(actions, self.config.step_size)).clamp(-arena2, arena2);
         let d = distance(&self.pos, &self.goal);
         let rewards = d.neg();
         self.t += 1;
@@ -161,7 +187,13 @@ impl VecEnv for PointMass {
         let mut extras = Extras::new();
         extras.insert("distance".into(), d.mean(Kind::Float).double_value(&[]));
         self.resample(&truncated);
-        Ok(StepResult { obs: self.observations(), rewards, terminated, truncated, extras })
+        Ok(StepResult {
+            obs: self.observations(),
+            rewards,
+            terminated,
+            truncated,
+            extras,
+        })
     }
 }
 
@@ -209,7 +241,10 @@ impl PointMassTracking {
         let c = self.rng.uniform_tensor(&[n, 2], -a / 2.0, a / 2.0);
         let ph = self.rng.uniform_tensor(&[n], 0.0, std::f64::consts::TAU);
         let om = self.rng.uniform_tensor(&[n], -w, w);
-        let has = self.rng.uniform_tensor(&[n], 0.0, 1.0).lt(self.config.reference_fraction);
+        let has = self
+            .rng
+            .uniform_tensor(&[n], 0.0, 1.0)
+            .lt(self.config.reference_fraction);
         self.pos = select_rows(done, &p, &self.pos);
         self.centre = select_rows(done, &c, &self.centre);
         self.phase = select_rows(done, &ph, &self.phase);
@@ -227,10 +262,14 @@ impl PointMassTracking {
     fn observations(&self) -> Observations {
         let policy = Tensor::cat(&[&self.pos, &self.goal_at(0)], 1);
         let mask = self.has_reference.shallow_clone();
-        let reference = Tensor::cat(&[self.goal_at(1), self.goal_at(2)], 1) * mask.to_kind(Kind::Float).unsqueeze(1);
+        let reference = Tensor::cat(&[self.goal_at(1), self.goal_at(2)], 1)
+            * mask.to_kind(Kind::Float).unsqueeze(1);
         Observations::new(
             vec![(POLICY_GROUP.to_string(), policy)],
-            Some(ReferenceObservation { obs: reference, mask }),
+            Some(ReferenceObservation {
+                obs: reference,
+                mask,
+            }),
         )
     }
 
@@ -255,7 +294,13 @@ impl VecEnv for PointMassTracking {
         2
     }
     fn observation_spec(&self) -> ObservationSpec {
-        ObservationSpec { groups: vec![ObsGroupSpec { name: POLICY_GROUP.into(), dim: 4 }], reference_dim: Some(4) }
+        ObservationSpec {
+            groups: vec![ObsGroupSpec {
+                name: POLICY_GROUP.into(),
+                dim: 4,
+            }],
+            reference_dim: Some(4),
+        }
     }
     fn max_episode_length(&self) -> Option<usize> {
         Some(self.config.episode_length)
@@ -268,7 +313,8 @@ impl VecEnv for PointMassTracking {
     fn step(&mut self, actions: &Tensor) -> Result<StepResult> {
         check_actions(actions, self.config.num_envs)?;
         let arena2 = 2.0 * self.config.arena;
-        self.pos = (&self.pos + displacement(actions, self.config.step_size)).clamp(-arena2, arena2);
+        self.pos =
+            (&self.pos + displacement(actions, self.config.step_size)).clamp(-arena2, arena2);
         let d = distance(&self.pos, &self.goal_at(1));
         let rewards = d.neg();
         self.t += 1;
@@ -278,10 +324,19 @@ impl VecEnv for PointMassTracking {
         extras.insert("distance".into(), d.mean(Kind::Float).double_value(&[]));
         extras.insert(
             "reference_fraction".into(),
-            self.has_reference.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]),
+            self.has_reference
+                .to_kind(Kind::Float)
+                .mean(Kind::Float)
+                .double_value(&[]),
         );
         self.resample(&truncated);
-        Ok(StepResult { obs: self.observations(), rewards, terminated, truncated, extras })
+        Ok(StepResult {
+            obs: self.observations(),
+            rewards,
+            terminated,
+            truncated,
+            extras,
+        })
     }
 }
 

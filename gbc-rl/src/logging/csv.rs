@@ -20,7 +20,12 @@ impl CsvLogger {
     pub fn create(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         let file = File::create(&path).map_err(|e| RlError::io(&path, e))?;
-        Ok(Self { path, out: BufWriter::new(file), columns: None, warned: BTreeSet::new() })
+        Ok(Self {
+            path,
+            out: BufWriter::new(file),
+            columns: None,
+            warned: BTreeSet::new(),
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -31,11 +36,15 @@ impl CsvLogger {
         let io = |p: &Path, e| RlError::io(p, e);
         if self.columns.is_none() {
             let cols: Vec<String> = row.iter().map(|(k, _)| k.clone()).collect();
-            writeln!(self.out, "{}", cols.iter().map(|c| escape(c)).collect::<Vec<_>>().join(","))
-                .map_err(|e| io(&self.path, e))?;
+            writeln!(
+                self.out,
+                "{}",
+                cols.iter().map(|c| escape(c)).collect::<Vec<_>>().join(",")
+            )
+            .map_err(|e| io(&self.path, e))?;
             self.columns = Some(cols);
         }
-        let cols = self.columns.as_ref().map(|c| c.as_slice()).unwrap_or(&[]);
+        let cols = self.columns.as_deref().unwrap_or(&[]);
         for (k, _) in row {
             if !cols.contains(k) && self.warned.insert(k.clone()) {
                 tracing::warn!(file = %self.path.display(), column = %k, "scalar not in the CSV header; left out");
@@ -43,7 +52,12 @@ impl CsvLogger {
         }
         let cells: Vec<String> = cols
             .iter()
-            .map(|c| row.iter().find(|(k, _)| k == c).map(|(_, v)| format!("{v}")).unwrap_or_default())
+            .map(|c| {
+                row.iter()
+                    .find(|(k, _)| k == c)
+                    .map(|(_, v)| format!("{v}"))
+                    .unwrap_or_default()
+            })
             .collect();
         writeln!(self.out, "{}", cells.join(",")).map_err(|e| io(&self.path, e))?;
         self.out.flush().map_err(|e| io(&self.path, e))
@@ -51,5 +65,9 @@ impl CsvLogger {
 }
 
 fn escape(s: &str) -> String {
-    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
 }

@@ -20,7 +20,11 @@ const CRC32C_TABLE: [u32; 256] = {
         let mut c = i as u32;
         let mut k = 0;
         while k < 8 {
-            c = if c & 1 != 0 { 0x82F6_3B78 ^ (c >> 1) } else { c >> 1 };
+            c = if c & 1 != 0 {
+                0x82F6_3B78 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
             k += 1;
         }
         table[i] = c;
@@ -59,7 +63,12 @@ fn put_bytes_field(out: &mut Vec<u8>, field: u32, bytes: &[u8]) {
 
 /// Encodes an `Event` with `wall_time`, `step` and either `file_version` or a one-value scalar
 /// `Summary`.
-fn encode_event(wall_time: f64, step: i64, file_version: Option<&str>, scalar: Option<(&str, f32)>) -> Vec<u8> {
+fn encode_event(
+    wall_time: f64,
+    step: i64,
+    file_version: Option<&str>,
+    scalar: Option<(&str, f32)>,
+) -> Vec<u8> {
     let mut e = Vec::with_capacity(64);
     e.push(0x09); // field 1, 64-bit
     e.extend_from_slice(&wall_time.to_le_bytes());
@@ -81,7 +90,10 @@ fn encode_event(wall_time: f64, step: i64, file_version: Option<&str>, scalar: O
 }
 
 fn now() -> f64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
 }
 
 /// Appends scalar events to `events.out.tfevents.<unix time>.<host>` in a log directory.
@@ -102,7 +114,10 @@ impl EventWriter {
         let t = now();
         let path = dir.join(format!("events.out.tfevents.{}.{host}", t as u64));
         let file = File::create(&path).map_err(|e| RlError::io(&path, e))?;
-        let mut w = Self { path, out: BufWriter::new(file) };
+        let mut w = Self {
+            path,
+            out: BufWriter::new(file),
+        };
         w.write_record(&encode_event(t, 0, Some("brain.Event:2"), None))?;
         w.flush()?;
         Ok(w)
@@ -119,7 +134,9 @@ impl EventWriter {
         rec.extend_from_slice(&masked_crc32c(&len).to_le_bytes());
         rec.extend_from_slice(payload);
         rec.extend_from_slice(&masked_crc32c(payload).to_le_bytes());
-        self.out.write_all(&rec).map_err(|e| RlError::io(&self.path, e))
+        self.out
+            .write_all(&rec)
+            .map_err(|e| RlError::io(&self.path, e))
     }
 
     /// One scalar at `step`. Non-finite values are written as they are (TensorBoard shows NaN).
@@ -140,7 +157,11 @@ pub type ScalarEvent = (i64, String, f32);
 pub fn read_scalars(path: impl AsRef<Path>) -> Result<Vec<ScalarEvent>> {
     let path = path.as_ref();
     let data = std::fs::read(path).map_err(|e| RlError::io(path, e))?;
-    let bad = |m: &str| RlError::Checkpoint { path: path.to_path_buf(), field: "record".into(), message: m.into() };
+    let bad = |m: &str| RlError::Checkpoint {
+        path: path.to_path_buf(),
+        field: "record".into(),
+        message: m.into(),
+    };
     let mut out = Vec::new();
     let mut i = 0usize;
     while i < data.len() {
@@ -153,8 +174,12 @@ pub fn read_scalars(path: impl AsRef<Path>) -> Result<Vec<ScalarEvent>> {
         let mut lb = [0u8; 8];
         lb.copy_from_slice(len_bytes);
         let len = u64::from_le_bytes(lb) as usize;
-        let payload = data.get(i + 12..i + 12 + len).ok_or_else(|| bad("truncated payload"))?;
-        let c = data.get(i + 12 + len..i + 16 + len).ok_or_else(|| bad("truncated payload CRC"))?;
+        let payload = data
+            .get(i + 12..i + 12 + len)
+            .ok_or_else(|| bad("truncated payload"))?;
+        let c = data
+            .get(i + 12 + len..i + 16 + len)
+            .ok_or_else(|| bad("truncated payload CRC"))?;
         if u32::from_le_bytes([c[0], c[1], c[2], c[3]]) != masked_crc32c(payload) {
             return Err(bad("payload CRC mismatch"));
         }
@@ -212,11 +237,19 @@ fn fields(b: &[u8]) -> Option<Vec<(u32, &[u8], u64)>> {
 
 fn decode_scalar_event(payload: &[u8]) -> Option<ScalarEvent> {
     let ev = fields(payload)?;
-    let step = ev.iter().find(|f| f.0 == 2).map(|f| f.2 as i64).unwrap_or(0);
+    let step = ev
+        .iter()
+        .find(|f| f.0 == 2)
+        .map(|f| f.2 as i64)
+        .unwrap_or(0);
     let summary = ev.iter().find(|f| f.0 == 5)?.1;
     let value = fields(summary)?.into_iter().find(|f| f.0 == 1)?.1;
     let vf = fields(value)?;
     let tag = String::from_utf8(vf.iter().find(|f| f.0 == 1)?.1.to_vec()).ok()?;
     let raw = vf.iter().find(|f| f.0 == 2)?.1;
-    Some((step, tag, f32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]])))
+    Some((
+        step,
+        tag,
+        f32::from_le_bytes([raw[0], raw[1], raw[2], raw[3]]),
+    ))
 }

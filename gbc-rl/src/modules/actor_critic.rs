@@ -54,7 +54,13 @@ pub trait ActorCritic {
         let actions = dist.sample(rng);
         let log_prob = dist.log_prob(&actions);
         let value = self.value(obs)?;
-        Ok(ActOutput { actions, log_prob, mean: dist.mean, std: dist.std, value })
+        Ok(ActOutput {
+            actions,
+            log_prob,
+            mean: dist.mean,
+            std: dist.std,
+            value,
+        })
     }
 
     /// Deterministic action (the distribution's mean) for evaluation and deployment.
@@ -189,18 +195,24 @@ pub struct MlpActorCritic {
 }
 
 impl MlpActorCritic {
-    /// Builds the networks for an environment's observation spec. Weights use libtorch's default
-    /// linear initialization (Kaiming-uniform), seeded by `tch::manual_seed`.
+    /// Builds the networks for an environment's observation spec. Weights and biases are drawn
+    /// like PyTorch's default `nn.Linear` initialization (what rsl_rl uses), uniform in
+    /// `+-1/sqrt(fan_in)`, but from a [`TrainerRng`] seeded with `seed`, so construction does not
+    /// depend on libtorch's global generator (shared by every thread of the process).
     pub fn new(
         spec: &ObservationSpec,
         num_actions: usize,
         config: MlpActorCriticConfig,
+        seed: u64,
     ) -> Result<Self> {
         if num_actions == 0 {
             return Err(RlError::config("num_actions", "must be positive"));
         }
         if !(config.init_noise_std > 0.0 && config.init_noise_std.is_finite()) {
-            return Err(RlError::config("init_noise_std", "must be a positive number"));
+            return Err(RlError::config(
+                "init_noise_std",
+                "must be a positive number",
+            ));
         }
         let actor_groups = config.actor_obs_groups.clone();
         let critic_groups = match &config.critic_obs_groups {
@@ -210,12 +222,18 @@ impl MlpActorCritic {
         };
         let group_width = |field: &str, groups: &[String]| -> Result<i64> {
             if groups.is_empty() {
-                return Err(RlError::config(field, "needs at least one observation group"));
+                return Err(RlError::config(
+                    field,
+                    "needs at least one observation group",
+                ));
             }
             let mut w = 0;
             for g in groups {
                 let d = spec.group_dim(g).ok_or_else(|| {
-                    RlError::config(field, format!("the environment has no observation group `{g}`"))
+                    RlError::config(
+                        field,
+                        format!("the environment has no observation group `{g}`"),
+                    )
                 })?;
                 w += d as i64;
             }
@@ -237,20 +255,47 @@ impl MlpActorCritic {
         if config.obs_normalization {
             for g in actor_groups.iter().chain(&critic_groups) {
                 if let Some(d) = spec.group_dim(g) {
-                    normalizers.entry(g.clone()).or_insert_with(|| EmpiricalNormalization::new(d));
+                    normalizers
+                        .entry(g.clone())
+                        .or_insert_with(|| EmpiricalNormalization::new(d));
                 }
             }
         }
         let vs = nn::VarStore::new(Device::Cpu);
         let root = vs.root();
         let a = num_actions as i64;
-        let actor = Mlp::new(&root / "actor", actor_in, &config.actor_hidden_dims, a, config.activation);
-        let critic = Mlp::new(&root / "critic", critic_in, &config.critic_hidden_dims, 1, config.activation);
+        let mut actor = Mlp::new(
+            &root / "actor",
+            actor_in,
+            &config.actor_hidden_dims,
+            a,
+            config.activation,
+        );
+        let mut critic = Mlp::new(
+            &root / "critic",
+            critic_in,
+            &config.critic_hidden_dims,
+            1,
+            config.activation,
+        );
         let init = match config.noise_std_type {
             NoiseStdType::Scalar => config.init_noise_std,
             NoiseStdType::Log => config.init_noise_std.ln(),
         };
         let std_param = root.var("std", &[a], nn::Init::Const(init));
+        let mut rng = TrainerRng::seed_from_u64(seed);
+        tch::no_grad(|| {
+            for layer in actor.layers.iter_mut().chain(critic.layers.iter_mut()) {
+                let fan_in = layer.ws.size()[1];
+                let bound = 1.0 / (fan_in as f64).sqrt();
+                layer
+                    .ws
+                    .copy_(&rng.uniform_tensor(&layer.ws.size(), -bound, bound));
+                if let Some(bs) = layer.bs.as_mut() {
+                    bs.copy_(&rng.uniform_tensor(&bs.size(), -bound, bound));
+                }
+            }
+        });
         Ok(Self {
             config,
             vs,
@@ -292,19 +337,28 @@ impl MlpActorCritic {
             });
         }
         if let Some(d) = self.reference_dim {
-            let r = obs.reference.as_ref().ok_or_else(|| RlError::Env(gbc_core::CoreError::Invalid {
-                context: "observations".into(),
-                message: "the policy reads the reference stream but the batch has none".into(),
-            }))?;
+            let r = obs.reference.as_ref().ok_or_else(|| {
+                RlError::Env(gbc_core::CoreError::Invalid {
+                    context: "observations".into(),
+                    message: "the policy reads the reference stream but the batch has none".into(),
+                })
+            })?;
             let got = r.obs.size()[1];
             if got != d as i64 {
-                return Err(RlError::config("use_reference", format!("reference width {got}, policy built for {d}")));
+                return Err(RlError::config(
+                    "use_reference",
+                    format!("reference width {got}, policy built for {d}"),
+                ));
             }
             let m = r.mask.to_kind(Kind::Float).unsqueeze(1);
             parts.push(&r.obs * &m);
             parts.push(m);
         }
-        Ok(if parts.len() == 1 { parts.pop().unwrap_or_else(|| Tensor::new()) } else { Tensor::cat(&parts, 1) })
+        Ok(if parts.len() == 1 {
+            parts.pop().unwrap_or_else(Tensor::new)
+        } else {
+            Tensor::cat(&parts, 1)
+        })
     }
 
     fn named(&self, prefix: &str) -> Vec<(String, Tensor)> {
@@ -323,7 +377,9 @@ impl ActorCritic for MlpActorCritic {
     fn distribution(&self, obs: &Observations) -> Result<Gaussian> {
         let x = self.input(obs, &self.actor_groups)?;
         let mean = self.actor.forward(&x);
-        let std = self.action_std().expand([mean.size()[0], self.num_actions], false);
+        let std = self
+            .action_std()
+            .expand([mean.size()[0], self.num_actions], false);
         Ok(Gaussian { mean, std })
     }
 
@@ -366,18 +422,27 @@ impl ActorCritic for MlpActorCritic {
         for (g, n) in &self.normalizers {
             v.push((format!("normalizer.{g}.mean"), n.mean.shallow_clone()));
             v.push((format!("normalizer.{g}.var"), n.var.shallow_clone()));
-            v.push((format!("normalizer.{g}.count"), Tensor::from_slice(&[n.count])));
+            v.push((
+                format!("normalizer.{g}.count"),
+                Tensor::from_slice(&[n.count]),
+            ));
         }
         v
     }
 
     fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         let take = |name: &str, like: &Tensor| -> Result<Tensor> {
-            let t = state.get(name).ok_or_else(|| RlError::config(name, "missing from the state dict"))?;
+            let t = state
+                .get(name)
+                .ok_or_else(|| RlError::config(name, "missing from the state dict"))?;
             if t.size() != like.size() {
                 return Err(RlError::config(
                     name,
-                    format!("shape {:?} in the state dict, model has {:?}", t.size(), like.size()),
+                    format!(
+                        "shape {:?} in the state dict, model has {:?}",
+                        t.size(),
+                        like.size()
+                    ),
                 ));
             }
             Ok(t.to_kind(like.kind()))
@@ -391,7 +456,10 @@ impl ActorCritic for MlpActorCritic {
         for (g, n) in &self.normalizers {
             let mean = take(&format!("normalizer.{g}.mean"), &n.mean)?;
             let var = take(&format!("normalizer.{g}.var"), &n.var)?;
-            let count = take(&format!("normalizer.{g}.count"), &Tensor::from_slice(&[0i64]))?;
+            let count = take(
+                &format!("normalizer.{g}.count"),
+                &Tensor::from_slice(&[0i64]),
+            )?;
             norms.push((g.clone(), mean, var, count.int64_value(&[0])));
         }
         tch::no_grad(|| {

@@ -40,8 +40,8 @@ impl Gaussian {
 /// `KL(old || new)` per sample, summed over actions, in rsl_rl's form (the `1e-5` guards the
 /// logarithm): `sum log(sigma/sigma_old + 1e-5) + (sigma_old^2 + (mu_old - mu)^2) / (2 sigma^2) - 1/2`.
 pub fn gaussian_kl(old_mu: &Tensor, old_sigma: &Tensor, mu: &Tensor, sigma: &Tensor) -> Tensor {
-    ((sigma / old_sigma + 1e-5).log() + (old_sigma.square() + (old_mu - mu).square())
-        / (sigma.square() * 2.0)
+    ((sigma / old_sigma + 1e-5).log()
+        + (old_sigma.square() + (old_mu - mu).square()) / (sigma.square() * 2.0)
         - 0.5)
         .sum_dim_intlist(-1, false, Kind::Float)
 }

@@ -37,12 +37,21 @@ pub struct RunnerConfig {
 
 impl Default for RunnerConfig {
     fn default() -> Self {
-        Self { num_steps_per_env: 24, save_interval: 50, seed: 1, log_dir: None, episode_window: 100, progress: true }
+        Self {
+            num_steps_per_env: 24,
+            save_interval: 50,
+            seed: 1,
+            log_dir: None,
+            episode_window: 100,
+            progress: true,
+        }
     }
 }
 
-/// Seeds libtorch (network initialization) and fixes its intra-op thread count. Call before
-/// building the policy; with the same seed, threads and environment seed a run is reproducible.
+/// Seeds libtorch's global generator and fixes its intra-op thread count. The trainer itself
+/// draws from its own seeded streams (network init, action noise, mini-batches); this covers any
+/// other libtorch randomness and pins the thread count so floating-point reductions are
+/// reproducible.
 pub fn seed_torch(seed: u64, threads: i32) {
     tch::manual_seed(seed as i64);
     tch::set_num_threads(threads.max(1));
@@ -71,8 +80,14 @@ impl IterationStats {
     pub fn scalars(&self) -> Vec<(String, f64)> {
         let mut v = vec![
             ("iteration".to_string(), self.iteration as f64),
-            ("Train/mean_reward".into(), self.mean_episode_return.unwrap_or(f64::NAN)),
-            ("Train/mean_episode_length".into(), self.mean_episode_length.unwrap_or(f64::NAN)),
+            (
+                "Train/mean_reward".into(),
+                self.mean_episode_return.unwrap_or(f64::NAN),
+            ),
+            (
+                "Train/mean_episode_length".into(),
+                self.mean_episode_length.unwrap_or(f64::NAN),
+            ),
             ("Train/mean_step_reward".into(), self.mean_step_reward),
             ("Loss/value_function".into(), self.update.value_loss),
             ("Loss/surrogate".into(), self.update.surrogate_loss),
@@ -84,7 +99,11 @@ impl IterationStats {
             ("Perf/learning_time".into(), self.learn_s),
             ("Perf/total_fps".into(), self.steps_per_s),
         ];
-        v.extend(self.extras.iter().map(|(k, x)| (format!("Episode/{k}"), *x)));
+        v.extend(
+            self.extras
+                .iter()
+                .map(|(k, x)| (format!("Episode/{k}"), *x)),
+        );
         v
     }
 }
@@ -113,7 +132,10 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         }
         let n = env.num_envs();
         if n * config.num_steps_per_env < ppo_config.num_mini_batches {
-            return Err(RlError::config("num_mini_batches", "more mini-batches than transitions per rollout"));
+            return Err(RlError::config(
+                "num_mini_batches",
+                "more mini-batches than transitions per rollout",
+            ));
         }
         let spec = env.observation_spec();
         let storage = RolloutStorage::new(&spec, n, config.num_steps_per_env, env.num_actions());
@@ -122,7 +144,10 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         let (csv, events) = match &config.log_dir {
             Some(dir) => {
                 std::fs::create_dir_all(dir).map_err(|e| RlError::io(dir, e))?;
-                (Some(CsvLogger::create(dir.join("progress.csv"))?), Some(EventWriter::create(dir)?))
+                (
+                    Some(CsvLogger::create(dir.join("progress.csv"))?),
+                    Some(EventWriter::create(dir)?),
+                )
             }
             None => (None, None),
         };
@@ -156,12 +181,17 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
 
     /// Runs `num_iterations` more iterations; returns their statistics.
     pub fn learn(&mut self, num_iterations: usize) -> Result<Vec<IterationStats>> {
-        let bar = self.config.progress.then(|| gbc_core::logging::progress_bar(num_iterations as u64, "ppo"));
+        let bar = self
+            .config
+            .progress
+            .then(|| gbc_core::logging::progress_bar(num_iterations as u64, "ppo"));
         let mut all = Vec::with_capacity(num_iterations);
         for _ in 0..num_iterations {
             let stats = self.iterate()?;
             self.log(&stats)?;
-            if self.config.save_interval > 0 && self.iteration % self.config.save_interval == 0 {
+            if self.config.save_interval > 0
+                && self.iteration.is_multiple_of(self.config.save_interval)
+            {
                 self.save_to_log_dir()?;
             }
             if let Some(b) = &bar {
@@ -190,14 +220,15 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         tch::no_grad(|| -> Result<()> {
             for _ in 0..steps {
                 let out = self.policy.act(&self.obs, &mut self.rng)?;
+                self.storage.record_observations(&self.obs)?;
                 let s = self.env.step(&out.actions)?;
                 s.obs.check_finite(&format!("iteration {it}"))?;
                 check_finite(&s.rewards, &format!("iteration {it}: rewards"))?;
                 self.policy.update_normalization(&s.obs);
-                let rewards = bootstrap_time_outs(&s.rewards, &out.value, &s.terminated, &s.truncated, gamma);
+                let rewards =
+                    bootstrap_time_outs(&s.rewards, &out.value, &s.terminated, &s.truncated, gamma);
                 let dones = s.terminated.logical_or(&s.truncated);
                 self.storage.add_transition(&Transition {
-                    obs: &self.obs,
                     actions: &out.actions,
                     rewards: &rewards,
                     dones: &dones,
@@ -215,19 +246,25 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             }
             let last_values = self.policy.value(&self.obs)?;
             let normalize = !self.ppo.config.normalize_advantage_per_mini_batch;
-            self.storage.compute_returns(&last_values, gamma, self.ppo.config.lam, normalize);
+            self.storage
+                .compute_returns(&last_values, gamma, self.ppo.config.lam, normalize);
             Ok(())
         })?;
         let collection_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
-        let update = self.ppo.update(&mut self.policy, &self.storage, &mut self.rng, it)?;
+        let update = self
+            .ppo
+            .update(&mut self.policy, &self.storage, &mut self.rng, it)?;
         self.storage.clear();
         let learn_s = t1.elapsed().as_secs_f64();
         self.iteration += 1;
 
-        let mean = |q: &VecDeque<f64>| (!q.is_empty()).then(|| q.iter().sum::<f64>() / q.len() as f64);
+        let mean =
+            |q: &VecDeque<f64>| (!q.is_empty()).then(|| q.iter().sum::<f64>() / q.len() as f64);
         let std = tch::no_grad(|| {
-            let d = self.policy.distribution(&self.obs.index_select(&Tensor::from_slice(&[0i64])));
+            let d = self
+                .policy
+                .distribution(&self.obs.index_select(&Tensor::from_slice(&[0i64])));
             d.map(|d| d.std.mean(Kind::Float).double_value(&[]))
         })?;
         let transitions = (steps * self.env.num_envs()) as f64;
@@ -241,7 +278,10 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             collection_s,
             learn_s,
             steps_per_s: transitions / (collection_s + learn_s).max(1e-9),
-            extras: extras_sum.into_iter().map(|(k, v)| (k, v / steps as f64)).collect(),
+            extras: extras_sum
+                .into_iter()
+                .map(|(k, v)| (k, v / steps as f64))
+                .collect(),
         })
     }
 
@@ -321,7 +361,11 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
     pub fn load(&mut self, path: impl AsRef<Path>) -> Result<()> {
         let ck = checkpoint::load(path.as_ref())?;
         let wrap = |e: RlError| match e {
-            RlError::Config { field, message } => RlError::Checkpoint { path: ck.path.clone(), field, message },
+            RlError::Config { field, message } => RlError::Checkpoint {
+                path: ck.path.clone(),
+                field,
+                message,
+            },
             other => other,
         };
         let rng = TrainerRng::from_state(ck.rng_state).ok_or_else(|| RlError::Checkpoint {
@@ -330,7 +374,10 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             message: "all-zero random state".into(),
         })?;
         self.policy.load_state_dict(&ck.policy).map_err(wrap)?;
-        self.ppo.optimizer.load_state_dict(&ck.optimizer).map_err(wrap)?;
+        self.ppo
+            .optimizer
+            .load_state_dict(&ck.optimizer)
+            .map_err(wrap)?;
         self.ppo.learning_rate = ck.learning_rate;
         self.iteration = ck.iteration;
         self.rng = rng;

@@ -17,7 +17,9 @@ pub fn bootstrap_time_outs(
     truncated: &Tensor,
     gamma: f64,
 ) -> Tensor {
-    let time_out = truncated.logical_and(&terminated.logical_not()).to_kind(Kind::Float);
+    let time_out = truncated
+        .logical_and(&terminated.logical_not())
+        .to_kind(Kind::Float);
     rewards + values * time_out * gamma
 }
 
@@ -42,7 +44,11 @@ pub fn compute_gae(
     let not_done = dones.to_kind(Kind::Float).neg() + 1.0;
     let mut advantage = Tensor::zeros_like(last_values);
     for t in (0..t_len).rev() {
-        let next_values = if t == t_len - 1 { last_values.shallow_clone() } else { values.get(t + 1) };
+        let next_values = if t == t_len - 1 {
+            last_values.shallow_clone()
+        } else {
+            values.get(t + 1)
+        };
         let nd = not_done.get(t);
         let v = values.get(t);
         let delta = rewards.get(t) + &nd * &next_values * gamma - &v;
@@ -58,10 +64,10 @@ pub fn normalize_advantages(adv: &Tensor) -> Tensor {
     (adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8)
 }
 
-/// One step of all environments, as the rollout records it.
+/// One step of all environments, as the rollout records it (the observations the action was
+/// taken in go in separately, through [`RolloutStorage::record_observations`], before the
+/// environment steps and may overwrite its buffers).
 pub struct Transition<'a> {
-    /// The observations the action was taken in.
-    pub obs: &'a Observations,
     pub actions: &'a Tensor,
     /// `[N]` rewards, time-out bootstrapping already applied.
     pub rewards: &'a Tensor,
@@ -102,10 +108,16 @@ pub struct RolloutStorage {
     pub returns: Tensor,
     pub advantages: Tensor,
     step: usize,
+    obs_recorded: bool,
 }
 
 impl RolloutStorage {
-    pub fn new(spec: &ObservationSpec, num_envs: usize, num_steps: usize, num_actions: usize) -> Self {
+    pub fn new(
+        spec: &ObservationSpec,
+        num_envs: usize,
+        num_steps: usize,
+        num_actions: usize,
+    ) -> Self {
         let (t, n, a) = (num_steps as i64, num_envs as i64, num_actions as i64);
         let f = (Kind::Float, Device::Cpu);
         let obs = spec
@@ -114,7 +126,10 @@ impl RolloutStorage {
             .map(|g| (g.name.clone(), Tensor::zeros([t, n, g.dim as i64], f)))
             .collect();
         let reference = spec.reference_dim.map(|d| {
-            (Tensor::zeros([t, n, d as i64], f), Tensor::zeros([t, n], (Kind::Bool, Device::Cpu)))
+            (
+                Tensor::zeros([t, n, d as i64], f),
+                Tensor::zeros([t, n], (Kind::Bool, Device::Cpu)),
+            )
         });
         Self {
             num_steps,
@@ -131,6 +146,7 @@ impl RolloutStorage {
             returns: Tensor::zeros([t, n], f),
             advantages: Tensor::zeros([t, n], f),
             step: 0,
+            obs_recorded: false,
         }
     }
 
@@ -144,25 +160,56 @@ impl RolloutStorage {
 
     pub fn clear(&mut self) {
         self.step = 0;
+        self.obs_recorded = false;
     }
 
-    /// Copies one step into slot `step`. Errors when the storage is full or a group is missing.
-    pub fn add_transition(&mut self, tr: &Transition<'_>) -> crate::Result<()> {
+    /// Copies the observations of the current step into slot `step`. Call it before
+    /// `env.step`: an environment may write its next observations into the same buffers.
+    pub fn record_observations(&mut self, obs: &Observations) -> crate::Result<()> {
         if self.step >= self.num_steps {
-            return Err(crate::RlError::config("num_steps_per_env", "rollout storage overflow"));
+            return Err(crate::RlError::config(
+                "num_steps_per_env",
+                "rollout storage overflow",
+            ));
         }
         let s = self.step as i64;
         tch::no_grad(|| -> crate::Result<()> {
             for (name, buf) in &self.obs {
-                buf.get(s).copy_(tr.obs.require(name)?);
+                buf.get(s).copy_(obs.require(name)?);
             }
             if let Some((r, m)) = &self.reference {
-                let src = tr.obs.reference.as_ref().ok_or_else(|| {
-                    crate::RlError::config("reference", "the env declared a reference stream but sent none")
+                let src = obs.reference.as_ref().ok_or_else(|| {
+                    crate::RlError::config(
+                        "reference",
+                        "the env declared a reference stream but sent none",
+                    )
                 })?;
                 r.get(s).copy_(&src.obs);
                 m.get(s).copy_(&src.mask);
             }
+            Ok(())
+        })?;
+        self.obs_recorded = true;
+        Ok(())
+    }
+
+    /// Completes slot `step` (whose observations [`Self::record_observations`] stored) and
+    /// advances.
+    pub fn add_transition(&mut self, tr: &Transition<'_>) -> crate::Result<()> {
+        if self.step >= self.num_steps {
+            return Err(crate::RlError::config(
+                "num_steps_per_env",
+                "rollout storage overflow",
+            ));
+        }
+        if !self.obs_recorded {
+            return Err(crate::RlError::config(
+                "rollout",
+                "add_transition before record_observations for this step",
+            ));
+        }
+        let s = self.step as i64;
+        tch::no_grad(|| {
             self.actions.get(s).copy_(tr.actions);
             self.rewards.get(s).copy_(tr.rewards);
             self.dones.get(s).copy_(&tr.dones.to_kind(Kind::Float));
@@ -170,9 +217,9 @@ impl RolloutStorage {
             self.log_probs.get(s).copy_(tr.log_prob);
             self.means.get(s).copy_(tr.mean);
             self.stds.get(s).copy_(tr.std);
-            Ok(())
-        })?;
+        });
         self.step += 1;
+        self.obs_recorded = false;
         Ok(())
     }
 
@@ -180,10 +227,20 @@ impl RolloutStorage {
     /// the algorithm normalizes per mini-batch.
     pub fn compute_returns(&mut self, last_values: &Tensor, gamma: f64, lam: f64, normalize: bool) {
         tch::no_grad(|| {
-            let (ret, adv) =
-                compute_gae(&self.rewards, &self.values, &self.dones, last_values, gamma, lam);
+            let (ret, adv) = compute_gae(
+                &self.rewards,
+                &self.values,
+                &self.dones,
+                last_values,
+                gamma,
+                lam,
+            );
             self.returns = ret;
-            self.advantages = if normalize { normalize_advantages(&adv) } else { adv };
+            self.advantages = if normalize {
+                normalize_advantages(&adv)
+            } else {
+                adv
+            };
         });
     }
 
@@ -207,10 +264,10 @@ impl RolloutStorage {
             next: 0,
             obs: Observations {
                 groups: self.obs.iter().map(|(n, t)| (n.clone(), flat(t))).collect(),
-                reference: self
-                    .reference
-                    .as_ref()
-                    .map(|(r, m)| ReferenceObservation { obs: flat(r), mask: flat(m) }),
+                reference: self.reference.as_ref().map(|(r, m)| ReferenceObservation {
+                    obs: flat(r),
+                    mask: flat(m),
+                }),
             },
             actions: flat(&self.actions),
             values: flat(&self.values),

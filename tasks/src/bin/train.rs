@@ -32,9 +32,15 @@ fn run() -> anyhow::Result<()> {
     }
     let task = load_task(&cli, "h1_2_imitate")?;
     let merged = gbc_core::config::to_toml_string(&task.table);
-    let run_dir = runs_root.join(&task.config.task.name).join(gbc_core::io::timestamp());
+    let run_dir = runs_root
+        .join(&task.config.task.name)
+        .join(gbc_core::io::timestamp());
     gbc_core::io::atomic_write(&run_dir.join("config.toml"), merged.as_bytes())?;
-    println!("# merged config of task `{}` (from {})\n{merged}", task.config.task.name, task.source.display());
+    println!(
+        "# merged config of task `{}` (from {})\n{merged}",
+        task.config.task.name,
+        task.source.display()
+    );
     tracing::info!(run_dir = %run_dir.display(), "run folder");
 
     let robot_path = robot_toml(&task.config.task.robot);
@@ -51,8 +57,16 @@ fn run() -> anyhow::Result<()> {
     // The pipeline of an imitation task, in order, with what exists today.
     let steps: [(&str, bool, &str); 4] = [
         ("robot model + FK", true, "issue #2"),
-        ("retarget the motion library into a reference dataset", false, "issues #3, #4"),
-        ("manager-based environments on rapier", false, "issues #5, #7"),
+        (
+            "retarget the motion library into a reference dataset",
+            false,
+            "issues #3, #4",
+        ),
+        (
+            "manager-based environments on rapier",
+            false,
+            "issues #5, #7",
+        ),
         ("DAgger-MMPPO stage 1 then stage 2", false, "issues #8, #9"),
     ];
     let mut missing = Vec::new();

@@ -1,0 +1,160 @@
+//! `retarget fit|train|eval robot=NAME [key=value ...]`: shape calibration, IK training and
+//! evaluation (Hydra-style overrides of [`RetargetConfig`], e.g. `train.steps=2000`).
+//!
+//! - `fit`: calibrates (cached under `cache=DIR`, default `runs/cache`) and prints the errors.
+//! - `train`: calibrates, trains the IK network, writes `out=PATH` (default
+//!   `runs/ik/<robot>.safetensors`) and prints train / val / held-out errors as JSON.
+//! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
+//!   `input` is a BVH or AMASS `.npz` file, or a folder of them.
+//!
+//! `robot=` is a robot name under `robots=DIR` (default `assets/robots`) or a robot.toml path.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use gbc_core::config::{CliArgs, apply_overrides, from_table};
+use gbc_core::robot::description::{Robot, load_robot};
+use gbc_retarget::MotionClip;
+use gbc_retarget::calibration::MappingIndex;
+use gbc_retarget::calibration::{CalibrationConfig, calibrate_cached};
+use gbc_retarget::ik::dataset::{clip_poses, pose_set};
+use gbc_retarget::ik::train::{
+    IkConfig, IkModel, build_datasets, error_stats, library_split, train,
+};
+use gbc_retarget::ik::{IkLosses, LossWeights, NetworkConfig, TrainConfig};
+use serde::{Deserialize, Serialize};
+
+/// Everything `retarget` can be configured with.
+#[derive(Clone, Debug, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct RetargetConfig {
+    calibration: CalibrationConfig,
+    network: NetworkConfig,
+    loss: LossWeights,
+    train: TrainConfig,
+}
+
+fn take_str(args: &mut CliArgs, key: &str) -> Option<String> {
+    args.take(key).map(|v| match v {
+        toml::Value::String(s) => s,
+        other => other.to_string(),
+    })
+}
+
+fn load(args: &mut CliArgs) -> Result<Robot> {
+    let name = take_str(args, "robot").context("missing `robot=NAME`")?;
+    let dir = PathBuf::from(take_str(args, "robots").unwrap_or_else(|| "assets/robots".into()));
+    let path = if name.ends_with(".toml") {
+        PathBuf::from(&name)
+    } else {
+        dir.join(&name).join("robot.toml")
+    };
+    load_robot(&path).with_context(|| format!("loading robot `{}`", path.display()))
+}
+
+fn read_inputs(input: &Path) -> Result<Vec<MotionClip>> {
+    let mut files = vec![];
+    if input.is_dir() {
+        for e in std::fs::read_dir(input).with_context(|| input.display().to_string())? {
+            let p = e?.path();
+            if matches!(p.extension().and_then(|e| e.to_str()), Some("bvh" | "npz")) {
+                files.push(p);
+            }
+        }
+        files.sort();
+    } else {
+        files.push(input.to_path_buf());
+    }
+    let mut clips = vec![];
+    for f in files {
+        let clip = match f.extension().and_then(|e| e.to_str()) {
+            Some("bvh") => gbc_retarget::motion::bvh::read_bvh(&f, &Default::default())?.clip,
+            Some("npz") => gbc_retarget::motion::amass::read_amass(&f)?,
+            _ => bail!("{}: not a .bvh or .npz file", f.display()),
+        };
+        clips.push(clip);
+    }
+    if clips.is_empty() {
+        bail!("{}: no .bvh / .npz motion found", input.display());
+    }
+    Ok(clips)
+}
+
+fn main() -> Result<()> {
+    gbc_core::logging::init_logging();
+    let mut args = CliArgs::parse(std::env::args().skip(1))?;
+    // 2 intra-op threads by default; `threads=1` avoids OpenMP spin-waits on a busy machine.
+    let threads = take_str(&mut args, "threads")
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(2);
+    tch::set_num_threads(threads);
+    let stage = args.positional.first().cloned().unwrap_or_default();
+    let robot = load(&mut args)?;
+    let cache = PathBuf::from(take_str(&mut args, "cache").unwrap_or_else(|| "runs/cache".into()));
+    let default_ckpt = PathBuf::from(format!("runs/ik/{}.safetensors", robot.desc.name));
+    let out = take_str(&mut args, "out").map(PathBuf::from);
+    let ckpt = take_str(&mut args, "checkpoint").map(PathBuf::from);
+    let input = take_str(&mut args, "input").map(PathBuf::from);
+    let mut table = toml::Table::new();
+    apply_overrides(&mut table, &args.overrides)?;
+    let cfg: RetargetConfig = from_table(table, Path::new("<command line>"))?;
+    match stage.as_str() {
+        "fit" => {
+            let cal = calibrate_cached(&robot, &cfg.calibration, &cache)?;
+            println!("{}", serde_json::to_string(&cal)?);
+        }
+        "train" => {
+            let cal = calibrate_cached(&robot, &cfg.calibration, &cache)?;
+            let map = MappingIndex::new(&robot)?;
+            let ik = IkConfig {
+                network: cfg.network,
+                loss: cfg.loss,
+                train: cfg.train,
+            };
+            let (train_clips, test_clips) = library_split(&ik.train)?;
+            let (tr, va) = build_datasets(&train_clips, &cal, &map, &ik.train)?;
+            let (model, report) = train(&robot, cal.clone(), ik, &tr, &va)?;
+            let path = out.unwrap_or(default_ckpt);
+            if let Some(parent) = path.parent() {
+                std::fs::create_dir_all(parent)?;
+            }
+            model.save(&path)?;
+            let losses = IkLosses::new(&robot, tch::Device::Cpu)?;
+            let test = if test_clips.is_empty() {
+                None
+            } else {
+                let poses: Vec<_> = test_clips.iter().map(|c| clip_poses(c, 1)).collect();
+                let set = pose_set(tch::Tensor::cat(&poses, 0), &cal, &map);
+                Some(error_stats(&model, &robot, &losses, &set)?)
+            };
+            println!(
+                "{}",
+                serde_json::json!({"robot": robot.desc.name, "checkpoint": path, "report": report,
+                    "held_out_library": test})
+            );
+        }
+        "eval" => {
+            let path = ckpt.unwrap_or(default_ckpt);
+            let model = IkModel::load(&path, &robot)?;
+            let map = MappingIndex::new(&robot)?;
+            let losses = IkLosses::new(&robot, tch::Device::Cpu)?;
+            let (train_clips, _) = library_split(&model.config.train)?;
+            let (tr, va) =
+                build_datasets(&train_clips, &model.calibration, &map, &model.config.train)?;
+            let input = input.context("missing `input=FILE_OR_DIR`")?;
+            let clips = read_inputs(&input)?;
+            let poses: Vec<_> = clips.iter().map(|c| clip_poses(c, 1)).collect();
+            let te = pose_set(tch::Tensor::cat(&poses, 0), &model.calibration, &map);
+            let row = |s: &PoseSetRef| error_stats(&model, &robot, &losses, s);
+            println!(
+                "{}",
+                serde_json::json!({"robot": robot.desc.name, "unit": "m",
+                    "train": row(&tr)?, "val": row(&va)?, "test": row(&te)?})
+            );
+        }
+        other => bail!("unknown stage `{other}`; use fit, train or eval"),
+    }
+    Ok(())
+}
+
+type PoseSetRef = gbc_retarget::ik::dataset::PoseSet;

@@ -1,0 +1,16 @@
+//! The IK network of GBC (Sec. III-A, eqs. 2-5): a light Transformer mapping the human body pose
+//! to robot joint positions, trained through the differentiable robot FK.
+//!
+//! - [`network`]: the Transformer encoder and its config.
+//! - [`losses`]: `L_dist`, `L_limit`, `L_disturb`, `L_sym` and the single-DoF joint loss.
+//! - [`dataset`]: clip frames and random poses with their calibrated targets.
+//! - [`train`]: AdamW training, end-effector evaluation and the safetensors checkpoint.
+
+pub mod dataset;
+pub mod losses;
+pub mod network;
+pub mod train;
+
+pub use losses::{IkLosses, LossWeights};
+pub use network::{IkNetwork, NetworkConfig};
+pub use train::{ErrorStats, IkConfig, IkModel, TrainConfig, TrainReport};

@@ -1,0 +1,188 @@
+//! The IK network `f`: human body pose (22 joints, axis-angle) -> robot joint positions.
+//!
+//! A small ViT-like Transformer encoder: each joint's rotation vector is one token (linear
+//! embedding) plus a learned positional embedding, pre-LayerNorm encoder blocks (multi-head
+//! self-attention + GELU feed-forward), mean pooling over tokens and a linear head. Optional
+//! spectral normalisation (one power iteration per forward, as in Miyato et al.) bounds each
+//! linear map's gain, which helps the smoothness term.
+
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+use crate::human::skeleton::NUM_BODY_JOINTS;
+
+/// Architecture of the IK network.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    pub d_model: i64,
+    pub layers: i64,
+    pub heads: i64,
+    /// Feed-forward width as a multiple of `d_model`.
+    pub ffn_ratio: i64,
+    pub spectral_norm: bool,
+}
+
+impl Default for NetworkConfig {
+    /// d_model 64, 2 layers, 4 heads; FFN 3x keeps the default under 0.1 M parameters (4x gives
+    /// ~104 k).
+    fn default() -> Self {
+        Self {
+            d_model: 64,
+            layers: 2,
+            heads: 4,
+            ffn_ratio: 3,
+            spectral_norm: false,
+        }
+    }
+}
+
+/// A linear layer, optionally spectrally normalised.
+#[derive(Debug)]
+struct Linear {
+    ws: Tensor,
+    bs: Tensor,
+    /// Power-iteration vector (not trained).
+    u: Option<Tensor>,
+}
+
+impl Linear {
+    fn new(p: nn::Path, i: i64, o: i64, sn: bool) -> Self {
+        let lin = nn::linear(&p, i, o, Default::default());
+        let u = sn.then(|| {
+            p.var("sn_u", &[o], nn::Init::Const(1.0 / (o as f64).sqrt()))
+                .set_requires_grad(false)
+        });
+        Linear {
+            ws: lin.ws,
+            bs: lin
+                .bs
+                .unwrap_or_else(|| Tensor::zeros([o], (Kind::Float, p.device()))),
+            u,
+        }
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        let w = match &self.u {
+            None => self.ws.shallow_clone(),
+            Some(u) => {
+                let (u_new, v) = tch::no_grad(|| {
+                    let v = self.ws.transpose(0, 1).mv(u);
+                    let v = &v / (v.norm() + 1e-12);
+                    let un = self.ws.mv(&v);
+                    let un = &un / (un.norm() + 1e-12);
+                    (un, v)
+                });
+                if train {
+                    tch::no_grad(|| {
+                        let mut u = u.shallow_clone();
+                        u.copy_(&u_new)
+                    });
+                }
+                let sigma = u_new.dot(&self.ws.mv(&v));
+                &self.ws / sigma.clamp_min(1e-6)
+            }
+        };
+        x.matmul(&w.transpose(0, 1)) + &self.bs
+    }
+}
+
+#[derive(Debug)]
+struct Block {
+    ln1: nn::LayerNorm,
+    qkv: Linear,
+    out: Linear,
+    ln2: nn::LayerNorm,
+    ff1: Linear,
+    ff2: Linear,
+    heads: i64,
+}
+
+impl Block {
+    fn new(p: nn::Path, cfg: &NetworkConfig) -> Self {
+        let d = cfg.d_model;
+        let sn = cfg.spectral_norm;
+        Block {
+            ln1: nn::layer_norm(&p / "ln1", vec![d], Default::default()),
+            qkv: Linear::new(&p / "qkv", d, 3 * d, sn),
+            out: Linear::new(&p / "out", d, d, sn),
+            ln2: nn::layer_norm(&p / "ln2", vec![d], Default::default()),
+            ff1: Linear::new(&p / "ff1", d, cfg.ffn_ratio * d, sn),
+            ff2: Linear::new(&p / "ff2", cfg.ffn_ratio * d, d, sn),
+            heads: cfg.heads,
+        }
+    }
+
+    fn forward(&self, x: &Tensor, train: bool) -> Tensor {
+        let (b, t, d) = x.size3().unwrap_or((0, 0, 0));
+        let dh = d / self.heads;
+        let qkv = self.qkv.forward(&self.ln1.forward(x), train); // [B, T, 3D]
+        let qkv = qkv.view([b, t, 3, self.heads, dh]).permute([2, 0, 3, 1, 4]); // [3, B, H, T, dh]
+        let (q, k, v) = (qkv.get(0), qkv.get(1), qkv.get(2));
+        let att = (q.matmul(&k.transpose(-2, -1)) / (dh as f64).sqrt()).softmax(-1, x.kind());
+        let y = att.matmul(&v).transpose(1, 2).reshape([b, t, d]);
+        let x = x + self.out.forward(&y, train);
+        let h = self.ff1.forward(&self.ln2.forward(&x), train).gelu("none");
+        &x + self.ff2.forward(&h, train)
+    }
+}
+
+/// The IK network. Variables live in the [`nn::VarStore`] it was built on.
+#[derive(Debug)]
+pub struct IkNetwork {
+    embed: Linear,
+    pos: Tensor,
+    blocks: Vec<Block>,
+    ln: nn::LayerNorm,
+    head: Linear,
+    pub num_dofs: i64,
+}
+
+impl IkNetwork {
+    pub fn new(p: &nn::Path, cfg: &NetworkConfig, num_dofs: usize) -> Self {
+        let d = cfg.d_model;
+        let sn = cfg.spectral_norm;
+        let blocks = (0..cfg.layers)
+            .map(|i| Block::new(p / format!("block{i}"), cfg))
+            .collect();
+        IkNetwork {
+            embed: Linear::new(p / "embed", 3, d, false),
+            pos: p.var(
+                "pos",
+                &[NUM_BODY_JOINTS as i64, d],
+                nn::Init::Randn {
+                    mean: 0.0,
+                    stdev: 0.02,
+                },
+            ),
+            blocks,
+            ln: nn::layer_norm(p / "ln", vec![d], Default::default()),
+            head: Linear::new(p / "head", d, num_dofs as i64, sn),
+            num_dofs: num_dofs as i64,
+        }
+    }
+
+    /// `[B, 22, 3]` body pose -> `[B, dof]` joint positions. `train` updates the spectral-norm
+    /// power iteration (no other train/eval difference: no dropout).
+    pub fn forward_t(&self, pose: &Tensor, train: bool) -> Tensor {
+        let mut x = self.embed.forward(pose, train) + &self.pos;
+        for b in &self.blocks {
+            x = b.forward(&x, train);
+        }
+        let pooled = self.ln.forward(&x).mean_dim(1, false, x.kind());
+        self.head.forward(&pooled, train)
+    }
+
+    pub fn forward(&self, pose: &Tensor) -> Tensor {
+        self.forward_t(pose, false)
+    }
+}
+
+/// Number of trainable parameters in a var store.
+pub fn num_parameters(vs: &nn::VarStore) -> i64 {
+    vs.trainable_variables()
+        .iter()
+        .map(|t| t.numel() as i64)
+        .sum()
+}

@@ -1,0 +1,458 @@
+//! Training (AdamW, linear warm-up, cosine decay), evaluation (end-effector errors) and the
+//! safetensors checkpoint of the IK network.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+
+use gbc_core::robot::description::Robot;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use super::dataset::{PoseSet, clip_poses, pose_set, random_poses};
+use super::losses::{IkLosses, LossWeights};
+use super::network::{IkNetwork, NetworkConfig, num_parameters};
+use crate::calibration::{Calibration, MappingIndex};
+use crate::error::{Result, RetargetError};
+use crate::motion::MotionClip;
+
+/// Optimisation and data settings.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub steps: usize,
+    pub batch_size: i64,
+    pub lr: f64,
+    pub weight_decay: f64,
+    pub warmup_steps: usize,
+    pub seed: i64,
+    /// Every `clip_stride`-th frame of each training clip.
+    pub clip_stride: usize,
+    /// Random poses (perturbed clip frames) added to the clip frames.
+    pub random_poses: i64,
+    /// Scale of the random perturbations ([`super::dataset::joint_noise_std`]).
+    pub random_scale: f64,
+    pub val_fraction: f64,
+    /// Evaluate on the validation split every this many steps (0: only at the end).
+    pub eval_every: usize,
+    /// Library clips kept out of training (test set).
+    pub held_out_clips: Vec<String>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 3000,
+            batch_size: 256,
+            lr: 2e-3,
+            weight_decay: 1e-4,
+            warmup_steps: 100,
+            seed: 0,
+            clip_stride: 10,
+            random_poses: 6000,
+            random_scale: 1.0,
+            val_fraction: 0.2,
+            eval_every: 500,
+            held_out_clips: vec!["walk_fast".into(), "wave".into()],
+        }
+    }
+}
+
+/// The whole IK config (`retarget train key=value` overrides it).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct IkConfig {
+    pub network: NetworkConfig,
+    pub loss: LossWeights,
+    pub train: TrainConfig,
+}
+
+/// A trained (or freshly initialised) IK network for one robot.
+#[derive(Debug)]
+pub struct IkModel {
+    pub vs: nn::VarStore,
+    pub net: IkNetwork,
+    pub robot: String,
+    pub calibration: Calibration,
+    pub config: IkConfig,
+}
+
+impl IkModel {
+    pub fn new(robot: &Robot, calibration: Calibration, config: IkConfig) -> Self {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = IkNetwork::new(&vs.root(), &config.network, robot.model.num_dofs());
+        IkModel {
+            vs,
+            net,
+            robot: robot.desc.name.clone(),
+            calibration,
+            config,
+        }
+    }
+
+    /// Joint positions `[B, dof]` for body poses `[B, 22, 3]` (no grad).
+    pub fn predict(&self, pose: &Tensor) -> Tensor {
+        tch::no_grad(|| self.net.forward(&pose.to_kind(Kind::Float)))
+    }
+
+    /// Writes the weights plus metadata (robot name, calibration, config) as safetensors,
+    /// atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut named: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let data: Vec<(String, Vec<i64>, Vec<u8>)> = named
+            .iter()
+            .map(|(n, t)| {
+                let v: Vec<f32> =
+                    Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1)).unwrap_or_default();
+                let bytes = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+                (n.clone(), t.size(), bytes)
+            })
+            .collect();
+        let views: Vec<(String, safetensors::tensor::TensorView)> = data
+            .iter()
+            .filter_map(|(n, s, b)| {
+                let shape: Vec<usize> = s.iter().map(|&d| d as usize).collect();
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape, b)
+                    .ok()
+                    .map(|v| (n.clone(), v))
+            })
+            .collect();
+        let json = |v: &dyn erased::Json| v.to_json();
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), "gbc-ik-v1".to_string());
+        meta.insert("robot".to_string(), self.robot.clone());
+        meta.insert("calibration".to_string(), json(&self.calibration));
+        meta.insert("config".to_string(), json(&self.config));
+        let bytes =
+            safetensors::serialize(views, Some(meta)).map_err(|e| RetargetError::Invalid {
+                path: path.into(),
+                field: "safetensors".into(),
+                msg: e.to_string(),
+            })?;
+        gbc_core::io::atomic_write(path, &bytes).map_err(|e| RetargetError::Invalid {
+            path: path.into(),
+            field: "write".into(),
+            msg: e.to_string(),
+        })
+    }
+
+    /// Loads a checkpoint for `robot`; a checkpoint of another robot is refused.
+    pub fn load(path: &Path, robot: &Robot) -> Result<IkModel> {
+        let bytes = std::fs::read(path).map_err(|e| RetargetError::io(path, e))?;
+        let bad = |field: &str, msg: String| RetargetError::Invalid {
+            path: path.into(),
+            field: field.into(),
+            msg,
+        };
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| bad("safetensors header", e.to_string()))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let get = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| bad(&format!("metadata.{k}"), "missing".into()))
+        };
+        if get("format")? != "gbc-ik-v1" {
+            return Err(bad("metadata.format", "not a gbc IK checkpoint".into()));
+        }
+        let name = get("robot")?;
+        if name != robot.desc.name {
+            return Err(bad(
+                "metadata.robot",
+                format!(
+                    "checkpoint is for robot `{name}`, not `{}`",
+                    robot.desc.name
+                ),
+            ));
+        }
+        let calibration: Calibration = serde_json::from_str(&get("calibration")?)
+            .map_err(|e| bad("metadata.calibration", e.to_string()))?;
+        let config: IkConfig = serde_json::from_str(&get("config")?)
+            .map_err(|e| bad("metadata.config", e.to_string()))?;
+        let model = IkModel::new(robot, calibration, config);
+        let st = safetensors::SafeTensors::deserialize(&bytes)
+            .map_err(|e| bad("safetensors", e.to_string()))?;
+        let mut vars = model.vs.variables();
+        for (n, view) in st.tensors() {
+            let var = vars
+                .get_mut(&n)
+                .ok_or_else(|| bad(&n, "unknown tensor for this network config".into()))?;
+            let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+            if shape != var.size() || view.dtype() != safetensors::Dtype::F32 {
+                return Err(bad(
+                    &n,
+                    format!("shape {shape:?}, expected {:?}", var.size()),
+                ));
+            }
+            let vals: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            if vals.iter().any(|v| !v.is_finite()) {
+                return Err(bad(&n, "non-finite weights".into()));
+            }
+            tch::no_grad(|| var.copy_(&Tensor::from_slice(&vals).view(shape.as_slice())));
+        }
+        if st.len() != vars.len() {
+            return Err(bad(
+                "tensors",
+                format!("{} tensors, the network has {}", st.len(), vars.len()),
+            ));
+        }
+        Ok(model)
+    }
+}
+
+mod erased {
+    pub trait Json {
+        fn to_json(&self) -> String;
+    }
+    impl<T: serde::Serialize> Json for T {
+        fn to_json(&self) -> String {
+            serde_json::to_string(self).unwrap_or_default()
+        }
+    }
+}
+
+/// End-effector position errors (m), Table VI style.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ErrorStats {
+    pub max: f64,
+    pub mean: f64,
+    pub median: f64,
+    pub frames: i64,
+}
+
+/// Per-frame per-end-effector position errors `[N * E]` of the model on `set`. End effectors are
+/// the `end_effectors` links of `robot.toml` that appear in the mapping table.
+pub fn end_effector_errors(
+    model: &IkModel,
+    robot: &Robot,
+    losses: &IkLosses,
+    set: &PoseSet,
+) -> Result<Tensor> {
+    let ee: Vec<i64> = end_effector_pairs(robot, &losses.map)
+        .into_iter()
+        .map(|p| p as i64)
+        .collect();
+    if ee.is_empty() {
+        return Err(RetargetError::Invalid {
+            path: robot.dir.join("robot.toml"),
+            field: "end_effectors".into(),
+            msg: "no end effector appears in the mapping table".into(),
+        });
+    }
+    let ee = Tensor::from_slice(&ee);
+    tch::no_grad(|| {
+        let mut out = vec![];
+        for (p, t) in set
+            .pose
+            .split(2048, 0)
+            .iter()
+            .zip(set.target.split(2048, 0).iter())
+        {
+            let q = model.predict(p);
+            let r = losses.robot_pairs(robot, &q)?;
+            let d = (r - t)
+                .index_select(1, &ee)
+                .square()
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .sqrt();
+            out.push(d.flatten(0, -1));
+        }
+        Ok(Tensor::cat(&out, 0))
+    })
+}
+
+/// The mapping pair of each end effector: the pair of the end-effector link itself or, when the
+/// table maps a link above it (e.g. the wrist pitch link below a wrist yaw end effector), of the
+/// nearest mapped ancestor.
+pub fn end_effector_pairs(robot: &Robot, map: &MappingIndex) -> Vec<usize> {
+    let mut out = vec![];
+    for &ee in &robot.resolved.end_effectors {
+        let mut link = Some(ee);
+        while let Some(l) = link {
+            if let Some(p) = map.link.iter().position(|&m| m == l) {
+                if map.human[p] != 0 && !out.contains(&p) {
+                    out.push(p);
+                }
+                break;
+            }
+            link = robot.model.parent_link(l);
+        }
+    }
+    out
+}
+
+pub fn error_stats(
+    model: &IkModel,
+    robot: &Robot,
+    losses: &IkLosses,
+    set: &PoseSet,
+) -> Result<ErrorStats> {
+    let e = end_effector_errors(model, robot, losses, set)?.to_kind(Kind::Double);
+    Ok(ErrorStats {
+        max: e.max().double_value(&[]),
+        mean: e.mean(Kind::Double).double_value(&[]),
+        median: e.median().double_value(&[]),
+        frames: set.len(),
+    })
+}
+
+/// Train / validation sets from clips plus random poses (80:20 by default, shuffled with the
+/// config seed).
+pub fn build_datasets(
+    clips: &[MotionClip],
+    cal: &Calibration,
+    map: &MappingIndex,
+    cfg: &TrainConfig,
+) -> Result<(PoseSet, PoseSet)> {
+    tch::manual_seed(cfg.seed);
+    let frames: Vec<Tensor> = clips
+        .iter()
+        .map(|c| clip_poses(c, cfg.clip_stride))
+        .collect();
+    if frames.is_empty() {
+        return Err(RetargetError::Invalid {
+            path: "<training clips>".into(),
+            field: "clips".into(),
+            msg: "no training clips".into(),
+        });
+    }
+    let base = Tensor::cat(&frames, 0);
+    let rand = random_poses(&base, cfg.random_poses, cfg.random_scale);
+    let all = pose_set(Tensor::cat(&[base, rand], 0), cal, map);
+    let n = all.len();
+    let perm = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
+    let n_val = ((n as f64) * cfg.val_fraction.clamp(0.0, 0.9)).round() as i64;
+    let val = all.select(&perm.narrow(0, 0, n_val));
+    let train = all.select(&perm.narrow(0, n_val, n - n_val));
+    Ok((train, val))
+}
+
+/// What training measured.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainReport {
+    pub parameters: i64,
+    pub train_s: f64,
+    pub initial_val: ErrorStats,
+    pub final_val: ErrorStats,
+    pub final_train: ErrorStats,
+}
+
+/// Learning rate at `step`: linear warm-up, then cosine decay to 5 % of `lr`.
+pub fn lr_at(cfg: &TrainConfig, step: usize) -> f64 {
+    if step < cfg.warmup_steps {
+        return cfg.lr * (step + 1) as f64 / cfg.warmup_steps as f64;
+    }
+    let span = (cfg.steps.saturating_sub(cfg.warmup_steps)).max(1) as f64;
+    let t = ((step - cfg.warmup_steps) as f64 / span).min(1.0);
+    cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
+}
+
+/// Trains a fresh network on `train`, reporting validation errors on `val`.
+pub fn train(
+    robot: &Robot,
+    calibration: Calibration,
+    config: IkConfig,
+    train: &PoseSet,
+    val: &PoseSet,
+) -> Result<(IkModel, TrainReport)> {
+    tch::manual_seed(config.train.seed);
+    let model = IkModel::new(robot, calibration, config);
+    let losses = IkLosses::new(robot, Device::Cpu)?;
+    let cfg = model.config.train.clone();
+    let w = model.config.loss.clone();
+    let initial_val = error_stats(&model, robot, &losses, val)?;
+    let mut opt = nn::AdamW {
+        wd: cfg.weight_decay,
+        ..Default::default()
+    }
+    .build(&model.vs, cfg.lr)
+    .map_err(RetargetError::Tch)?;
+    let start = Instant::now();
+    let n = train.len();
+    let bar = gbc_core::logging::progress_bar(cfg.steps as u64, format!("IK {}", model.robot));
+    for step in 0..cfg.steps {
+        opt.set_lr(lr_at(&cfg, step));
+        let idx = Tensor::randint(n, [cfg.batch_size], (Kind::Int64, Device::Cpu));
+        let b = train.select(&idx);
+        let q = model.net.forward_t(&b.pose, true);
+        let frac = step as f64 / cfg.steps.max(1) as f64;
+        let wd = w.disturb_start + (w.disturb_end - w.disturb_start) * frac;
+        let l_dist = losses.dist(robot, &q, &b.target)?;
+        let mut loss = &l_dist * w.dist + losses.limit(&q) * w.limit;
+        if wd > 0.0 {
+            loss += losses.disturb(&model.net, &b.pose, &q, w.noise_std) * wd;
+        }
+        if w.sym > 0.0 {
+            loss += losses.sym(&model.net, &b.pose, &q) * w.sym;
+        }
+        if w.single_dof > 0.0 {
+            loss += losses.single_dof(&q, &b.pose) * w.single_dof;
+        }
+        let lv = loss.double_value(&[]);
+        if !lv.is_finite() {
+            return Err(RetargetError::Invalid {
+                path: "<IK training>".into(),
+                field: format!("loss at step {step}"),
+                msg: "non-finite loss".into(),
+            });
+        }
+        opt.zero_grad();
+        loss.backward();
+        opt.step();
+        bar.inc(1);
+        if cfg.eval_every > 0 && (step + 1) % cfg.eval_every == 0 {
+            let s = error_stats(&model, robot, &losses, val)?;
+            tracing::info!(
+                step = step + 1,
+                loss = lv,
+                dist_rms_m = l_dist.double_value(&[]).sqrt(),
+                val_mean_m = s.mean,
+                val_median_m = s.median,
+                "IK training"
+            );
+        }
+    }
+    bar.finish_and_clear();
+    let train_s = start.elapsed().as_secs_f64();
+    let final_val = error_stats(&model, robot, &losses, val)?;
+    let final_train = error_stats(&model, robot, &losses, train)?;
+    let report = TrainReport {
+        parameters: num_parameters(&model.vs),
+        train_s,
+        initial_val,
+        final_val,
+        final_train,
+    };
+    Ok((model, report))
+}
+
+/// The motion library split into (training clips, held-out clips) by `held_out_clips`.
+pub fn library_split(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionClip>)> {
+    let names = crate::motion::library::clip_names();
+    if let Some(bad) = cfg
+        .held_out_clips
+        .iter()
+        .find(|c| !names.contains(&c.as_str()))
+    {
+        return Err(RetargetError::UnknownClip {
+            name: bad.clone(),
+            available: names.join(", "),
+        });
+    }
+    let (mut tr, mut te) = (vec![], vec![]);
+    for n in names {
+        let clip = crate::motion::library::generate(n)?;
+        if cfg.held_out_clips.iter().any(|h| h == n) {
+            te.push(clip);
+        } else {
+            tr.push(clip);
+        }
+    }
+    Ok((tr, te))
+}

@@ -1,0 +1,265 @@
+//! IK losses, network and checkpoint: hand-computed values, finite-difference gradients,
+//! mirror identities and a short training run.
+use std::path::PathBuf;
+
+use gbc_core::robot::description::{Robot, load_robot};
+use gbc_retarget::calibration::{
+    Calibration, CalibrationConfig, MappingIndex, calibrate, pad_body_pose,
+};
+use gbc_retarget::human::fk_tch::{forward_kinematics, parametric_offsets};
+use gbc_retarget::human::skeleton::{NUM_SEGMENTS, joint_index};
+use gbc_retarget::ik::dataset::{clip_poses, pose_set};
+use gbc_retarget::ik::network::num_parameters;
+use gbc_retarget::ik::train::{
+    IkConfig, IkModel, build_datasets, error_stats, library_split, train,
+};
+use gbc_retarget::ik::{IkLosses, TrainConfig};
+use tch::{Device, Kind, Tensor};
+
+fn robot(name: &str) -> Robot {
+    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/robots"))
+        .join(name)
+        .join("robot.toml");
+    load_robot(&p).unwrap()
+}
+
+fn flat(t: &Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
+}
+
+fn quick_cal(r: &Robot) -> Calibration {
+    calibrate(
+        r,
+        &CalibrationConfig {
+            iterations: 300,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+}
+
+#[test]
+fn limit_loss_hand_computed_value_and_gradient() {
+    let r = robot("h1_2");
+    let l = IkLosses::new(&r, Device::Cpu).unwrap();
+    let j = &r.model.joints[r.model.dofs[0]];
+    let mut q: Vec<f32> = r
+        .model
+        .dofs
+        .iter()
+        .map(|&d| {
+            let lim = r.model.joints[d].limits;
+            (0.5 * (lim.lower + lim.upper)) as f32
+        })
+        .collect();
+    q[0] = (j.limits.upper + 0.1) as f32;
+    let q = Tensor::from_slice(&q).view([1, -1]).set_requires_grad(true);
+    let loss = l.limit(&q);
+    assert!((loss.double_value(&[]) - 0.01).abs() < 1e-5);
+    loss.backward();
+    let g = flat(&q.grad());
+    assert!((g[0] - 0.2).abs() < 1e-4, "{}", g[0]);
+    assert!(g[1..].iter().all(|v| v.abs() < 1e-9));
+}
+
+#[test]
+fn dist_loss_known_offset_and_finite_differences() {
+    let r = robot("g1");
+    let l = IkLosses::new(&r, Device::Cpu).unwrap();
+    let q0: Vec<f32> = r.resolved.q0.iter().map(|&v| v as f32).collect();
+    let q = Tensor::from_slice(&q0).view([1, -1]);
+    let target = l.robot_pairs(&r, &q).unwrap();
+    // Every target 0.1 m off along x: weighted mean squared distance is exactly 0.01 m^2.
+    let shift = Tensor::from_slice(&[0.1f32, 0.0, 0.0]).view([1, 1, 3]);
+    let t2 = &target + shift;
+    let v = l.dist(&r, &q, &t2).unwrap().double_value(&[]);
+    assert!((v - 0.01).abs() < 1e-6, "{v}");
+    // Autograd vs central differences at a perturbed pose.
+    let qv = (&q + 0.2).set_requires_grad(true);
+    let loss = l.dist(&r, &qv, &target).unwrap();
+    loss.backward();
+    let g = flat(&qv.grad());
+    let eps = 1e-2;
+    let nd = r.model.num_dofs();
+    let mut checked = 0;
+    for d in 0..nd {
+        let mut e = vec![0f32; nd];
+        e[d] = eps as f32;
+        let e = Tensor::from_slice(&e).view([1, -1]);
+        let f = |s: f64| {
+            l.dist(&r, &(qv.detach() + &e * s), &target)
+                .unwrap()
+                .double_value(&[])
+        };
+        let fd = (f(1.0) - f(-1.0)) / (2.0 * eps);
+        assert!(
+            (fd - g[d]).abs() < 2e-3 + 0.03 * fd.abs(),
+            "dof {d}: fd {fd} vs {}",
+            g[d]
+        );
+        if g[d].abs() > 1e-3 {
+            checked += 1;
+        }
+    }
+    assert!(checked > 5, "too few DoFs with a gradient: {checked}");
+}
+
+#[test]
+fn single_dof_loss_hand_computed() {
+    let r = robot("h1_2");
+    let l = IkLosses::new(&r, Device::Cpu).unwrap();
+    // Knees and elbows both sides.
+    assert_eq!(l.single.len(), 4, "{:?}", l.single);
+    let nd = r.model.num_dofs();
+    let mut q = vec![0f32; nd];
+    let mut pose = vec![0f32; 22 * 3];
+    let (d0, h0) = l.single[0];
+    q[d0] = -0.5; // |q| = 0.5
+    pose[h0 * 3] = 0.18; // |theta| = 0.3
+    pose[h0 * 3 + 1] = 0.24;
+    let q = Tensor::from_slice(&q).view([1, -1]).set_requires_grad(true);
+    let pose = Tensor::from_slice(&pose).view([1, 22, 3]);
+    let v = l.single_dof(&q, &pose);
+    assert!((v.double_value(&[]) - 0.04).abs() < 1e-6);
+    v.backward();
+    // d/dq (|q| - 0.3)^2 = 2 (0.5 - 0.3) sign(q) = -0.4.
+    assert!((flat(&q.grad())[d0] + 0.4).abs() < 1e-5);
+}
+
+#[test]
+fn mirrored_human_pose_gives_reflected_joint_positions() {
+    let r = robot("g1");
+    let l = IkLosses::new(&r, Device::Cpu).unwrap();
+    tch::manual_seed(3);
+    let (clips, _) = library_split(&TrainConfig::default()).unwrap();
+    let base = clip_poses(&clips[0], 7)
+        .narrow(0, 0, 4)
+        .to_kind(Kind::Double);
+    // Clip frames plus large random rotations on every non-root joint.
+    let body = base.narrow(1, 1, 21);
+    let pose = Tensor::cat(&[base.narrow(1, 0, 1), &body + body.randn_like() * 0.3], 1);
+    let mirrored = l
+        .mirror_pose(&pose.to_kind(Kind::Float))
+        .to_kind(Kind::Double);
+    let off = parametric_offsets(
+        &Tensor::from_slice(&[1.7]),
+        &Tensor::ones([NUM_SEGMENTS as i64], (Kind::Double, Device::Cpu)),
+    );
+    let root = Tensor::zeros([4, 3], (Kind::Double, Device::Cpu));
+    let p = forward_kinematics(&pad_body_pose(&pose), &root, &off).narrow(1, 0, 22);
+    let pm = forward_kinematics(&pad_body_pose(&mirrored), &root, &off).narrow(1, 0, 22);
+    // Reflect the world y (left) axis and swap sides.
+    let idx = Tensor::from_slice(&gbc_retarget::ik::losses::human_mirror_index());
+    let expect = p.index_select(1, &idx) * Tensor::from_slice(&[1.0, -1.0, 1.0]).view([1, 1, 3]);
+    let err = (pm - expect).abs().max().double_value(&[]);
+    assert!(err < 1e-6, "{err}"); // the mirror runs in f32
+    // Mirroring twice is the identity on both sides.
+    let q = Tensor::randn([3, r.model.num_dofs() as i64], (Kind::Float, Device::Cpu));
+    assert!(
+        (l.mirror_q(&l.mirror_q(&q)) - &q)
+            .abs()
+            .max()
+            .double_value(&[])
+            < 1e-7
+    );
+    let lh = joint_index("L_Hip").unwrap();
+    let rh = joint_index("R_Hip").unwrap();
+    let a = flat(&pose.get(0).get(lh as i64));
+    let b = flat(&mirrored.get(0).get(rh as i64));
+    assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] + b[1]).abs() < 1e-6 && (a[2] + b[2]).abs() < 1e-6);
+}
+
+#[test]
+fn disturb_and_sym_gradients_reach_the_network() {
+    let r = robot("h1_2");
+    let l = IkLosses::new(&r, Device::Cpu).unwrap();
+    tch::manual_seed(0);
+    let model = IkModel::new(&r, quick_cal(&r), IkConfig::default());
+    assert!(
+        num_parameters(&model.vs) < 100_000,
+        "{}",
+        num_parameters(&model.vs)
+    );
+    let pose = Tensor::randn([8, 22, 3], (Kind::Float, Device::Cpu)) * 0.3;
+    for name in ["disturb", "sym"] {
+        for v in model.vs.trainable_variables() {
+            let _ = v.grad().f_zero_();
+        }
+        let q = model.net.forward_t(&pose, true);
+        let loss = if name == "disturb" {
+            l.disturb(&model.net, &pose, &q, 0.05)
+        } else {
+            l.sym(&model.net, &pose, &q)
+        };
+        assert!(
+            loss.double_value(&[]).is_finite() && loss.double_value(&[]) > 0.0,
+            "{name}"
+        );
+        loss.backward();
+        let g: f64 = model
+            .vs
+            .trainable_variables()
+            .iter()
+            .map(|v| {
+                if v.grad().defined() {
+                    v.grad().abs().sum(Kind::Double).double_value(&[])
+                } else {
+                    0.0
+                }
+            })
+            .sum();
+        assert!(g > 0.0 && g.is_finite(), "{name}: {g}");
+    }
+}
+
+#[test]
+fn short_training_lowers_validation_error_and_checkpoint_round_trips() {
+    tch::set_num_threads(1);
+    let r = robot("h1_2");
+    let cal = quick_cal(&r);
+    let map = MappingIndex::new(&r).unwrap();
+    let mut cfg = IkConfig::default();
+    cfg.train.steps = 60;
+    cfg.train.batch_size = 64;
+    cfg.train.random_poses = 500;
+    cfg.train.clip_stride = 20;
+    cfg.train.eval_every = 0;
+    cfg.train.warmup_steps = 10;
+    let (clips, test_clips) = library_split(&cfg.train).unwrap();
+    let (tr, va) = build_datasets(&clips, &cal, &map, &cfg.train).unwrap();
+    let (model, rep) = train(&r, cal.clone(), cfg, &tr, &va).unwrap();
+    eprintln!("{rep:?}");
+    assert!(rep.final_val.mean < 0.6 * rep.initial_val.mean, "{rep:?}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ik.safetensors");
+    model.save(&path).unwrap();
+    let back = IkModel::load(&path, &r).unwrap();
+    let pose = clip_poses(&test_clips[0], 25);
+    let d = (model.predict(&pose) - back.predict(&pose))
+        .abs()
+        .max()
+        .double_value(&[]);
+    assert!(d < 1e-7, "{d}");
+    // JSON keeps f64 to within an ulp or so.
+    assert_eq!(back.calibration.hash, cal.hash);
+    assert!((back.calibration.alpha - cal.alpha).abs() < 1e-12);
+    let err = IkModel::load(&path, &robot("g1")).unwrap_err().to_string();
+    assert!(err.contains("h1_2") && err.contains("g1"), "{err}");
+
+    // Held-out CMU BVH clip: evaluation runs and gives finite errors.
+    let bvh = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../shared/mocap/cmu/131_01.bvh"
+    );
+    let clip = gbc_retarget::motion::bvh::read_bvh(bvh, &Default::default())
+        .unwrap()
+        .clip;
+    let losses = IkLosses::new(&r, Device::Cpu).unwrap();
+    let set = pose_set(clip_poses(&clip, 10), &back.calibration, &map);
+    let s = error_stats(&back, &r, &losses, &set).unwrap();
+    assert!(
+        s.mean.is_finite() && s.max >= s.median && s.median > 0.0,
+        "{s:?}"
+    );
+}
