@@ -16,6 +16,7 @@ pub mod kinematics;
 pub mod logging;
 pub mod math;
 pub mod physics;
+pub mod reference;
 pub mod robot;
 pub mod vec_env;
 

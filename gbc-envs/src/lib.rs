@@ -4,4 +4,5 @@
 //! - [`physics`]: the rapier3d backend ([`physics::RapierBackend`]) behind
 //!   [`gbc_core::physics::PhysicsBackend`], reading and writing [`gbc_core::components`].
 
+pub mod env;
 pub mod physics;

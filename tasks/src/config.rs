@@ -2,6 +2,11 @@
 
 use gbc_core::config::{self, CliArgs};
 use gbc_core::{CoreError, Result};
+use gbc_envs::env::EnvCfg;
+use gbc_managers::ManagersCfg;
+use gbc_rl::algorithms::ppo::PpoConfig;
+use gbc_rl::modules::actor_critic::MlpActorCriticConfig;
+use gbc_rl::runners::RunnerConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -30,13 +35,38 @@ pub fn task_names() -> Vec<String> {
     names
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+/// A task: which robot, which data, the environment, the managers and the trainer.
+#[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskConfig {
     pub task: TaskSection,
     #[serde(default)]
     pub dataset: Option<DatasetSection>,
     pub train: TrainSection,
+    #[serde(default)]
+    pub env: EnvCfg,
+    /// The managers' terms ([`gbc_managers::ManagersCfg`]), parsed by [`TaskConfig::managers`]
+    /// so that errors carry the `managers.` prefix.
+    #[serde(default)]
+    pub managers: Option<toml::Table>,
+    #[serde(default)]
+    pub policy: PolicySection,
+    #[serde(default)]
+    pub algorithm: PpoConfig,
+    #[serde(default)]
+    pub runner: RunnerConfig,
+}
+
+impl TaskConfig {
+    /// The typed `[managers]` table, or an error naming `source` and the field.
+    pub fn managers(&self, source: &Path) -> Result<ManagersCfg> {
+        let table = self.managers.clone().ok_or_else(|| CoreError::Config {
+            path: source.to_path_buf(),
+            field: "managers".into(),
+            message: "the task has no [managers] table".into(),
+        })?;
+        gbc_managers::term::parse_params(&table, source, "managers")
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -56,13 +86,51 @@ pub struct DatasetSection {
     pub motions: String,
 }
 
+fn d_iterations() -> usize {
+    300
+}
+fn d_threads() -> i32 {
+    2
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TrainSection {
     pub seed: u64,
     pub profile: String,
     pub stages: Vec<String>,
+    /// "cpu", "cuda" or "cuda:N".
     pub device: String,
+    /// PPO iterations per stage.
+    #[serde(default = "d_iterations")]
+    pub max_iterations: usize,
+    /// libtorch intra-op threads (fixed, so results do not depend on the machine).
+    #[serde(default = "d_threads")]
+    pub torch_threads: i32,
+}
+
+fn d_class() -> String {
+    "mlp".into()
+}
+
+/// `[policy]`: which actor-critic and its settings.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicySection {
+    /// "mlp".
+    #[serde(default = "d_class")]
+    pub class: String,
+    #[serde(default)]
+    pub mlp: MlpActorCriticConfig,
+}
+
+impl Default for PolicySection {
+    fn default() -> Self {
+        PolicySection {
+            class: d_class(),
+            mlp: MlpActorCriticConfig::default(),
+        }
+    }
 }
 
 /// A task config as loaded: the typed form and the merged TOML it came from.
@@ -141,10 +209,7 @@ mod tests {
         let t = load_task(&cli(&["train.seed=7"]), "h1_2_imitate").unwrap();
         assert_eq!(t.config.train.seed, 7);
         assert_eq!(t.config.task.kind, "imitation");
-        assert_eq!(
-            t.config.train.stages,
-            vec!["dagger_stage1", "dagger_stage2"]
-        );
+        assert_eq!(t.config.train.stages, vec!["ppo"]);
     }
 
     #[test]

@@ -13,7 +13,15 @@ fn train(args: &[&str]) -> std::process::Output {
 fn saves_the_merged_config_with_overrides() {
     let dir = tempfile::tempdir().unwrap();
     let runs = format!("runs_dir={}", dir.path().display());
-    let out = train(&["task=h1_2_imitate", "train.seed=7", &runs]);
+    let out = train(&[
+        "task=h1_2_velocity",
+        "train.seed=7",
+        "env.num_envs=4",
+        "train.max_iterations=2",
+        "runner.num_steps_per_env=8",
+        "algorithm.num_mini_batches=2",
+        &runs,
+    ]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -21,7 +29,8 @@ fn saves_the_merged_config_with_overrides() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("seed = 7"), "{stdout}");
-    let task_dir = dir.path().join("h1_2_imitate");
+    assert!(stdout.contains("2 iterations of PPO"), "{stdout}");
+    let task_dir = dir.path().join("h1_2_velocity");
     let run = std::fs::read_dir(&task_dir)
         .unwrap()
         .next()
@@ -32,6 +41,30 @@ fn saves_the_merged_config_with_overrides() {
     let table: toml::Table = saved.parse().unwrap();
     assert_eq!(table["train"]["seed"].as_integer(), Some(7));
     assert_eq!(table["task"]["robot"].as_str(), Some("h1_2"));
+    // What a run leaves behind: the training log with one row per iteration, TensorBoard
+    // events, the final checkpoint and the learning curve.
+    let csv = std::fs::read_to_string(run.join("progress.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(
+        csv.lines()
+            .next()
+            .unwrap()
+            .contains("Episode_Reward/track_lin_vel_xy_exp"),
+        "{csv}"
+    );
+    let names: Vec<String> = std::fs::read_dir(&run)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    for want in ["learning_curve.png", "model_2.safetensors"] {
+        assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
+    }
+    assert!(
+        names.iter().any(|n| n.starts_with("events.out.tfevents")),
+        "{names:?}"
+    );
+    let png = std::fs::read(run.join("learning_curve.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
 }
 
 #[test]

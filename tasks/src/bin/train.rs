@@ -1,11 +1,14 @@
 //! `cargo run --release --bin train -- task=h1_2_imitate [key.path=value ...]`
 //!
 //! Loads the task config (printing the merged result and saving it in the run folder), loads
-//! the robot, then runs the stages of the task. Stages whose implementation has not landed yet
-//! are reported as missing, with the issue that tracks them, instead of being faked.
+//! the robot, builds the manager-based environment and trains the policy with PPO, writing
+//! progress.csv, TensorBoard events, checkpoints and a learning-curve PNG into the run folder.
 
 use gbc_core::config::CliArgs;
 use gbc_core::robot::description::load_robot;
+use gbc_core::vec_env::VecEnv;
+use gbc_rl::modules::actor_critic::MlpActorCritic;
+use gbc_rl::runners::{OnPolicyRunner, RunnerConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use tasks::config::{load_task, robot_toml};
@@ -54,35 +57,91 @@ fn run() -> anyhow::Result<()> {
         robot_path.display()
     );
 
-    // The pipeline of an imitation task, in order, with what exists today.
-    let steps: [(&str, bool, &str); 4] = [
-        ("robot model + FK", true, "issue #2"),
-        (
-            "retarget the motion library into a reference dataset",
-            false,
-            "issues #3, #4",
-        ),
-        (
-            "manager-based environments on rapier",
-            false,
-            "issues #5, #7",
-        ),
-        ("DAgger-MMPPO stage 1 then stage 2", false, "issues #8, #9"),
-    ];
-    let mut missing = Vec::new();
-    for (what, done, issue) in steps {
-        if done {
-            println!("[done]    {what}");
-        } else {
-            println!("[missing] {what} ({issue})");
-            missing.push(what);
+    let cfg = &task.config;
+    let device = tasks::device(&cfg.train.device)?;
+    if device != tch::Device::Cpu {
+        tracing::warn!(
+            "device {:?}: the env tensors go there; the trainer's storage is on the CPU",
+            device
+        );
+    }
+    gbc_rl::runners::seed_torch(cfg.train.seed, cfg.train.torch_threads);
+    let t0 = std::time::Instant::now();
+    let env = tasks::build_env(&task, &robot)?;
+    tracing::info!(
+        num_envs = cfg.env.num_envs,
+        backend = ?cfg.env.backend,
+        obs = ?env.observation_spec(),
+        actions = env.num_actions(),
+        "environment built in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    for stage in &cfg.train.stages {
+        match stage.as_str() {
+            "ppo" => {}
+            "dagger_stage1" | "dagger_stage2" => anyhow::bail!(
+                "{}: train.stages: `{stage}` (DAgger-MMPPO) is not implemented yet (issue #8); \
+                 use train.stages=[\"ppo\"]",
+                task.source.display()
+            ),
+            other => anyhow::bail!(
+                "{}: train.stages: unknown stage `{other}` (known: ppo)",
+                task.source.display()
+            ),
         }
     }
+    let spec = env.observation_spec();
+    let policy = match cfg.policy.class.as_str() {
+        "mlp" => MlpActorCritic::new(
+            &spec,
+            env.num_actions(),
+            cfg.policy.mlp.clone(),
+            cfg.train.seed,
+        )?,
+        other => anyhow::bail!(
+            "{}: policy.class: unknown `{other}` (known: mlp)",
+            task.source.display()
+        ),
+    };
+    let runner_cfg = RunnerConfig {
+        log_dir: Some(run_dir.clone()),
+        seed: cfg.train.seed,
+        ..cfg.runner.clone()
+    };
+    let mut runner = OnPolicyRunner::new(env, policy, cfg.algorithm.clone(), runner_cfg)?;
+    let stats = runner.learn(cfg.train.max_iterations)?;
+    let col = |f: &dyn Fn(&gbc_rl::runners::IterationStats) -> f64| -> Vec<f64> {
+        stats.iter().map(f).collect()
+    };
+    let curves = [
+        (
+            "mean episode return",
+            col(&|s| s.mean_episode_return.unwrap_or(f64::NAN)),
+        ),
+        (
+            "mean episode length (steps)",
+            col(&|s| s.mean_episode_length.unwrap_or(f64::NAN)),
+        ),
+        ("mean step reward", col(&|s| s.mean_step_reward)),
+    ];
+    let png = run_dir.join("learning_curve.png");
+    tasks::report::plot_curves(&png, &format!("{} (PPO)", cfg.task.name), &curves)?;
+    let first = stats
+        .first()
+        .map(|s| s.mean_step_reward)
+        .unwrap_or(f64::NAN);
+    let last = stats.last().map(|s| s.mean_step_reward).unwrap_or(f64::NAN);
+    let len = stats
+        .last()
+        .and_then(|s| s.mean_episode_length)
+        .unwrap_or(f64::NAN);
     println!(
-        "\ntrain: the config and robot of `{}` are valid; {} stage(s) of the pipeline are not \
-         implemented yet, so no policy was trained. Run folder: {}",
-        task.config.task.name,
-        missing.len(),
+        "\ntrain: {} iterations of PPO on `{}` in {:.0} s; mean step reward {first:.4} -> \
+         {last:.4}, mean episode length {len:.0} steps.\nrun folder: {} (config.toml, \
+         progress.csv, TensorBoard events, checkpoints, learning_curve.png)",
+        stats.len(),
+        cfg.task.name,
+        t0.elapsed().as_secs_f64(),
         run_dir.display()
     );
     Ok(())

@@ -1,0 +1,345 @@
+//! [`ManagerBasedRlEnv`]: the managers of `gbc-managers` scheduled over a batched physics
+//! backend, seen by the trainer only through [`gbc_core::vec_env::VecEnv`] (Isaac Lab's
+//! `ManagerBasedRLEnv` wrapped by rsl_rl's `RslRlVecEnvWrapper`).
+//!
+//! The env owns the component arrays; the managers read and write them in the step order
+//! written down once in [`gbc_managers::schedule::STEP_ORDER`]. Tensors are made only at the
+//! boundary to the trainer (one copy of each observation group per step).
+
+pub mod config;
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use gbc_core::components::Components;
+use gbc_core::physics::{DofDrive, PhysicsBackend};
+use gbc_core::robot::Robot;
+use gbc_core::vec_env::{
+    Extras, ObsGroupSpec, ObservationSpec, Observations, ReferenceObservation, StepResult, VecEnv,
+};
+use gbc_core::{CoreError, Result};
+use gbc_managers::{Managers, ManagersCfg, RobotInfo, TermRegistry};
+use tch::{Device, Kind, Tensor};
+
+pub use config::{BackendKind, BaseKind, EnvCfg};
+
+use crate::physics::RapierBackend;
+
+/// Wall-clock split of the env's steps, for the benchmark.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StepTimers {
+    pub steps: u64,
+    pub total: Duration,
+    pub physics: Duration,
+}
+
+/// A backend that also times its `step` calls (the physics share of the env step).
+struct Timed {
+    inner: Box<dyn PhysicsBackend>,
+    physics: Duration,
+}
+
+impl PhysicsBackend for Timed {
+    fn build(
+        _: &gbc_core::robot::RobotModel,
+        _: &[DofDrive],
+        _: &gbc_core::physics::PhysicsOptions,
+        _: usize,
+    ) -> Result<Self> {
+        Err(CoreError::Invalid {
+            context: "env".into(),
+            message: "Timed wraps a built backend".into(),
+        })
+    }
+    fn num_worlds(&self) -> usize {
+        self.inner.num_worlds()
+    }
+    fn num_dofs(&self) -> usize {
+        self.inner.num_dofs()
+    }
+    fn num_links(&self) -> usize {
+        self.inner.num_links()
+    }
+    fn options(&self) -> &gbc_core::physics::PhysicsOptions {
+        self.inner.options()
+    }
+    fn new_components(&self) -> Components {
+        self.inner.new_components()
+    }
+    fn step(&mut self, comps: &mut Components) {
+        let t = Instant::now();
+        self.inner.step(comps);
+        self.physics += t.elapsed();
+    }
+    fn reset_worlds(
+        &mut self,
+        ids: &[usize],
+        state: &gbc_core::physics::RobotStateBatch,
+        comps: &mut Components,
+    ) -> Result<()> {
+        self.inner.reset_worlds(ids, state, comps)
+    }
+    fn write_outputs(&self, comps: &mut Components) {
+        self.inner.write_outputs(comps)
+    }
+}
+
+/// The vectorized manager-based RL environment.
+pub struct ManagerBasedRlEnv {
+    physics: Timed,
+    comps: Components,
+    managers: Managers,
+    device: Device,
+    pool: Option<rayon::ThreadPool>,
+    actions: Vec<f32>,
+    timers: StepTimers,
+}
+
+impl ManagerBasedRlEnv {
+    /// Builds `cfg.num_envs` worlds of `robot` with the PD gains of its `robot.toml` and the
+    /// managers of `managers_cfg` (terms looked up in `registry`). `source` is the config file
+    /// errors name.
+    pub fn new(
+        robot: &Robot,
+        cfg: &EnvCfg,
+        managers_cfg: &ManagersCfg,
+        registry: &TermRegistry,
+        seed: u64,
+        device: Device,
+        source: &Path,
+    ) -> Result<Self> {
+        if cfg.num_envs == 0 {
+            return Err(CoreError::Config {
+                path: source.to_path_buf(),
+                field: "env.num_envs".into(),
+                message: "must be >= 1".into(),
+            });
+        }
+        let options = cfg.physics_options(robot);
+        options.validate(&format!("{}: env", source.display()))?;
+        let drives = DofDrive::from_description(&robot.resolved);
+        let pool = (cfg.threads > 0)
+            .then(|| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(cfg.threads)
+                    .build()
+            })
+            .transpose()
+            .map_err(|e| CoreError::Invalid {
+                context: "env.threads".into(),
+                message: e.to_string(),
+            })?;
+        let build = || -> Result<Box<dyn PhysicsBackend>> {
+            Ok(match cfg.backend {
+                BackendKind::Rapier => Box::new(RapierBackend::build(
+                    &robot.model,
+                    &drives,
+                    &options,
+                    cfg.num_envs,
+                )?),
+                #[cfg(feature = "mujoco")]
+                BackendKind::Mujoco => Box::new(crate::physics::mujoco::MujocoBackend::build(
+                    &robot.model,
+                    &drives,
+                    &options,
+                    cfg.num_envs,
+                )?),
+                #[cfg(not(feature = "mujoco"))]
+                BackendKind::Mujoco => {
+                    return Err(CoreError::Config {
+                        path: source.to_path_buf(),
+                        field: "env.backend".into(),
+                        message: "this build has no MuJoCo backend: build gbc-envs with \
+                                  `--features gbc-envs/mujoco`"
+                            .into(),
+                    });
+                }
+            })
+        };
+        let inner = match &pool {
+            Some(p) => p.install(build)?,
+            None => build()?,
+        };
+        let physics = Timed {
+            inner,
+            physics: Duration::ZERO,
+        };
+        let comps = physics.new_components();
+        let control_dt = options.control_dt() as f32;
+        let managers = Managers::build(
+            managers_cfg,
+            registry,
+            RobotInfo::from_robot(robot),
+            cfg.num_envs,
+            control_dt,
+            seed,
+            source,
+        )?;
+        let a = managers.action.dim();
+        Ok(ManagerBasedRlEnv {
+            physics,
+            comps,
+            managers,
+            device,
+            pool,
+            actions: vec![0.0; cfg.num_envs * a],
+            timers: StepTimers::default(),
+        })
+    }
+
+    pub fn managers(&self) -> &Managers {
+        &self.managers
+    }
+
+    pub fn managers_mut(&mut self) -> &mut Managers {
+        &mut self.managers
+    }
+
+    pub fn components(&self) -> &Components {
+        &self.comps
+    }
+
+    pub fn timers(&self) -> StepTimers {
+        StepTimers {
+            physics: self.physics.physics,
+            ..self.timers
+        }
+    }
+
+    pub fn reset_timers(&mut self) {
+        self.timers = StepTimers::default();
+        self.physics.physics = Duration::ZERO;
+    }
+
+    fn tensor(&self, data: &[f32], cols: usize) -> Tensor {
+        let n = self.managers.state.num_envs as i64;
+        Tensor::from_slice(data)
+            .view([n, cols as i64])
+            .to_device(self.device)
+    }
+
+    fn observations(&self) -> Observations {
+        let groups = self
+            .managers
+            .observation
+            .groups()
+            .iter()
+            .map(|g| (g.name.clone(), self.tensor(g.buffer(), g.dim())))
+            .collect();
+        let r = &self.managers.state.reference;
+        let reference = (r.dim > 0).then(|| {
+            let mask: Vec<f32> = r.mask.iter().map(|&m| f32::from(u8::from(m))).collect();
+            ReferenceObservation {
+                obs: self.tensor(&r.obs, r.dim),
+                mask: Tensor::from_slice(&mask).to_device(self.device),
+            }
+        });
+        Observations::new(groups, reference)
+    }
+
+    fn flags(&self, v: &[bool]) -> Tensor {
+        let b: Vec<u8> = v.iter().map(|&x| u8::from(x)).collect();
+        Tensor::from_slice(&b)
+            .to_kind(Kind::Bool)
+            .to_device(self.device)
+    }
+
+    fn extras(&self) -> Extras {
+        let mut x = Extras::new();
+        for (name, v) in self.managers.reward.episode_means() {
+            x.insert(format!("Episode_Reward/{name}"), *v as f64);
+        }
+        for (name, v) in self.managers.termination.episode_counts() {
+            x.insert(format!("Episode_Termination/{name}"), *v as f64);
+        }
+        for (name, v) in self.managers.state.curriculum.iter() {
+            x.insert(format!("Curriculum/{name}"), v as f64);
+        }
+        x
+    }
+
+    fn run<T>(&mut self, f: impl FnOnce(&mut Self) -> T + Send) -> T
+    where
+        T: Send,
+    {
+        match self.pool.take() {
+            Some(pool) => {
+                let out = pool.install(|| f(self));
+                self.pool = Some(pool);
+                out
+            }
+            None => f(self),
+        }
+    }
+}
+
+impl VecEnv for ManagerBasedRlEnv {
+    fn num_envs(&self) -> usize {
+        self.managers.state.num_envs
+    }
+
+    fn num_actions(&self) -> usize {
+        self.managers.action.dim()
+    }
+
+    fn observation_spec(&self) -> ObservationSpec {
+        let r = self.managers.state.reference.dim;
+        ObservationSpec {
+            groups: self
+                .managers
+                .observation
+                .groups()
+                .iter()
+                .map(|g| ObsGroupSpec {
+                    name: g.name.clone(),
+                    dim: g.dim(),
+                })
+                .collect(),
+            reference_dim: (r > 0).then_some(r),
+        }
+    }
+
+    fn max_episode_length(&self) -> Option<usize> {
+        Some(self.managers.state.episode.max_length as usize)
+    }
+
+    fn reset(&mut self) -> Result<Observations> {
+        self.run(|env| env.managers.reset_all(&mut env.physics, &mut env.comps))?;
+        Ok(self.observations())
+    }
+
+    fn step(&mut self, actions: &Tensor) -> Result<StepResult> {
+        let (n, a) = (self.num_envs() as i64, self.num_actions() as i64);
+        if actions.size() != [n, a] {
+            return Err(CoreError::Invalid {
+                context: "env.step".into(),
+                message: format!("actions of shape {:?}, expected [{n}, {a}]", actions.size()),
+            });
+        }
+        let start = Instant::now();
+        let flat = actions
+            .detach()
+            .to_device(Device::Cpu)
+            .to_kind(Kind::Float)
+            .contiguous()
+            .view([-1]);
+        flat.copy_data(&mut self.actions, (n * a) as usize);
+        let actions = std::mem::take(&mut self.actions);
+        let res = self.run(|env| {
+            env.managers
+                .step(&actions, &mut env.physics, &mut env.comps)
+        });
+        self.actions = actions;
+        res?;
+        let out = StepResult {
+            obs: self.observations(),
+            rewards: Tensor::from_slice(self.managers.reward.reward()).to_device(self.device),
+            terminated: self.flags(self.managers.termination.terminated()),
+            truncated: self.flags(self.managers.termination.truncated()),
+            extras: self.extras(),
+        };
+        self.timers.steps += 1;
+        self.timers.total += start.elapsed();
+        Ok(out)
+    }
+}

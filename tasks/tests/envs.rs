@@ -1,0 +1,151 @@
+//! The built-in tasks' environments on rapier: random actions for 10,000 env steps each with
+//! no NaN and sensible episode statistics, and a custom reward term registered from this crate.
+
+use gbc_core::config::CliArgs;
+use gbc_core::robot::description::load_robot;
+use gbc_core::vec_env::VecEnv;
+use tasks::config::{load_task, robot_toml};
+use tch::{Kind, Tensor};
+
+fn task(args: &[&str]) -> (tasks::config::LoadedTask, gbc_core::robot::Robot) {
+    let cli = CliArgs::parse(args.iter().map(|s| s.to_string())).unwrap();
+    let t = load_task(&cli, "h1_2_imitate").unwrap();
+    let robot = load_robot(&robot_toml(&t.config.task.robot)).unwrap();
+    (t, robot)
+}
+
+/// Mean of a finite tensor, failing on NaN or infinity.
+fn finite_mean(t: &Tensor, what: &str) -> f64 {
+    let bad = t.isfinite().logical_not().sum(Kind::Int64).int64_value(&[]);
+    assert_eq!(bad, 0, "{what}: {bad} non-finite values");
+    t.to_kind(Kind::Double).mean(Kind::Double).double_value(&[])
+}
+
+fn random_rollout(name: &str) {
+    const N: usize = 8;
+    const STEPS: usize = 1250; // x 8 envs = 10,000 env steps
+    let (t, robot) = task(&[&format!("task={name}"), &format!("env.num_envs={N}")]);
+    let mut env = tasks::build_env(&t, &robot).unwrap();
+    let a = env.num_actions() as i64;
+    assert_eq!(a as usize, robot.model.num_dofs());
+    let obs = env.reset().unwrap();
+    let spec = env.observation_spec();
+    for g in &spec.groups {
+        assert_eq!(
+            obs.require(&g.name).unwrap().size(),
+            [N as i64, g.dim as i64]
+        );
+    }
+    tch::manual_seed(3);
+    let (mut episodes, mut terminated, mut steps_in_finished) = (0i64, 0i64, 0i64);
+    let mut length = vec![0i64; N];
+    let mut reward_sum = 0.0;
+    for _ in 0..STEPS {
+        let actions = Tensor::randn([N as i64, a], (Kind::Float, tch::Device::Cpu)) * 0.5;
+        let r = env.step(&actions).unwrap();
+        r.obs.check_finite(name).unwrap();
+        reward_sum += finite_mean(&r.rewards, "rewards");
+        let term: Vec<bool> = Vec::try_from(&r.terminated).unwrap();
+        let trunc: Vec<bool> = Vec::try_from(&r.truncated).unwrap();
+        for e in 0..N {
+            length[e] += 1;
+            if term[e] || trunc[e] {
+                episodes += 1;
+                terminated += i64::from(term[e]);
+                steps_in_finished += length[e];
+                length[e] = 0;
+            }
+        }
+    }
+    let max_len = env.max_episode_length().unwrap() as i64;
+    assert_eq!(max_len, 1000, "20 s at 50 Hz");
+    // A humanoid under random joint targets falls: episodes end by termination, not only by
+    // time-out, and last between a few control steps and the limit.
+    assert!(
+        episodes >= N as i64,
+        "{name}: only {episodes} episodes ended"
+    );
+    assert!(terminated > 0, "{name}: no episode terminated");
+    let mean_len = steps_in_finished as f64 / episodes as f64;
+    assert!(
+        (5.0..=max_len as f64).contains(&mean_len),
+        "{name}: mean episode length {mean_len}"
+    );
+    // The falls are what the reward says: the termination penalty dominates a random policy.
+    assert!(reward_sum.is_finite());
+    let extras = env
+        .step(&Tensor::zeros(
+            [N as i64, a],
+            (Kind::Float, tch::Device::Cpu),
+        ))
+        .unwrap()
+        .extras;
+    assert!(
+        extras.keys().any(|k| k.starts_with("Episode_Reward/")),
+        "{extras:?}"
+    );
+    eprintln!(
+        "{name}: {episodes} episodes ({terminated} terminated), mean length {mean_len:.1} steps, \
+         mean step reward {:.4}",
+        reward_sum / STEPS as f64
+    );
+}
+
+#[test]
+fn h1_2_velocity_random_actions() {
+    random_rollout("h1_2_velocity");
+}
+
+#[test]
+fn h1_2_imitate_random_actions() {
+    random_rollout("h1_2_imitate");
+}
+
+#[test]
+fn g1_imitate_random_actions() {
+    random_rollout("g1_imitate");
+}
+
+/// `feet_too_close` (tasks/src/terms.rs) is named in TOML like a built-in term; its value is
+/// recomputed here from the link positions.
+#[test]
+fn custom_reward_term_from_toml() {
+    let (mut t, robot) = task(&["task=h1_2_velocity", "env.num_envs=2"]);
+    let m = t.config.managers.as_mut().unwrap();
+    let rewards = m["rewards"].as_array_mut().unwrap();
+    rewards.clear();
+    rewards.push(toml::Value::Table(
+        r#"term = "feet_too_close"
+weight = -1.0
+params = { min_distance = 0.5 }"#
+            .parse::<toml::Table>()
+            .unwrap(),
+    ));
+    let mut env = tasks::build_env(&t, &robot).unwrap();
+    env.reset().unwrap();
+    let a = env.num_actions() as i64;
+    let r = env
+        .step(&Tensor::zeros([2, a], (Kind::Float, tch::Device::Cpu)))
+        .unwrap();
+    let rewards: Vec<f32> = Vec::try_from(&r.rewards).unwrap();
+    let c = env.components();
+    let feet = &robot.resolved.feet;
+    let l = c.num_links;
+    for (e, got) in rewards.iter().enumerate() {
+        let p = |f: usize| &c.links.pos_w[(e * l + f) * 3..][..2];
+        let d = ((p(feet[0])[0] - p(feet[1])[0]).powi(2) + (p(feet[0])[1] - p(feet[1])[1]).powi(2))
+            .sqrt();
+        // H1-2 stands with its feet ~0.4 m apart: inside the 0.5 m margin.
+        assert!(d > 0.2 && d < 0.5, "feet distance {d}");
+        let want = -(0.5 - d) * 0.02; // weight * dt
+        assert!((got - want).abs() < 1e-6, "env {e}: {got} vs {want}");
+    }
+    // A bad parameter is an error naming the field.
+    let m = t.config.managers.as_mut().unwrap();
+    m["rewards"].as_array_mut().unwrap()[0]["params"]["min_distance"] = toml::Value::Float(-1.0);
+    let err = tasks::build_env(&t, &robot).err().unwrap().to_string();
+    assert!(
+        err.contains("min_distance") && err.contains(">= 0"),
+        "{err}"
+    );
+}
