@@ -232,3 +232,61 @@ fn cli_errors_exit_1_without_panic() {
     fails(&["info", u], &["duo.urdf", "<link name=\"a\">"]);
     fails(&["bogus"], &[]);
 }
+
+/// `export-mjcf` writes a model with one hinge per DoF, a free root, a ground plane and, with the
+/// robot.toml, one actuator per DoF whose gain is the DoF's stiffness.
+#[test]
+fn export_mjcf_of_an_authored_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/robots/h1_2");
+    let urdf = assets.join("h1_2.urdf");
+    let out = dir.path().join("h1_2.xml");
+    let v = ok_json(&[
+        "export-mjcf",
+        urdf.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--robot-toml",
+        assets.join("robot.toml").to_str().unwrap(),
+    ]);
+    assert_eq!(v["dofs"], 27);
+    assert_eq!(v["actuators"], 27);
+    let xml = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        xml.starts_with("<mujoco") || xml.contains("<mujoco "),
+        "{}",
+        &xml[..200]
+    );
+    assert_eq!(xml.matches("<freejoint").count(), 1);
+    assert_eq!(xml.matches("type=\"plane\"").count(), 1);
+    assert_eq!(xml.matches("<general ").count(), 27);
+    assert!(xml.contains("name=\"left_knee_joint\""));
+    // Fixed base, no ground: no free joint and no plane.
+    let out2 = dir.path().join("fixed.xml");
+    ok_json(&[
+        "export-mjcf",
+        urdf.to_str().unwrap(),
+        "-o",
+        out2.to_str().unwrap(),
+        "--fixed-base",
+        "--no-ground",
+    ]);
+    let xml = std::fs::read_to_string(&out2).unwrap();
+    assert_eq!(xml.matches("<freejoint").count(), 0);
+    assert_eq!(xml.matches("type=\"plane\"").count(), 0);
+    assert_eq!(xml.matches("<general ").count(), 0);
+    // A robot.toml of another robot is refused, naming the file and the field.
+    let g1 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/robots/g1/robot.toml");
+    fails(
+        &[
+            "export-mjcf",
+            urdf.to_str().unwrap(),
+            "-o",
+            dir.path().join("x.xml").to_str().unwrap(),
+            "--robot-toml",
+            g1.to_str().unwrap(),
+        ],
+        &["robot.toml", "urdf", "describes"],
+    );
+    assert!(!dir.path().join("x.xml").exists());
+}

@@ -4,6 +4,8 @@
 
 use gbc_core::robot::Robot;
 
+pub use crate::reference::ReferenceFrames;
+
 /// What the terms need to know about the robot, in f32 and in `q` (DoF) order.
 #[derive(Clone, Debug, Default)]
 pub struct RobotInfo {
@@ -96,13 +98,22 @@ pub struct VelocityCommand {
     pub standing: Vec<bool>,
 }
 
-/// Reference motion state for imitation (placeholder until the reference manager lands): one
-/// `[N, dim]` row per env plus the per-env availability mask of the GBC reference stream.
+/// Reference motion state for imitation: the reference observation stream (`[N, dim]` rows plus
+/// the per-env availability mask, what the env hands to the `VecEnv` as
+/// `ReferenceObservation { obs, mask }`) and the reference frames the terms read.
 #[derive(Clone, Debug, Default)]
 pub struct ReferenceState {
     pub dim: usize,
+    /// `[N, dim]` reference observation (zero rows where `mask` is false).
     pub obs: Vec<f32>,
+    /// `[N]` the env has a reference this step.
     pub mask: Vec<bool>,
+    /// `[N]` the env was assigned a reference at its last reset (it may have ended since, in
+    /// `singular` mode); envs without one follow the velocity commands.
+    pub has_reference: Vec<bool>,
+    /// Every key of the reference at the current time (see [`ReferenceFrames`]); empty when the
+    /// managers were built without the robot's link count (unit-test states).
+    pub frames: ReferenceFrames,
 }
 
 /// Joint quantities derived across control steps.
@@ -229,6 +240,8 @@ impl EnvState {
                 dim: r,
                 obs: vec![0.0; n * r],
                 mask: vec![false; n],
+                has_reference: vec![false; n],
+                frames: ReferenceFrames::default(),
             },
             joint_history: JointHistory {
                 prev_vel: vec![0.0; n * d],

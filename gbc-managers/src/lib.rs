@@ -2,13 +2,19 @@
 //!
 //! Components are data, managers are systems (the ECS split): the physics arrays live in
 //! [`gbc_core::components::Components`], the managers' own per-env state (actions, episode
-//! counters, commands, reference placeholder, joint/foot history, root kicks, curriculum levels)
+//! counters, commands, reference stream and frames, joint/foot history, root kicks, curriculum levels)
 //! in [`components::EnvState`]. Each manager reads and writes them in the fixed order
 //! [`schedule::STEP_ORDER`], run by [`schedule::Managers::step`]:
 //!
-//! action -> physics (decimated, in the backend) -> counters -> terminations -> rewards ->
-//! resets (stats, curriculum, reset events, physics reset, manager resets) -> commands ->
-//! interval events (root kicks applied) -> observations.
+//! action -> physics modifiers (external forces) -> physics (decimated, in the backend) ->
+//! counters (and reference time) -> terminations -> rewards -> resets (stats, curriculum, reset
+//! events, reference assignment, physics reset, manager resets) -> commands (reference
+//! velocities where available) -> interval events (root kicks applied) -> reference
+//! observation -> observations.
+//!
+//! Imitation: [`mod@reference`] holds the reference data buffer (every clip in contiguous memory,
+//! one assignment per env shared by everything), the reference observation manager, and the
+//! frames the imitation terms of [`mdp::imitation`] read.
 //!
 //! Terms are plain Rust types implementing the traits of [`term`] ([`term::RewardTerm`],
 //! [`term::TerminationTerm`], [`term::ObservationTerm`], [`term::EventTerm`],
@@ -25,6 +31,7 @@ pub mod components;
 pub mod config;
 pub mod managers;
 pub mod mdp;
+pub mod reference;
 pub mod registry;
 pub mod rng;
 pub mod schedule;
@@ -34,6 +41,7 @@ pub mod testing;
 
 pub use components::{EnvState, RobotInfo};
 pub use config::ManagersCfg;
+pub use reference::{RefDataBuffer, RefKey, ReferenceFrames, ReferenceObservationManager};
 pub use registry::TermRegistry;
 pub use schedule::{Managers, STEP_ORDER, Stage};
 pub use term::{BuildCtx, TermCtx};

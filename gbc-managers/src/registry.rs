@@ -36,7 +36,8 @@ use gbc_core::Result;
 use serde::de::DeserializeOwned;
 
 use crate::term::{
-    BuildCtx, CurriculumTerm, EventTerm, ObservationTerm, RewardTerm, TerminationTerm,
+    BuildCtx, CurriculumTerm, EventTerm, ObservationTerm, PhysicsModifierTerm, RewardTerm,
+    TerminationTerm,
 };
 
 type Ctor<T> = Box<dyn Fn(&toml::Table, &mut BuildCtx) -> Result<Box<T>> + Send + Sync>;
@@ -107,6 +108,7 @@ pub struct TermRegistry {
     pub observations: Registry<dyn ObservationTerm>,
     pub events: Registry<dyn EventTerm>,
     pub curriculum: Registry<dyn CurriculumTerm>,
+    pub physics_modifiers: Registry<dyn PhysicsModifierTerm>,
 }
 
 impl Default for TermRegistry {
@@ -123,6 +125,7 @@ impl TermRegistry {
             observations: Registry::new("observation"),
             events: Registry::new("event"),
             curriculum: Registry::new("curriculum"),
+            physics_modifiers: Registry::new("physics modifier"),
         }
     }
 
@@ -133,6 +136,10 @@ impl TermRegistry {
         crate::mdp::observations::register(&mut r.observations);
         crate::mdp::events::register(&mut r.events);
         crate::mdp::curriculum::register(&mut r.curriculum);
+        crate::mdp::imitation::register_rewards(&mut r.rewards);
+        crate::mdp::imitation::register_terminations(&mut r.terminations);
+        crate::mdp::imitation::register_observations(&mut r.observations);
+        crate::mdp::physics_modifiers::register(&mut r.physics_modifiers);
         r
     }
 }

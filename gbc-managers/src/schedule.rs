@@ -4,34 +4,45 @@
 //!
 //! 1. **Action**: the ActionManager takes the policy output (`prev <- raw <- a`) and writes the
 //!    joint targets.
-//! 2. **Physics**: `PhysicsBackend::step` runs `decimation` physics steps holding the targets
+//! 2. **Physics modifiers**: e.g. the toddler assist writes its forces into
+//!    `Components::external` from the state at the start of the step; the backend holds them over
+//!    the `decimation` substeps.
+//! 3. **Physics**: `PhysicsBackend::step` runs `decimation` physics steps holding the targets
 //!    (the backend applies the PD drive, and so any per-substep actuator model, itself).
-//! 3. **Counters**: episode lengths and the global step, finite-difference joint acceleration,
-//!    foot air/contact timers.
-//! 4. **Terminations**: `terminated` / `truncated` per env (invalid worlds are terminated).
-//! 5. **Rewards**: `sum_i w_i dt r_i` (terms may read this step's terminations).
-//! 6. **Resets** of the envs that are done: episode statistics are logged (reward means,
+//! 4. **Counters**: episode lengths and the global step, finite-difference joint acceleration,
+//!    foot air/contact timers; the reference advances one step (root re-integrated, frames
+//!    looked up).
+//! 5. **Terminations**: `terminated` / `truncated` per env (invalid worlds are terminated).
+//! 6. **Rewards**: `sum_i w_i dt r_i` (terms may read this step's terminations).
+//! 7. **Resets** of the envs that are done: episode statistics are logged (reward means,
 //!    termination counts), the curriculum updates its levels, the `reset` events write the
-//!    physical parameters, the physics resets the worlds to the reset state, then the counters,
-//!    actions, observation histories and commands of those envs are reset.
-//! 7. **Commands**: timers advance, expired commands are resampled.
-//! 8. **Interval events**: e.g. pushes; the requested root velocity kicks are applied through
+//!    physical parameters, each env draws its reference assignment (clip, start time, or none),
+//!    the physics resets the worlds to the reset state built from that same assignment
+//!    (reference-state initialization), the reference root integration starts from it, then the
+//!    counters, actions, observation histories and commands of those envs are reset.
+//! 8. **Commands**: timers advance, expired commands are resampled; where a reference is
+//!    available the command is the reference's velocity.
+//! 9. **Interval events**: e.g. pushes; the requested root velocity kicks are applied through
 //!    the physics (`reset_worlds` with the current state plus the kick).
-//! 9. **Observations**: every group is computed (for the reset envs: the first observation of
-//!    the new episode, as the `VecEnv` auto-reset convention wants).
+//! 10. **Observations**: every group is computed (for the reset envs: the first observation of
+//!     the new episode, as the `VecEnv` auto-reset convention wants); the reference observation
+//!     stream first, so group terms may read the reference.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use gbc_core::components::Components;
 use gbc_core::physics::{PhysicsBackend, RobotStateBatch};
+use gbc_core::reference::ReferenceDataset;
 use gbc_core::{CoreError, Result};
 
 use crate::components::{EnvState, RobotInfo};
 use crate::config::ManagersCfg;
 use crate::managers::{
     ActionManager, CommandManager, CurriculumManager, EventManager, ObservationManager,
-    RewardManager, TerminationManager,
+    PhysicsModifierManager, RewardManager, TerminationManager,
 };
+use crate::reference::{ReferenceFrames, ReferenceObservationManager};
 use crate::registry::TermRegistry;
 use crate::term::{BuildCtx, EventCtx, TermCtx};
 
@@ -39,6 +50,7 @@ use crate::term::{BuildCtx, EventCtx, TermCtx};
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Stage {
     Action,
+    PhysicsModifiers,
     Physics,
     Counters,
     Terminations,
@@ -50,8 +62,9 @@ pub enum Stage {
 }
 
 /// The order of [`Managers::step`] (see the module documentation).
-pub const STEP_ORDER: [Stage; 9] = [
+pub const STEP_ORDER: [Stage; 10] = [
     Stage::Action,
+    Stage::PhysicsModifiers,
     Stage::Physics,
     Stage::Counters,
     Stage::Terminations,
@@ -76,6 +89,10 @@ pub struct Managers {
     pub termination: TerminationManager,
     pub reward: RewardManager,
     pub observation: ObservationManager,
+    /// Present when the config has a `[reference]` section; its buffer is loaded by
+    /// [`Managers::with_reference`].
+    pub reference: Option<ReferenceObservationManager>,
+    pub physics_modifiers: PhysicsModifierManager,
     /// Envs reset in the last step, ascending.
     reset_ids: Vec<usize>,
     reset_state: RobotStateBatch,
@@ -85,7 +102,10 @@ pub struct Managers {
 
 impl Managers {
     /// Builds every manager from `cfg` (curriculum first, so other terms can resolve its
-    /// levels). `source` is the config file errors name; `dt` the control step.
+    /// levels; the reference manager last, so it knows every reference key the terms read).
+    /// `source` is the config file errors name; `dt` the control step. With a `[reference]`
+    /// section, attach the dataset with [`Managers::with_reference`] before
+    /// [`Managers::reset_all`].
     pub fn build(
         cfg: &ManagersCfg,
         registry: &TermRegistry,
@@ -112,6 +132,7 @@ impl Managers {
         let action = ActionManager::build(&cfg.actions.joint_pos, &robot)?;
         let (d, a, f) = (robot.num_dofs(), action.dim(), robot.feet.len());
         let mut state = EnvState::new(num_envs, d, a, f, 0, max_length);
+        state.reference.frames = ReferenceFrames::new(num_envs, d, robot.link_names.len(), f);
         let mut curriculum_state = std::mem::take(&mut state.curriculum);
         let mut b = BuildCtx {
             num_envs,
@@ -121,6 +142,7 @@ impl Managers {
             seed,
             source: source.to_path_buf(),
             field: String::new(),
+            reference_keys: Default::default(),
         };
         let curriculum = CurriculumManager::build(&cfg.curriculum, &registry.curriculum, &mut b)?;
         let command = match &cfg.commands.base_velocity {
@@ -133,7 +155,20 @@ impl Managers {
         let reward = RewardManager::build(&cfg.rewards, &registry.rewards, &mut b)?;
         let observation =
             ObservationManager::build(&cfg.observations, &registry.observations, &mut b)?;
+        let physics_modifiers = PhysicsModifierManager::build(
+            &cfg.physics_modifiers,
+            &registry.physics_modifiers,
+            &mut b,
+        )?;
+        let reference = match &cfg.reference {
+            Some(r) => Some(ReferenceObservationManager::build(r, &mut b)?),
+            None => None,
+        };
         state.curriculum = curriculum_state;
+        if let Some(r) = &reference {
+            state.reference.dim = r.dim();
+            state.reference.obs = vec![0.0; num_envs * r.dim()];
+        }
         Ok(Managers {
             state,
             robot,
@@ -146,11 +181,75 @@ impl Managers {
             termination,
             reward,
             observation,
+            reference,
+            physics_modifiers,
             reset_ids: Vec::with_capacity(num_envs),
             reset_state: RobotStateBatch::default(),
             kick_ids: Vec::with_capacity(num_envs),
             kick_state: RobotStateBatch::default(),
         })
+    }
+
+    /// Loads the reference dataset into the RefDataBuffer (call before [`Managers::reset_all`]).
+    /// Every DoF, link and foot of the robot must be in the dataset; the config must have a
+    /// `[reference]` section.
+    pub fn with_reference(mut self, dataset: Arc<ReferenceDataset>) -> Result<Self> {
+        let Some(r) = &mut self.reference else {
+            return Err(CoreError::Invalid {
+                context: "managers".into(),
+                message: format!(
+                    "a reference dataset ({}) was given but the config has no [reference] section",
+                    dataset.dir.display()
+                ),
+            });
+        };
+        r.attach(dataset, &self.robot, self.dt)?;
+        self.state.reference.frames.set_filled(r.keys());
+        Ok(self)
+    }
+
+    /// Width of the reference observation; `None` without a `[reference]` section.
+    pub fn reference_dim(&self) -> Option<usize> {
+        self.reference.as_ref().map(|r| r.dim())
+    }
+
+    /// `[N, reference_dim]` reference observation (zero rows where the mask is false); `None`
+    /// without a `[reference]` section.
+    pub fn reference_obs(&self) -> Option<&[f32]> {
+        self.reference
+            .as_ref()
+            .map(|_| self.state.reference.obs.as_slice())
+    }
+
+    /// `[N]` the env has a reference this step.
+    pub fn reference_mask(&self) -> &[bool] {
+        &self.state.reference.mask
+    }
+
+    /// Logging extras (rsl_rl `extras["log"]`): `Episode_Reward/{term}` (mean over the envs of
+    /// the last reset, per second), `Episode_Termination/{term}` (counts of that reset),
+    /// `Curriculum/{level}` and `Reference/available_fraction`. Allocates: call it on logging
+    /// steps, not in a hot loop.
+    pub fn extras(&self) -> Vec<(String, f32)> {
+        let mut out = Vec::new();
+        for (n, v) in self.reward.episode_means() {
+            out.push((format!("Episode_Reward/{n}"), *v));
+        }
+        for (n, v) in self.termination.episode_counts() {
+            out.push((format!("Episode_Termination/{n}"), *v));
+        }
+        for (n, v) in self.state.curriculum.iter() {
+            out.push((format!("Curriculum/{n}"), v));
+        }
+        if self.reference.is_some() {
+            let m = &self.state.reference.mask;
+            let k = m.iter().filter(|&&x| x).count();
+            out.push((
+                "Reference/available_fraction".into(),
+                k as f32 / m.len().max(1) as f32,
+            ));
+        }
+        out
     }
 
     fn ctx<'a>(
@@ -172,11 +271,12 @@ impl Managers {
         &self.reset_ids
     }
 
-    /// The reset state of `ids`: root at `(0, 0, default_root_height)`, upright, at rest, joints
-    /// at `q0` (reset events that randomize the state are a later addition).
+    /// The reset state of `ids`: for envs with a reference (and `reset_from_reference`) the
+    /// reference state of their assigned clip at their start time -- the same assignment the
+    /// episode then follows; otherwise root at `(0, 0, default_root_height)`, upright, at rest,
+    /// joints at `q0`.
     fn fill_reset_state(&mut self) {
         let s = &mut self.reset_state;
-        let k = self.reset_ids.len();
         let h = self.robot.default_root_height;
         s.root_pos.clear();
         s.root_quat.clear();
@@ -184,7 +284,13 @@ impl Managers {
         s.root_ang_vel.clear();
         s.joint_pos.clear();
         s.joint_vel.clear();
-        for _ in 0..k {
+        for &e in &self.reset_ids {
+            if let Some(r) = &self.reference
+                && r.resets_from_reference(e)
+            {
+                r.push_reset_state(e, s);
+                continue;
+            }
             s.root_pos.extend_from_slice(&[0.0, 0.0, h]);
             s.root_quat.extend_from_slice(&[1.0, 0.0, 0.0, 0.0]);
             s.root_lin_vel.extend_from_slice(&[0.0; 3]);
@@ -208,9 +314,21 @@ impl Managers {
             robot,
             dt,
         });
+        if let Some(r) = &self.reference
+            && r.buffer().is_none()
+        {
+            tracing::warn!(
+                "the config has a [reference] section but no dataset was attached \
+                 (Managers::with_reference): every env runs without reference"
+            );
+        }
         self.reset_ids.clear();
         self.reset_ids.extend(0..self.state.num_envs);
         self.reset_envs(physics, comps)?;
+        if let Some(r) = &mut self.reference {
+            r.override_commands(&mut self.state);
+            r.compute(&mut self.state);
+        }
         self.observation
             .compute(&Self::ctx(&self.state, &self.robot, comps, self.dt));
         Ok(())
@@ -225,8 +343,12 @@ impl Managers {
         if !ids.is_empty() {
             self.reward.reset(&ids, self.episode_length_s);
             self.termination.reset(&ids);
-            self.curriculum
-                .update(&mut self.state, &ids, self.reward.episode_means());
+            self.curriculum.update(
+                &mut self.state,
+                &ids,
+                self.reward.episode_means(),
+                self.reward.episode_means_normalized(),
+            );
             let (state, robot, dt) = (&mut self.state, &self.robot, self.dt);
             self.event.reset(
                 &mut EventCtx {
@@ -237,13 +359,26 @@ impl Managers {
                 },
                 &ids,
             );
+            // One draw per env, before the reset state is built from it.
+            if let Some(r) = &mut self.reference {
+                r.assign(&ids);
+            }
             self.reset_ids = ids;
             self.fill_reset_state();
             physics.reset_worlds(&self.reset_ids, &self.reset_state, comps)?;
+            if let Some(r) = &mut self.reference {
+                r.begin_episodes(&self.reset_ids, comps, &mut self.state);
+            }
             let ids = &self.reset_ids;
             self.state.reset_envs(ids, &comps.joints.vel);
             self.action.reset(ids, &mut self.state, comps);
             self.observation.reset(ids);
+            self.physics_modifiers.reset(ids);
+            // No stale reference velocity survives into an episode without reference (the
+            // command manager, if any, draws a fresh command right after).
+            for &e in ids {
+                self.state.commands.vel[3 * e..3 * e + 3].fill(0.0);
+            }
             if let Some(c) = &mut self.command {
                 c.reset(&mut self.state, ids);
             }
@@ -315,12 +450,21 @@ impl Managers {
                     self.action.process(actions, &mut self.state)?;
                     self.action.apply(&self.state, comps);
                 }
+                Stage::PhysicsModifiers => {
+                    self.physics_modifiers
+                        .apply(&self.state, &self.robot, self.dt, comps)
+                }
                 Stage::Physics => physics.step(comps),
-                Stage::Counters => self.state.update_counters(
-                    &comps.joints.vel,
-                    &comps.contacts.foot_contact,
-                    self.dt,
-                ),
+                Stage::Counters => {
+                    self.state.update_counters(
+                        &comps.joints.vel,
+                        &comps.contacts.foot_contact,
+                        self.dt,
+                    );
+                    if let Some(r) = &mut self.reference {
+                        r.advance(&mut self.state);
+                    }
+                }
                 Stage::Terminations => {
                     self.termination
                         .compute(&Self::ctx(&self.state, &self.robot, comps, self.dt));
@@ -340,6 +484,9 @@ impl Managers {
                     if let Some(c) = &mut self.command {
                         c.compute(&mut self.state, self.dt);
                     }
+                    if let Some(r) = &self.reference {
+                        r.override_commands(&mut self.state);
+                    }
                 }
                 Stage::IntervalEvents => {
                     let (state, robot, dt) = (&mut self.state, &self.robot, self.dt);
@@ -352,6 +499,9 @@ impl Managers {
                     self.apply_kicks(physics, comps)?;
                 }
                 Stage::Observations => {
+                    if let Some(r) = &mut self.reference {
+                        r.compute(&mut self.state);
+                    }
                     self.observation
                         .compute(&Self::ctx(&self.state, &self.robot, comps, self.dt));
                 }

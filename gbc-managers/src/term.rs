@@ -43,6 +43,8 @@ pub struct BuildCtx<'a> {
     pub source: PathBuf,
     /// Dotted path of the term's table, e.g. `rewards[3]`.
     pub field: String,
+    /// Reference keys the terms built so far read (the buffer fills only these and the root).
+    pub reference_keys: crate::reference::RefKeySet,
 }
 
 impl BuildCtx<'_> {
@@ -77,6 +79,11 @@ impl BuildCtx<'_> {
         select(&self.robot.link_names, patterns, "link", &|m| {
             self.error("params.links", m)
         })
+    }
+
+    /// Declares that the term being built reads `key` of `EnvState::reference.frames`.
+    pub fn use_reference_key(&mut self, key: crate::reference::RefKey) {
+        self.reference_keys.insert(key);
     }
 
     /// A curriculum level declared by a curriculum term, by name.
@@ -207,9 +214,20 @@ pub struct CurriculumCtx<'a> {
     pub env_ids: &'a [usize],
     /// Mean per-term episode reward of those envs (RewardManager extras), by term name.
     pub episode_rewards: &'a [(String, f32)],
+    /// The same divided by the term's `|weight|` (1 = the term's maximum of 1 every step of a
+    /// full-length episode), for threshold ratios.
+    pub episode_rewards_normalized: &'a [(String, f32)],
 }
 
 /// A curriculum term: updates the levels in [`CurriculumState`] it declared when built.
 pub trait CurriculumTerm: Send {
     fn update(&mut self, ctx: &CurriculumCtx, levels: &mut CurriculumState);
+}
+
+/// A physics modifier (e.g. the toddler assist): adds world-frame forces and torques per link
+/// (`[N, L, 3]` each, `Components::external` layout) before the physics step. The backend holds
+/// them constant over the control step's `decimation` substeps.
+pub trait PhysicsModifierTerm: Send {
+    fn apply(&mut self, ctx: &TermCtx, force: &mut [f32], torque: &mut [f32]);
+    fn reset(&mut self, _env_ids: &[usize]) {}
 }

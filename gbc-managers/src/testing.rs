@@ -1,8 +1,13 @@
 //! Hand-made component values for known-answer tests (also used by downstream crates' tests).
 
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
 use gbc_core::components::Components;
+use gbc_core::reference::{Manifest, ReferenceClip, ReferenceDataset};
 
 use crate::components::{EnvState, RobotInfo};
+use crate::reference::{RefKey, ReferenceFrames};
 use crate::term::{BuildCtx, TermCtx};
 
 /// A tiny robot: DoFs `j0..`, links `base, l1..`, feet the last two links.
@@ -41,7 +46,8 @@ impl Fixture {
     pub fn new(n: usize, d: usize, l: usize) -> Self {
         let robot = robot(d, l);
         let comps = Components::new(n, d, l, robot.feet.clone());
-        let env = EnvState::new(n, d, d, robot.feet.len(), 0, 100);
+        let mut env = EnvState::new(n, d, d, robot.feet.len(), 0, 100);
+        env.reference.frames = ReferenceFrames::new(n, d, l, robot.feet.len());
         Fixture {
             comps,
             env,
@@ -69,6 +75,7 @@ impl Fixture {
             seed: 0,
             source: "test.toml".into(),
             field: "term".into(),
+            reference_keys: Default::default(),
         }
     }
 }
@@ -77,4 +84,81 @@ impl Fixture {
 pub fn table(text: &str) -> toml::Table {
     text.parse()
         .unwrap_or_else(|e| panic!("bad test TOML `{text}`: {e}"))
+}
+
+/// `fill(key, frame, time, row)` of [`reference_clip`].
+pub type FrameFill<'a> = dyn Fn(RefKey, usize, f32, &mut [f32]) + 'a;
+
+/// A hand-made clip for `robot` (same DoF, link and foot names): `fill(key, frame, time, row)`
+/// writes each frame's row, which starts zeroed with identity quaternions and gravity
+/// `[0, 0, -1]`.
+pub fn reference_clip(
+    robot: &RobotInfo,
+    name: &str,
+    fps: f32,
+    num_frames: usize,
+    cycle: Option<[usize; 2]>,
+    fill: &FrameFill<'_>,
+) -> ReferenceClip {
+    let (d, l) = (robot.num_dofs(), robot.link_names.len());
+    let f = robot.feet.len();
+    let mut data = BTreeMap::new();
+    for key in RefKey::ALL {
+        let w = key.width(d, l, f);
+        let mut v = vec![0.0; num_frames * w];
+        for (t, row) in v.chunks_exact_mut(w.max(1)).enumerate() {
+            match key {
+                RefKey::RootQuatW | RefKey::LinkQuatW => {
+                    row.iter_mut().step_by(4).for_each(|x| *x = 1.0)
+                }
+                RefKey::ProjectedGravityB => row[2] = -1.0,
+                _ => {}
+            }
+            fill(key, t, t as f32 / fps, row);
+        }
+        data.insert(key.name().to_string(), v);
+    }
+    ReferenceClip {
+        name: name.to_string(),
+        fps,
+        num_frames,
+        dof_names: robot.dof_names.clone(),
+        link_names: robot.link_names.clone(),
+        feet: robot
+            .feet
+            .iter()
+            .map(|&k| robot.link_names[k].clone())
+            .collect(),
+        cycle,
+        mirror_of: None,
+        source: "testing".into(),
+        data,
+    }
+}
+
+/// An in-memory dataset of `clips` (all for `robot`, same fps).
+pub fn reference_dataset(robot: &RobotInfo, clips: Vec<ReferenceClip>) -> Arc<ReferenceDataset> {
+    let fps = clips.first().map_or(50.0, |c| c.fps);
+    let feet = robot
+        .feet
+        .iter()
+        .map(|&k| robot.link_names[k].clone())
+        .collect();
+    let mut manifest = Manifest::new(
+        "test",
+        fps,
+        robot.dof_names.clone(),
+        robot.link_names.clone(),
+        feet,
+    );
+    for c in &clips {
+        manifest
+            .clips
+            .push(Manifest::entry(c, &format!("{}.safetensors", c.name), None));
+    }
+    Arc::new(ReferenceDataset {
+        dir: "test-dataset".into(),
+        manifest,
+        clips,
+    })
 }

@@ -8,8 +8,9 @@ use gbc_core::components::Components;
 use gbc_core::physics::{DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::RobotModel;
 use gbc_managers::config::ManagersCfg;
+use gbc_managers::reference::RefKey;
 use gbc_managers::registry::TermRegistry;
-use gbc_managers::schedule::Managers;
+use gbc_managers::schedule::{Managers, STEP_ORDER, Stage};
 use gbc_managers::term::{RewardTerm, TermCtx};
 use gbc_managers::testing;
 use serde::Deserialize;
@@ -38,6 +39,8 @@ struct FakePhysics {
     sink: Vec<f32>,
     options: PhysicsOptions,
     resets: Vec<Vec<usize>>,
+    /// `comps.external.force` as each step saw it.
+    forces: Vec<Vec<f32>>,
 }
 
 impl PhysicsBackend for FakePhysics {
@@ -65,6 +68,7 @@ impl PhysicsBackend for FakePhysics {
         Components::new(self.sink.len(), 2, 3, vec![1, 2])
     }
     fn step(&mut self, c: &mut Components) {
+        self.forces.push(c.external.force.clone());
         for e in 0..self.sink.len() {
             for j in 0..2 {
                 let q = c.targets.pos[2 * e + j];
@@ -82,6 +86,8 @@ impl PhysicsBackend for FakePhysics {
     ) -> gbc_core::Result<()> {
         for (k, &e) in ids.iter().enumerate() {
             c.root.pos_w[3 * e..3 * e + 3].copy_from_slice(&s.root_pos[3 * k..3 * k + 3]);
+            c.root.quat_w[4 * e..4 * e + 4].copy_from_slice(&s.root_quat[4 * k..4 * k + 4]);
+            c.root.ang_vel_w[3 * e..3 * e + 3].copy_from_slice(&s.root_ang_vel[3 * k..3 * k + 3]);
             c.root.lin_vel_w[3 * e..3 * e + 3].copy_from_slice(&s.root_lin_vel[3 * k..3 * k + 3]);
             c.joints.pos[2 * e..2 * e + 2].copy_from_slice(&s.joint_pos[2 * k..2 * k + 2]);
             c.joints.vel[2 * e..2 * e + 2].copy_from_slice(&s.joint_vel[2 * k..2 * k + 2]);
@@ -97,6 +103,7 @@ fn physics(sink: Vec<f32>) -> FakePhysics {
         sink,
         options: PhysicsOptions::default(),
         resets: vec![],
+        forces: vec![],
     }
 }
 
@@ -550,6 +557,24 @@ fn documented_example_builds() {
     assert_eq!(m.termination.names(), ["time_out", "illegal_contact"]);
     let level = m.state.curriculum.id("command_range").unwrap();
     assert_eq!(m.state.curriculum.get(level), 0.5);
+    // dof_pos (2 DoFs) at 3 offsets; root_height is for rewards only.
+    assert_eq!(m.reference_dim(), Some(6));
+    assert_eq!(m.physics_modifiers.names(), ["toddler_assist"]);
+    assert!(
+        STEP_ORDER
+            .iter()
+            .position(|s| *s == Stage::PhysicsModifiers)
+            == STEP_ORDER
+                .iter()
+                .position(|s| *s == Stage::Action)
+                .map(|i| i + 1)
+    );
+    assert!(
+        STEP_ORDER
+            .iter()
+            .position(|s| *s == Stage::PhysicsModifiers)
+            < STEP_ORDER.iter().position(|s| *s == Stage::Physics)
+    );
 }
 
 #[test]
@@ -574,4 +599,311 @@ fn curriculum_level_scales_a_reward_weight() {
     m.step(&[0.0; 2], &mut p, &mut c).unwrap();
     // 2.0 * 0.5 * dt * 1.
     assert!((m.reward.reward()[0] - 0.02).abs() < 1e-7);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reference motion.
+
+/// Clip `c`: duration `1 + 0.2 c` s at 50 fps; dof_pos = `[10 c + t, -(10 c + t)]`, root height
+/// `0.8 + 0.05 c`, body velocity `(0.5 + 0.1 c, 0, 0)`, yaw rate 0.2, yaw `0.1 c + 0.2 t`.
+fn clip(c: usize) -> gbc_core::reference::ReferenceClip {
+    let r = testing::robot(2, 3);
+    let cf = c as f32;
+    testing::reference_clip(
+        &r,
+        &format!("clip{c}"),
+        50.0,
+        51 + 10 * c,
+        None,
+        &|k, _, t, row| match k {
+            RefKey::DofPos => row.copy_from_slice(&[10.0 * cf + t, -(10.0 * cf + t)]),
+            RefKey::DofVel => row.copy_from_slice(&[1.0, -1.0]),
+            RefKey::RootHeight => row[0] = 0.8 + 0.05 * cf,
+            RefKey::RootLinVelB => row[0] = 0.5 + 0.1 * cf,
+            RefKey::RootAngVelB => row[2] = 0.2,
+            RefKey::RootQuatW => {
+                row.copy_from_slice(&gbc_managers::reference::quat_from_yaw(0.1 * cf + 0.2 * t))
+            }
+            _ => {}
+        },
+    )
+}
+
+/// The value of clip `c`'s dof 0 at clip time `t` (recurrent: wraps over the whole clip).
+fn dof0(c: usize, t: f32) -> f32 {
+    let dur = 1.0 + 0.2 * c as f64;
+    10.0 * c as f32 + (t as f64).rem_euclid(dur) as f32
+}
+
+fn near_wrapped(v: f32, c: usize, t: f32) -> bool {
+    let dur = 1.0 + 0.2 * c as f32;
+    let d = (v - dof0(c, t)).abs();
+    d < 1e-3 || (d - dur).abs() < 1e-3
+}
+
+const REF_CFG: &str = r#"
+    episode_length_s = 0.2   # 10 steps
+    [[terminations]]
+    term = "time_out"
+    [[terminations]]
+    term = "base_height_below"
+    name = "fell"
+    params = { min_height = 0.5 }
+    [[rewards]]
+    term = "track_joint_pos_exp"
+    weight = 1.0
+    params = { std = 0.5 }
+    [observations.policy]
+    [[observations.policy.terms]]
+    term = "reference_key"
+    params = { key = "dof_pos" }
+    [observations.critic]
+    [[observations.critic.terms]]
+    term = "reference_key"
+    params = { key = "dof_pos" }
+    [[observations.critic.terms]]
+    term = "reference_key"
+    name = "ref_height"
+    params = { key = "root_height" }
+    [reference]
+    no_reference_fraction = 0.25
+    [[reference.terms]]
+    key = "dof_pos"
+    offsets_s = [0.0, 0.4]
+    [[reference.terms]]
+    key = "root_height"
+    name = "h_noisy"
+    noise = { kind = "uniform", min = -0.1, max = 0.1 }
+    [[reference.terms]]
+    key = "root_height"
+    observe = false
+"#;
+
+/// The original framework lets each observation group re-draw its clip and may take the reset
+/// pose from another clip than the one followed. Here: one assignment per env, the reset state
+/// is the reference state of that clip at that time, and every consumer (reference stream,
+/// policy and critic groups, rewards, commands) reads that same assignment, across resets.
+#[test]
+fn reset_state_and_every_consumer_follow_one_reference_assignment() {
+    let n = 16;
+    let reg = TermRegistry::with_builtins();
+    let robot = testing::robot(2, 3);
+    let ds = testing::reference_dataset(&robot, vec![clip(0), clip(1), clip(2)]);
+    let mut m = build(REF_CFG, n, &reg).unwrap().with_reference(ds).unwrap();
+    assert_eq!(m.reference_dim(), Some(2 * 2 + 1));
+    // Env 3 sinks and falls early; the others time out: resets at different steps.
+    let mut sink = vec![0.0; n];
+    sink[3] = 0.1;
+    let mut p = physics(sink);
+    let mut c = p.new_components();
+    m.reset_all(&mut p, &mut c).unwrap();
+    let (mut with, mut without, mut resets_checked) = (0, 0, 0);
+    for step in 0..=25 {
+        if step > 0 {
+            m.step(&vec![0.0; 2 * n], &mut p, &mut c).unwrap();
+        }
+        let b = m.reference.as_ref().unwrap().buffer().unwrap();
+        let dim = m.reference_dim().unwrap();
+        let obs = m.reference_obs().unwrap();
+        let pol = m.observation.group("policy").unwrap().buffer();
+        let cri = m.observation.group("critic").unwrap().buffer();
+        let fr = &m.state.reference.frames;
+        for e in 0..n {
+            let just_reset = step == 0 || m.reset_ids().contains(&e);
+            let row = &obs[e * dim..(e + 1) * dim];
+            if !b.has_reference(e) {
+                without += just_reset as usize;
+                assert!(!m.reference_mask()[e]);
+                assert!(row.iter().all(|&x| x == 0.0), "masked rows are zero");
+                assert_eq!(&pol[2 * e..2 * e + 2], &[0.0, 0.0]);
+                if just_reset {
+                    assert_eq!(
+                        &c.joints.pos[2 * e..2 * e + 2],
+                        &robot.q0[..],
+                        "default pose"
+                    );
+                }
+                continue;
+            }
+            with += just_reset as usize;
+            assert!(m.reference_mask()[e]);
+            let (k, t0) = (b.clip_of(e), b.start_of(e));
+            let t = t0 + m.state.episode.length[e] as f32 * DT;
+            let v = fr.row(RefKey::DofPos, e)[0];
+            assert!(
+                near_wrapped(v, k, t),
+                "step {step} env {e}: {v} vs clip {k} at {t}"
+            );
+            // The stream (offset 0 and +0.4 s), policy and critic all show the same clip.
+            assert_eq!(row[0], v);
+            assert!(
+                near_wrapped(row[2], k, t + 0.4),
+                "look-ahead {} vs {}",
+                row[2],
+                dof0(k, t + 0.4)
+            );
+            assert_eq!(&pol[2 * e..2 * e + 2], &row[0..2]);
+            assert_eq!(&cri[3 * e..3 * e + 2], &row[0..2]);
+            let h = 0.8 + 0.05 * k as f32;
+            assert!((cri[3 * e + 2] - h).abs() < 1e-6);
+            assert!(
+                (row[4] - h).abs() <= 0.1 + 1e-6 && row[4] != h,
+                "noisy height {}",
+                row[4]
+            );
+            let hv = m
+                .reference
+                .as_ref()
+                .unwrap()
+                .term_values("root_height")
+                .unwrap();
+            assert!((hv[e] - h).abs() < 1e-6);
+            // Commands follow the reference's velocity.
+            let cmd = &m.state.commands.vel[3 * e..3 * e + 3];
+            assert!((cmd[0] - (0.5 + 0.1 * k as f32)).abs() < 1e-5 && (cmd[2] - 0.2).abs() < 1e-5);
+            if just_reset {
+                resets_checked += 1;
+                // Reference-state initialization from that same clip and time.
+                let q = &c.joints.pos[2 * e..2 * e + 2];
+                assert!((q[0] - dof0(k, t0)).abs() < 1e-4 && (q[1] + dof0(k, t0)).abs() < 1e-4);
+                assert_eq!(&c.joints.vel[2 * e..2 * e + 2], &[1.0, -1.0]);
+                assert!((c.root.pos_w[3 * e + 2] - h).abs() < 1e-6);
+                let yaw = 0.1 * k as f32 + 0.2 * t0;
+                let vw = &c.root.lin_vel_w[3 * e..3 * e + 3];
+                let s = 0.5 + 0.1 * k as f32;
+                assert!(
+                    (vw[0] - s * yaw.cos()).abs() < 1e-3 && (vw[1] - s * yaw.sin()).abs() < 1e-3
+                );
+                // The reference root starts at the reset root.
+                let rp = fr.row(RefKey::RootPosW, e);
+                assert!((0..3).all(|i| (rp[i] - c.root.pos_w[3 * e + i]).abs() < 1e-5));
+            }
+        }
+    }
+    assert!(with > 20 && without > 2, "with {with}, without {without}");
+    assert!(
+        resets_checked > n,
+        "resets after step 0 were checked: {resets_checked}"
+    );
+    // Extras carry the reward, termination and reference figures.
+    let extras = m.extras();
+    let keys: Vec<&str> = extras.iter().map(|(k, _)| k.as_str()).collect();
+    assert!(
+        keys.contains(&"Episode_Reward/track_joint_pos_exp"),
+        "{keys:?}"
+    );
+    assert!(keys.contains(&"Episode_Termination/fell"), "{keys:?}");
+    assert!(keys.contains(&"Reference/available_fraction"), "{keys:?}");
+}
+
+#[test]
+fn reference_config_errors_are_named() {
+    let reg = TermRegistry::with_builtins();
+    let bad = REF_CFG.replace(
+        "key = \"dof_pos\"\n    offsets_s",
+        "key = \"dof_poss\"\n    offsets_s",
+    );
+    let e = build(&bad, 2, &reg)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        e.contains("reference.terms[0].key") && e.contains("did you mean `dof_pos`?"),
+        "{e}"
+    );
+    let bad = REF_CFG.replace("no_reference_fraction", "no_reference_fractoin");
+    let e = gbc_core::config::parse_toml::<ManagersCfg>(&bad, Path::new("env.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("did you mean `no_reference_fraction`?"), "{e}");
+    let world = "episode_length_s = 1.0\n[reference]\n[[reference.terms]]\nkey = \"link_pos_w\"\noffsets_s = [0.4]\n";
+    let e = build(world, 2, &reg)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("reference.terms[0].offsets_s"), "{e}");
+    // A dataset without a [reference] section is an error, not silently ignored.
+    let robot = testing::robot(2, 3);
+    let ds = testing::reference_dataset(&robot, vec![clip(0)]);
+    let e = build("episode_length_s = 1.0", 2, &reg)
+        .unwrap()
+        .with_reference(ds)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(e.contains("no [reference] section"), "{e}");
+}
+
+#[test]
+fn toddler_assist_is_written_before_the_physics_step() {
+    let reg = TermRegistry::with_builtins();
+    let text = r#"
+        episode_length_s = 10.0
+        [[physics_modifiers]]
+        term = "toddler_assist"
+        params = { stiffness = 1000.0, damping = 50.0, offset = -0.1, h_max = 0.2, f_max = 300.0 }
+    "#;
+    let mut m = build(text, 2, &reg).unwrap();
+    let mut p = physics(vec![0.0, 0.0]);
+    let mut c = p.new_components();
+    m.reset_all(&mut p, &mut c).unwrap(); // roots at the default height 1.0: threshold 0.9
+    c.root.pos_w[5] = 0.85;
+    c.root.lin_vel_w[5] = -1.0;
+    c.external.force[2] = 7.0; // stale: the manager owns the wrenches
+    m.step(&[0.0; 4], &mut p, &mut c).unwrap();
+    // Env 1, link 0 (torso): 1000 * 0.05 + 50 * 1 = 100 N up; env 0 above the threshold.
+    let f = &p.forces[0];
+    assert_eq!(f[2], 0.0);
+    assert!((f[9 + 2] - 100.0).abs() < 1e-3, "{f:?}");
+    assert_eq!(f.iter().filter(|&&x| x != 0.0).count(), 1);
+}
+
+/// `singular`: the reference ends after the clip's last frame; `reference_ended` cuts the
+/// episode as a time-out and the env restarts its clip.
+#[test]
+fn singular_reference_ends_the_episode_as_a_time_out() {
+    let reg = TermRegistry::with_builtins();
+    let robot = testing::robot(2, 3);
+    // 6 frames at 50 fps: 0.1 s.
+    let short = testing::reference_clip(&robot, "short", 50.0, 6, None, &|k, _, t, row| {
+        if k == RefKey::DofPos {
+            row.fill(t);
+        }
+        if k == RefKey::RootHeight {
+            row[0] = 1.0;
+        }
+    });
+    let text = r#"
+        episode_length_s = 10.0
+        [[terminations]]
+        term = "reference_ended"
+        [reference]
+        mode = "singular"
+        random_start = false
+        [[reference.terms]]
+        key = "dof_pos"
+    "#;
+    let ds = testing::reference_dataset(&robot, vec![short]);
+    let mut m = build(text, 1, &reg).unwrap().with_reference(ds).unwrap();
+    let mut p = physics(vec![0.0]);
+    let mut c = p.new_components();
+    m.reset_all(&mut p, &mut c).unwrap();
+    for step in 1..=5 {
+        m.step(&[0.0; 2], &mut p, &mut c).unwrap();
+        assert!(
+            m.reference_mask()[0] && m.reset_ids().is_empty(),
+            "step {step}"
+        );
+        let t = step as f32 * DT;
+        assert!((m.reference_obs().unwrap()[0] - t).abs() < 1e-5);
+    }
+    m.step(&[0.0; 2], &mut p, &mut c).unwrap(); // t = 0.12 > 0.1
+    assert_eq!(m.reset_ids(), [0]);
+    assert_eq!(
+        (m.termination.truncated(), m.termination.terminated()),
+        (&[true][..], &[false][..])
+    );
+    // Restarted at the clip's start, reference available again.
+    assert!(m.reference_mask()[0]);
+    assert_eq!(m.reference_obs().unwrap(), [0.0, 0.0]);
 }

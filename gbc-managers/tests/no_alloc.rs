@@ -107,10 +107,31 @@ history_length = 3
 [[observations.critic.terms]]
 term = "last_action"
 noise = { kind = "gaussian", std = 0.01 }
+[[observations.critic.terms]]
+term = "reference_key"
+params = { key = "link_pos_b", links = ["l1"] }
+[[rewards]]
+term = "track_joint_pos_exp"
+weight = 1.0
+params = { std = 0.5 }
+[[rewards]]
+term = "track_link_pos_exp"
+weight = 1.0
+params = { std = 0.5 }
+[[rewards]]
+term = "deviation_rate_l2"
+weight = -0.01
+params = { key = "dof_vel" }
+[[rewards]]
+term = "feet_contact_match"
+weight = 0.1
+[[terminations]]
+term = "reference_deviation"
+params = { max_height_error = 0.5 }
 "#;
     let cfg: ManagersCfg = gbc_core::config::parse_toml(&text, Path::new("env.toml")).unwrap();
     let reg = TermRegistry::with_builtins();
-    let mut m = Managers::build(
+    let m = Managers::build(
         &cfg,
         &reg,
         testing::robot(2, 3),
@@ -120,6 +141,18 @@ noise = { kind = "gaussian", std = 0.01 }
         Path::new("env.toml"),
     )
     .unwrap();
+    let robot = testing::robot(2, 3);
+    let clip = testing::reference_clip(&robot, "c", 50.0, 40, Some([5, 30]), &|k, _, t, row| {
+        if k == gbc_managers::reference::RefKey::DofPos {
+            row.fill(t.sin());
+        }
+        if k == gbc_managers::reference::RefKey::RootHeight {
+            row[0] = 1.0;
+        }
+    });
+    let mut m = m
+        .with_reference(testing::reference_dataset(&robot, vec![clip]))
+        .unwrap();
     let mut p = Toy {
         options: PhysicsOptions::default(),
         t: 0,

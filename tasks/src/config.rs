@@ -83,7 +83,12 @@ pub struct TaskSection {
 #[serde(deny_unknown_fields)]
 pub struct DatasetSection {
     pub path: String,
+    #[serde(default = "d_motions")]
     pub motions: String,
+}
+
+fn d_motions() -> String {
+    "builtin".into()
 }
 
 fn d_iterations() -> usize {

@@ -9,6 +9,10 @@ pub mod config;
 pub mod report;
 pub mod terms;
 
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use gbc_core::reference::ReferenceDataset;
 use gbc_core::robot::Robot;
 use gbc_envs::env::ManagerBasedRlEnv;
 use gbc_managers::TermRegistry;
@@ -40,14 +44,71 @@ pub fn device(name: &str) -> gbc_core::Result<Device> {
     }
 }
 
-/// Builds the environment of `task` for `robot`.
+/// The task's dataset folder: `dataset.path` with `{robot}` replaced by the robot name.
+pub fn dataset_dir(task: &LoadedTask) -> Option<PathBuf> {
+    let d = task.config.dataset.as_ref()?;
+    Some(PathBuf::from(
+        d.path.replace("{robot}", &task.config.task.robot),
+    ))
+}
+
+/// Loads the task's reference dataset when its managers follow one.
+pub fn load_reference(task: &LoadedTask) -> gbc_core::Result<Option<Arc<ReferenceDataset>>> {
+    let managers = task.config.managers(&task.source)?;
+    if managers.reference.is_none() {
+        return Ok(None);
+    }
+    let dir = dataset_dir(task).ok_or_else(|| gbc_core::CoreError::Config {
+        path: task.source.clone(),
+        field: "dataset.path".into(),
+        message: "the managers have a [managers.reference] section but the task names no dataset"
+            .into(),
+    })?;
+    if !dir.join(gbc_core::reference::MANIFEST_FILE).is_file() {
+        return Err(gbc_core::CoreError::Config {
+            path: task.source.clone(),
+            field: "dataset.path".into(),
+            message: format!(
+                "no reference dataset at {} (no {}); build it with `cargo run --release --bin \
+                 retarget -- robot={} input=builtin output={}`",
+                dir.display(),
+                gbc_core::reference::MANIFEST_FILE,
+                task.config.task.robot,
+                dir.display()
+            ),
+        });
+    }
+    let t = std::time::Instant::now();
+    let d = ReferenceDataset::load(&dir)?;
+    tracing::info!(
+        clips = d.clips.len(),
+        frames = d.clips.iter().map(|c| c.num_frames).sum::<usize>(),
+        "reference dataset {} loaded in {:.2} s",
+        dir.display(),
+        t.elapsed().as_secs_f64()
+    );
+    Ok(Some(Arc::new(d)))
+}
+
+/// Builds the environment of `task` for `robot` (loading its dataset if it follows one).
 pub fn build_env(task: &LoadedTask, robot: &Robot) -> gbc_core::Result<ManagerBasedRlEnv> {
+    let reference = load_reference(task)?;
+    build_env_with(task, robot, reference)
+}
+
+/// [`build_env`] with an already loaded dataset.
+pub fn build_env_with(
+    task: &LoadedTask,
+    robot: &Robot,
+    reference: Option<Arc<ReferenceDataset>>,
+) -> gbc_core::Result<ManagerBasedRlEnv> {
     let managers = task.config.managers(&task.source)?;
     ManagerBasedRlEnv::new(
         robot,
         &task.config.env,
         &managers,
         &registry(),
+        reference,
         task.config.train.seed,
         device(&task.config.train.device)?,
         &task.source,

@@ -7,6 +7,8 @@ use gbc_core::vec_env::VecEnv;
 use tasks::config::{load_task, robot_toml};
 use tch::{Kind, Tensor};
 
+mod common;
+
 fn task(args: &[&str]) -> (tasks::config::LoadedTask, gbc_core::robot::Robot) {
     let cli = CliArgs::parse(args.iter().map(|s| s.to_string())).unwrap();
     let t = load_task(&cli, "h1_2_imitate").unwrap();
@@ -24,7 +26,16 @@ fn finite_mean(t: &Tensor, what: &str) -> f64 {
 fn random_rollout(name: &str) {
     const N: usize = 8;
     const STEPS: usize = 1250; // x 8 envs = 10,000 env steps
-    let (t, robot) = task(&[&format!("task={name}"), &format!("env.num_envs={N}")]);
+    let data = tempfile::tempdir().unwrap();
+    let (t, robot) = task(&[
+        &format!("task={name}"),
+        &format!("env.num_envs={N}"),
+        &format!("dataset.path=\"{}\"", data.path().display()),
+    ]);
+    let imitation = t.config.task.kind == "imitation";
+    if imitation {
+        common::write_dataset(&robot, data.path(), 3, 4.0);
+    }
     let mut env = tasks::build_env(&t, &robot).unwrap();
     let a = env.num_actions() as i64;
     assert_eq!(a as usize, robot.model.num_dofs());
@@ -36,6 +47,14 @@ fn random_rollout(name: &str) {
             [N as i64, g.dim as i64]
         );
     }
+    // Imitation tasks carry the reference stream with its availability mask; the velocity task
+    // has none.
+    assert_eq!(spec.reference_dim.is_some(), imitation, "{spec:?}");
+    if let (Some(dim), Some(r)) = (spec.reference_dim, &obs.reference) {
+        assert_eq!(r.obs.size(), [N as i64, dim as i64]);
+        assert_eq!(r.mask.size(), [N as i64]);
+    }
+    let mut with_reference = 0.0f64;
     tch::manual_seed(3);
     let (mut episodes, mut terminated, mut steps_in_finished) = (0i64, 0i64, 0i64);
     let mut length = vec![0i64; N];
@@ -44,9 +63,20 @@ fn random_rollout(name: &str) {
         let actions = Tensor::randn([N as i64, a], (Kind::Float, tch::Device::Cpu)) * 0.5;
         let r = env.step(&actions).unwrap();
         r.obs.check_finite(name).unwrap();
-        reward_sum += finite_mean(&r.rewards, "rewards");
         let term: Vec<bool> = Vec::try_from(&r.terminated).unwrap();
         let trunc: Vec<bool> = Vec::try_from(&r.truncated).unwrap();
+        if let Some(r) = &r.obs.reference {
+            // The observation of a done env is the first of its next episode: count how many
+            // new episodes were assigned a reference.
+            finite_mean(&r.obs, "reference");
+            let m: Vec<f32> = Vec::try_from(&r.mask).unwrap();
+            for e in 0..N {
+                if term[e] || trunc[e] {
+                    with_reference += f64::from(m[e]);
+                }
+            }
+        }
+        reward_sum += finite_mean(&r.rewards, "rewards");
         for e in 0..N {
             length[e] += 1;
             if term[e] || trunc[e] {
@@ -84,8 +114,18 @@ fn random_rollout(name: &str) {
         extras.keys().any(|k| k.starts_with("Episode_Reward/")),
         "{extras:?}"
     );
+    if imitation {
+        // no_reference_fraction = 0.1: most new episodes follow a clip, some follow commands
+        // (by time the share is lower: without a reference nothing ends an episode early).
+        let share = with_reference / episodes as f64;
+        assert!(
+            episodes >= 50 && (0.75..0.99).contains(&share),
+            "{name}: {episodes} episodes, reference share {share}"
+        );
+    }
     eprintln!(
-        "{name}: {episodes} episodes ({terminated} terminated), mean length {mean_len:.1} steps, \
+        "{name}: {episodes} episodes ({terminated} terminated, {with_reference} with a reference), \
+         mean length {mean_len:.1} steps, \
          mean step reward {:.4}",
         reward_sum / STEPS as f64
     );
@@ -148,4 +188,14 @@ params = { min_distance = 0.5 }"#
         err.contains("min_distance") && err.contains(">= 0"),
         "{err}"
     );
+}
+
+/// An imitation task without its dataset says where it looked and how to build it.
+#[test]
+fn missing_dataset_is_explained() {
+    let (t, robot) = task(&["task=h1_2_imitate", "dataset.path=\"/nonexistent/ds\""]);
+    let err = tasks::build_env(&t, &robot).err().unwrap().to_string();
+    for part in ["dataset.path", "/nonexistent/ds", "retarget"] {
+        assert!(err.contains(part), "`{part}` not in: {err}");
+    }
 }

@@ -3,13 +3,19 @@
 //! ```text
 //! robot info PATH.urdf [--no-meshes]          # JSON: links, joints, DoF order, mass
 //! robot fk PATH.urdf --joints JOINTS.json     # JSON: every link pose, root at the origin
+//! robot export-mjcf PATH.urdf -o OUT.xml [--robot-toml robot.toml] [--fixed-base] [--no-ground]
 //! ```
+//!
+//! `export-mjcf` writes an MJCF model (bodies, joints with limits, inertials, primitive and
+//! convex-hull mesh geoms, a ground plane; with `--robot-toml` also the PD actuators of its
+//! gains) that MuJoCo's own viewer opens: `python -m mujoco.viewer --mjcf OUT.xml`.
 //!
 //! Errors go to stderr with exit code 1.
 
 use clap::{Parser, Subcommand};
 use gbc_core::error::{CoreError, Result};
 use gbc_core::kinematics::fk::forward_f64;
+use gbc_core::robot::mjcf::{MjcfBase, MjcfOptions, to_mjcf};
 use gbc_core::robot::{JointKind, MeshFallback, RobotModel, UrdfOptions, load_urdf_with};
 use serde_json::{Map, Value, json};
 use std::path::{Path, PathBuf};
@@ -40,6 +46,22 @@ enum Command {
         /// JSON object `{"joint_name": position, ...}`; joints not named are 0.
         #[arg(long)]
         joints: Option<PathBuf>,
+    },
+    /// Write the model as MJCF for MuJoCo (and its viewer).
+    ExportMjcf {
+        urdf: PathBuf,
+        /// Output MJCF file.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// A robot.toml describing this URDF: its PD gains become position actuators.
+        #[arg(long)]
+        robot_toml: Option<PathBuf>,
+        /// Weld the root at the origin instead of a free joint.
+        #[arg(long)]
+        fixed_base: bool,
+        /// Leave out the ground plane.
+        #[arg(long)]
+        no_ground: bool,
     },
 }
 
@@ -96,6 +118,13 @@ fn run(cli: Cli) -> Result<String> {
             };
             fk(&model, &q)?
         }
+        Command::ExportMjcf {
+            urdf,
+            output,
+            robot_toml,
+            fixed_base,
+            no_ground,
+        } => export_mjcf(&urdf, &output, robot_toml.as_deref(), fixed_base, no_ground)?,
     };
     serde_json::to_string_pretty(&value).map_err(|e| CoreError::Invalid {
         context: "JSON output".to_string(),
@@ -218,4 +247,59 @@ fn fk(m: &RobotModel, q: &[f64]) -> Result<Value> {
         );
     }
     Ok(Value::Object(out))
+}
+
+fn export_mjcf(
+    urdf: &Path,
+    output: &Path,
+    robot_toml: Option<&Path>,
+    fixed_base: bool,
+    no_ground: bool,
+) -> Result<Value> {
+    let (model, drives, height) = match robot_toml {
+        Some(t) => {
+            let robot = gbc_core::robot::description::load_robot(t)?;
+            let want = urdf.canonicalize().map_err(|e| CoreError::io(urdf, e))?;
+            let have = robot
+                .model
+                .source
+                .canonicalize()
+                .unwrap_or(robot.model.source.clone());
+            if want != have {
+                return Err(CoreError::Config {
+                    path: t.to_path_buf(),
+                    field: "urdf".into(),
+                    message: format!("describes {}, not {}", have.display(), want.display()),
+                });
+            }
+            let drives = gbc_core::physics::DofDrive::from_description(&robot.resolved);
+            (
+                robot.model,
+                Some(drives),
+                robot.resolved.default_root_height,
+            )
+        }
+        None => (load_urdf_with(urdf, &UrdfOptions::default())?, None, 0.0),
+    };
+    let pos = [0.0, 0.0, height];
+    let quat = [1.0, 0.0, 0.0, 0.0];
+    let opts = MjcfOptions {
+        base: if fixed_base {
+            MjcfBase::Fixed { pos, quat }
+        } else {
+            MjcfBase::Floating { pos, quat }
+        },
+        ground_friction: (!no_ground).then_some(1.0),
+        drives,
+        ..MjcfOptions::default()
+    };
+    let xml = to_mjcf(&model, &opts)?;
+    gbc_core::io::atomic_write(output, xml.as_bytes())?;
+    Ok(json!({
+        "output": output.display().to_string(),
+        "bodies": model.links.len(),
+        "dofs": model.num_dofs(),
+        "actuators": opts.drives.as_ref().map_or(0, Vec::len),
+        "bytes": xml.len(),
+    }))
 }

@@ -9,10 +9,12 @@
 pub mod config;
 
 use std::path::Path;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use gbc_core::components::Components;
 use gbc_core::physics::{DofDrive, PhysicsBackend};
+use gbc_core::reference::ReferenceDataset;
 use gbc_core::robot::Robot;
 use gbc_core::vec_env::{
     Extras, ObsGroupSpec, ObservationSpec, Observations, ReferenceObservation, StepResult, VecEnv,
@@ -97,13 +99,16 @@ pub struct ManagerBasedRlEnv {
 
 impl ManagerBasedRlEnv {
     /// Builds `cfg.num_envs` worlds of `robot` with the PD gains of its `robot.toml` and the
-    /// managers of `managers_cfg` (terms looked up in `registry`). `source` is the config file
+    /// managers of `managers_cfg` (terms looked up in `registry`), following the clips of
+    /// `reference` when the managers have a `[reference]` section. `source` is the config file
     /// errors name.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         robot: &Robot,
         cfg: &EnvCfg,
         managers_cfg: &ManagersCfg,
         registry: &TermRegistry,
+        reference: Option<Arc<ReferenceDataset>>,
         seed: u64,
         device: Device,
         source: &Path,
@@ -166,7 +171,7 @@ impl ManagerBasedRlEnv {
         };
         let comps = physics.new_components();
         let control_dt = options.control_dt() as f32;
-        let managers = Managers::build(
+        let mut managers = Managers::build(
             managers_cfg,
             registry,
             RobotInfo::from_robot(robot),
@@ -175,6 +180,28 @@ impl ManagerBasedRlEnv {
             seed,
             source,
         )?;
+        match (reference, managers_cfg.reference.is_some()) {
+            (Some(d), true) => {
+                check_dataset_robot(&d, robot)?;
+                managers = managers.with_reference(d)?;
+            }
+            (None, true) => {
+                return Err(CoreError::Config {
+                    path: source.to_path_buf(),
+                    field: "managers.reference".into(),
+                    message: "the managers follow a reference but no dataset was given".into(),
+                });
+            }
+            (Some(_), false) => {
+                return Err(CoreError::Config {
+                    path: source.to_path_buf(),
+                    field: "managers.reference".into(),
+                    message: "a dataset was given but the managers have no [reference] section"
+                        .into(),
+                });
+            }
+            (None, false) => {}
+        }
         let a = managers.action.dim();
         Ok(ManagerBasedRlEnv {
             physics,
@@ -226,14 +253,21 @@ impl ManagerBasedRlEnv {
             .iter()
             .map(|g| (g.name.clone(), self.tensor(g.buffer(), g.dim())))
             .collect();
-        let r = &self.managers.state.reference;
-        let reference = (r.dim > 0).then(|| {
-            let mask: Vec<f32> = r.mask.iter().map(|&m| f32::from(u8::from(m))).collect();
-            ReferenceObservation {
-                obs: self.tensor(&r.obs, r.dim),
-                mask: Tensor::from_slice(&mask).to_device(self.device),
+        let reference = match (self.managers.reference_dim(), self.managers.reference_obs()) {
+            (Some(dim), Some(obs)) => {
+                let mask: Vec<f32> = self
+                    .managers
+                    .reference_mask()
+                    .iter()
+                    .map(|&m| f32::from(u8::from(m)))
+                    .collect();
+                Some(ReferenceObservation {
+                    obs: self.tensor(obs, dim),
+                    mask: Tensor::from_slice(&mask).to_device(self.device),
+                })
             }
-        });
+            _ => None,
+        };
         Observations::new(groups, reference)
     }
 
@@ -245,17 +279,11 @@ impl ManagerBasedRlEnv {
     }
 
     fn extras(&self) -> Extras {
-        let mut x = Extras::new();
-        for (name, v) in self.managers.reward.episode_means() {
-            x.insert(format!("Episode_Reward/{name}"), *v as f64);
-        }
-        for (name, v) in self.managers.termination.episode_counts() {
-            x.insert(format!("Episode_Termination/{name}"), *v as f64);
-        }
-        for (name, v) in self.managers.state.curriculum.iter() {
-            x.insert(format!("Curriculum/{name}"), v as f64);
-        }
-        x
+        self.managers
+            .extras()
+            .into_iter()
+            .map(|(k, v)| (k, v as f64))
+            .collect()
     }
 
     fn run<T>(&mut self, f: impl FnOnce(&mut Self) -> T + Send) -> T
@@ -283,7 +311,6 @@ impl VecEnv for ManagerBasedRlEnv {
     }
 
     fn observation_spec(&self) -> ObservationSpec {
-        let r = self.managers.state.reference.dim;
         ObservationSpec {
             groups: self
                 .managers
@@ -295,7 +322,7 @@ impl VecEnv for ManagerBasedRlEnv {
                     dim: g.dim(),
                 })
                 .collect(),
-            reference_dim: (r > 0).then_some(r),
+            reference_dim: self.managers.reference_dim(),
         }
     }
 
@@ -342,4 +369,42 @@ impl VecEnv for ManagerBasedRlEnv {
         self.timers.total += start.elapsed();
         Ok(out)
     }
+}
+
+/// The dataset must be for this robot: same DoFs in the same order, and the same links.
+fn check_dataset_robot(d: &ReferenceDataset, robot: &Robot) -> Result<()> {
+    let m = &d.manifest;
+    let dofs: Vec<String> = robot
+        .model
+        .dof_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let links: Vec<String> = robot.model.links.iter().map(|l| l.name.clone()).collect();
+    let bad = |field: &str, what: String| CoreError::Config {
+        path: d.dir.join(gbc_core::reference::MANIFEST_FILE),
+        field: field.into(),
+        message: what,
+    };
+    if m.dof_names != dofs {
+        return Err(bad(
+            "dof_names",
+            format!(
+                "the dataset (robot `{}`) has DoFs {:?}, robot `{}` has {:?}",
+                m.robot, m.dof_names, robot.desc.name, dofs
+            ),
+        ));
+    }
+    if m.link_names != links {
+        return Err(bad(
+            "link_names",
+            format!(
+                "the dataset's links differ from robot `{}`'s ({} vs {})",
+                robot.desc.name,
+                m.link_names.len(),
+                links.len()
+            ),
+        ));
+    }
+    Ok(())
 }

@@ -115,9 +115,70 @@ noise = { kind = "uniform", min = -1.5, max = 1.5 }
 term = "last_action"
 "#;
 
-fn main() -> anyhow::Result<()> {
-    let text = gbc_managers::config::EXAMPLE.replace("\"pelvis\"", "\"base\"") + EXTRA;
-    let cfg: ManagersCfg = gbc_core::config::parse_toml(&text, Path::new("bench.toml"))?;
+const IMITATION: &str = r#"
+[[rewards]]
+term = "track_joint_pos_exp"
+weight = 1.0
+params = { std = 0.5 }
+[[rewards]]
+term = "track_joint_vel_exp"
+weight = 0.5
+params = { std = 2.0 }
+[[rewards]]
+term = "track_root_lin_vel_exp"
+weight = 1.0
+params = { std = 0.5 }
+[[rewards]]
+term = "track_link_pos_exp"
+weight = 1.0
+params = { std = 0.3 }
+[[rewards]]
+term = "gravity_orientation_l2"
+weight = -1.0
+[[rewards]]
+term = "feet_contact_match"
+weight = 0.2
+[[terminations]]
+term = "reference_deviation"
+params = { max_height_error = 0.3, max_gravity_angle = 0.8 }
+[[reference.terms]]
+key = "root_lin_vel_b"
+[[reference.terms]]
+key = "projected_gravity_b"
+[[reference.terms]]
+key = "link_pos_b"
+"#;
+
+/// Ten 5 s clips at 50 fps with smooth joint motion and a slow walk (synthetic).
+fn dataset() -> std::sync::Arc<gbc_core::reference::ReferenceDataset> {
+    use gbc_managers::reference::RefKey;
+    let robot = testing::robot(D, L);
+    let clips = (0..10)
+        .map(|c| {
+            testing::reference_clip(
+                &robot,
+                &format!("c{c}"),
+                50.0,
+                251,
+                Some([25, 225]),
+                &|k, _, t, row| match k {
+                    RefKey::DofPos => row
+                        .iter_mut()
+                        .enumerate()
+                        .for_each(|(j, x)| *x = 0.3 * (t + 0.1 * (j + c) as f32).sin()),
+                    RefKey::RootLinVelB => row[0] = 0.5,
+                    RefKey::RootHeight => row[0] = 1.0,
+                    _ => {}
+                },
+            )
+        })
+        .collect();
+    testing::reference_dataset(&robot, clips)
+}
+
+/// Mean wall time of one managers step (s).
+fn run(text: &str, reference: bool) -> anyhow::Result<(f64, Managers)> {
+    let cfg: ManagersCfg = gbc_core::config::parse_toml(text, Path::new("bench.toml"))?;
     let reg = TermRegistry::with_builtins();
     let mut m = Managers::build(
         &cfg,
@@ -128,6 +189,9 @@ fn main() -> anyhow::Result<()> {
         0,
         Path::new("bench.toml"),
     )?;
+    if reference {
+        m = m.with_reference(dataset())?;
+    }
     let mut p = Null {
         options: PhysicsOptions::default(),
         t: 0,
@@ -143,7 +207,12 @@ fn main() -> anyhow::Result<()> {
     for _ in 0..steps {
         m.step(&actions, &mut p, &mut c)?;
     }
-    let per_step = t0.elapsed().as_secs_f64() / steps as f64;
+    Ok((t0.elapsed().as_secs_f64() / steps as f64, m))
+}
+
+fn main() -> anyhow::Result<()> {
+    let text = gbc_managers::config::EXAMPLE.replace("\"pelvis\"", "\"base\"") + EXTRA;
+    let (per_step, m) = run(&text, false)?;
     let line = |figure: &str, value: f64, unit: &str| {
         println!(
             r#"{{"bench": "managers", "figure": "{figure}", "value": {value:.4}, "unit": "{unit}"}}"#
@@ -154,6 +223,15 @@ fn main() -> anyhow::Result<()> {
     line(
         "policy_obs_dim",
         m.observation.group("policy").map_or(0, |g| g.dim()) as f64,
+        "columns",
+    );
+    // Imitation: reference buffer lookup, root re-integration, reference stream and terms.
+    let (per_step, m) = run(&(text + IMITATION), true)?;
+    line("step_4096_envs_imitation", per_step * 1e3, "ms");
+    line("per_env_step_imitation", per_step * 1e9 / N as f64, "ns");
+    line(
+        "reference_obs_dim",
+        m.reference_dim().unwrap_or(0) as f64,
         "columns",
     );
     Ok(())

@@ -3,6 +3,12 @@
 //! Each env draws `(v_x, v_y, w_z)` uniformly from the ranges (times the optional curriculum
 //! level) and keeps it for a duration drawn from `resampling_time_range`; with probability
 //! `rel_standing_envs` the draw is the zero command instead (standing envs).
+//!
+//! With a reference (`[reference] override_commands`, the default), the envs whose reference is
+//! available get the reference's body-frame `[v_x, v_y, w_z]` as their command every step
+//! instead ([`crate::reference::ReferenceObservationManager::override_commands`], run right
+//! after this manager in the commands stage); the envs without a reference keep the drawn
+//! commands.
 
 use gbc_core::Result;
 

@@ -44,12 +44,14 @@ impl CurriculumManager {
         env: &mut EnvState,
         env_ids: &[usize],
         episode_rewards: &[(String, f32)],
+        episode_rewards_normalized: &[(String, f32)],
     ) {
         let mut levels = std::mem::take(&mut env.curriculum);
         let ctx = CurriculumCtx {
             env,
             env_ids,
             episode_rewards,
+            episode_rewards_normalized,
         };
         for t in &mut self.terms {
             t.update(&ctx, &mut levels);

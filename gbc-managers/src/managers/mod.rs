@@ -5,6 +5,7 @@ pub mod command;
 pub mod curriculum;
 pub mod event;
 pub mod observation;
+pub mod physics_modifier;
 pub mod reward;
 pub mod termination;
 
@@ -13,5 +14,6 @@ pub use command::CommandManager;
 pub use curriculum::CurriculumManager;
 pub use event::EventManager;
 pub use observation::{ObsGroup, ObservationManager};
+pub use physics_modifier::PhysicsModifierManager;
 pub use reward::RewardManager;
 pub use termination::TerminationManager;

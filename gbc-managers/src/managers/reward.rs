@@ -29,6 +29,8 @@ pub struct RewardManager {
     episode_sums: Vec<f32>,
     /// `(name, mean)` per term, written on reset.
     episode_means: Vec<(String, f32)>,
+    /// `(name, mean / |weight|)` per term, written on reset.
+    episode_normalized: Vec<(String, f32)>,
     non_finite: Vec<u64>,
 }
 
@@ -61,6 +63,7 @@ impl RewardManager {
         let t = names.len();
         Ok(RewardManager {
             episode_means: names.iter().map(|n| (n.clone(), 0.0)).collect(),
+            episode_normalized: names.iter().map(|n| (n.clone(), 0.0)).collect(),
             names,
             terms,
             weights,
@@ -137,7 +140,10 @@ impl RewardManager {
             let sums = &mut self.episode_sums[t * n..(t + 1) * n];
             if !env_ids.is_empty() {
                 let total: f32 = env_ids.iter().map(|&e| sums[e]).sum();
-                self.episode_means[t].1 = total / env_ids.len() as f32 / max_episode_length_s;
+                let mean = total / env_ids.len() as f32 / max_episode_length_s;
+                self.episode_means[t].1 = mean;
+                let w = self.weights[t].abs();
+                self.episode_normalized[t].1 = if w > 0.0 { mean / w } else { 0.0 };
             }
             env_ids.iter().for_each(|&e| sums[e] = 0.0);
             self.terms[t].reset(env_ids);
@@ -147,6 +153,13 @@ impl RewardManager {
     /// `(name, mean episode reward)` of the envs of the last reset (`Episode_Reward/{name}`).
     pub fn episode_means(&self) -> &[(String, f32)] {
         &self.episode_means
+    }
+
+    /// [`RewardManager::episode_means`] divided by each term's `|weight|` (its base weight,
+    /// without a `weight_level`): an exp-kernel term scores 1 for perfect tracking over a
+    /// full-length episode.
+    pub fn episode_means_normalized(&self) -> &[(String, f32)] {
+        &self.episode_normalized
     }
 
     pub fn non_finite_counts(&self) -> impl Iterator<Item = (&str, u64)> {

@@ -23,6 +23,137 @@ pub fn register(r: &mut Registry<dyn CurriculumTerm>) {
         let level = b.curriculum.declare(&p.level, p.initial);
         Ok(Box::new(RewardThresholdStep { level, p }))
     });
+    r.register("std_levels", |p: StdLevelsParams, b| {
+        if p.levels.is_empty() || p.levels.iter().any(|&s| !(s > 0.0 && s.is_finite())) {
+            return Err(b.error("params.levels", "needs at least one level, each > 0"));
+        }
+        if !(p.threshold > 0.0 && p.threshold <= 1.0) {
+            return Err(b.error(
+                "params.threshold",
+                format!("{} must be in (0, 1]", p.threshold),
+            ));
+        }
+        let level = b.curriculum.declare(&p.level, p.levels[0]);
+        Ok(Box::new(StdLevels {
+            level,
+            index: 0,
+            since: None,
+            p,
+        }))
+    });
+    r.register("fall_rate_anneal", |p: FallRateParams, b| {
+        let ok = p.min <= p.initial && p.window > 0 && p.step >= 0.0;
+        if !ok {
+            return Err(b.error("params", "needs min <= initial, window >= 1, step >= 0"));
+        }
+        let level = b.curriculum.declare(&p.level, p.initial);
+        Ok(Box::new(FallRateAnneal {
+            level,
+            episodes: 0,
+            falls: 0,
+            p,
+        }))
+    });
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StdLevelsParams {
+    /// Level holding the current sigma (read by `std_level` of tracking rewards).
+    level: String,
+    /// Sigmas from loose to tight, e.g. `[0.5, 0.45, 0.42, 0.4, 0.35]`.
+    levels: Vec<f32>,
+    /// Reward term (instance name) whose normalized episode reward is watched.
+    reward: String,
+    /// Ratio of the normalized reward (mean / |weight|) to reach, e.g. 0.7.
+    threshold: f32,
+    /// Global control steps the ratio must stay above the threshold before the next level.
+    #[serde(default)]
+    sustain_steps: u64,
+}
+
+/// The standard-deviation curriculum (paper IV): each time the watched term's normalized
+/// episode reward has stayed at or above `threshold` for `sustain_steps` control steps (every
+/// reset batch in between above it), sigma moves to the next, tighter entry of `levels`.
+pub struct StdLevels {
+    level: LevelId,
+    index: usize,
+    /// Global step at which the ratio went (and stayed) above the threshold.
+    since: Option<u64>,
+    p: StdLevelsParams,
+}
+impl CurriculumTerm for StdLevels {
+    fn update(&mut self, ctx: &CurriculumCtx, levels: &mut CurriculumState) {
+        if ctx.env_ids.is_empty() {
+            return;
+        }
+        let Some((_, ratio)) = ctx
+            .episode_rewards_normalized
+            .iter()
+            .find(|(n, _)| *n == self.p.reward)
+        else {
+            return;
+        };
+        let now = ctx.env.episode.common_step;
+        if *ratio < self.p.threshold {
+            self.since = None;
+            return;
+        }
+        let since = *self.since.get_or_insert(now);
+        if now - since >= self.p.sustain_steps && self.index + 1 < self.p.levels.len() {
+            self.index += 1;
+            levels.set(self.level, self.p.levels[self.index]);
+            self.since = None;
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FallRateParams {
+    /// Level scaling the assist (read by `toddler_assist`'s `level`).
+    level: String,
+    #[serde(default = "one")]
+    initial: f32,
+    #[serde(default)]
+    min: f32,
+    /// Decrease per window whose fall rate is below the threshold.
+    step: f32,
+    /// Fraction of finished episodes that ended in a termination (not a time-out).
+    fall_rate_threshold: f32,
+    /// Finished episodes per evaluation.
+    window: u32,
+}
+
+fn one() -> f32 {
+    1.0
+}
+
+/// Anneals the toddler assist as falls decrease: over every `window` finished episodes, if the
+/// fraction that were terminated (fell) is below `fall_rate_threshold`, `level -= step`
+/// (clamped at `min`).
+pub struct FallRateAnneal {
+    level: LevelId,
+    episodes: u32,
+    falls: u32,
+    p: FallRateParams,
+}
+impl CurriculumTerm for FallRateAnneal {
+    fn update(&mut self, ctx: &CurriculumCtx, levels: &mut CurriculumState) {
+        for &e in ctx.env_ids {
+            self.episodes += 1;
+            self.falls += ctx.env.episode.terminated[e] as u32;
+            if self.episodes >= self.p.window {
+                let rate = self.falls as f32 / self.episodes as f32;
+                if rate < self.p.fall_rate_threshold {
+                    let v = (levels.get(self.level) - self.p.step).max(self.p.min);
+                    levels.set(self.level, v);
+                }
+                self.episodes = 0;
+                self.falls = 0;
+            }
+        }
+    }
 }
 
 #[derive(Deserialize)]
@@ -102,6 +233,77 @@ mod tests {
     use crate::testing::{Fixture, table};
 
     #[test]
+    fn std_levels_need_a_sustained_ratio() {
+        let mut fx = Fixture::new(2, 2, 3);
+        let mut reg = Registry::new("curriculum");
+        register(&mut reg);
+        let p = "level = \"sigma\"\nlevels = [0.5, 0.45, 0.42]\nreward = \"track\"\nthreshold = 0.7\nsustain_steps = 10";
+        let mut term = reg.build("std_levels", &table(p), &mut fx.build()).unwrap();
+        let id = fx.curriculum.id("sigma").unwrap();
+        let mut levels = fx.curriculum.clone();
+        assert_eq!(levels.get(id), 0.5);
+        let ids = [0usize];
+        // (global step, normalized reward, sigma after the update)
+        for (step, ratio, want) in [
+            (0u64, 0.8f32, 0.5f32),
+            (5, 0.8, 0.5),
+            (10, 0.8, 0.45), // above 0.7 for 10 steps
+            (12, 0.6, 0.45), // dropped below: the clock restarts
+            (15, 0.9, 0.45),
+            (24, 0.9, 0.45),
+            (25, 0.9, 0.42),
+            (60, 0.9, 0.42), // last level
+        ] {
+            fx.env.episode.common_step = step;
+            let norm = [("track".to_string(), ratio)];
+            term.update(
+                &CurriculumCtx {
+                    env: &fx.env,
+                    env_ids: &ids,
+                    episode_rewards: &[],
+                    episode_rewards_normalized: &norm,
+                },
+                &mut levels,
+            );
+            assert_eq!(levels.get(id), want, "step {step}");
+        }
+    }
+
+    #[test]
+    fn fall_rate_anneal_steps_down_when_falls_are_rare() {
+        let mut fx = Fixture::new(4, 2, 3);
+        let mut reg = Registry::new("curriculum");
+        register(&mut reg);
+        let p = "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 4";
+        let mut term = reg
+            .build("fall_rate_anneal", &table(p), &mut fx.build())
+            .unwrap();
+        let id = fx.curriculum.id("assist").unwrap();
+        let mut levels = fx.curriculum.clone();
+        let ids = [0usize, 1, 2, 3];
+        let mut run = |terminated: [bool; 4], levels: &mut CurriculumState| {
+            fx.env.episode.terminated = terminated.to_vec();
+            term.update(
+                &CurriculumCtx {
+                    env: &fx.env,
+                    env_ids: &ids,
+                    episode_rewards: &[],
+                    episode_rewards_normalized: &[],
+                },
+                levels,
+            );
+        };
+        run([true, true, false, false], &mut levels); // 2 / 4 fell: no change
+        assert_eq!(levels.get(id), 1.0);
+        run([true, false, false, false], &mut levels); // 1 / 4 < 0.3
+        assert_eq!(levels.get(id), 0.75);
+        for _ in 0..5 {
+            run([false; 4], &mut levels);
+        }
+        assert_eq!(levels.get(id), 0.0); // clamped at min
+    }
+
+    #[test]
     fn ramp_and_threshold() {
         let mut fx = Fixture::new(2, 2, 3);
         let mut reg = Registry::new("curriculum");
@@ -125,6 +327,7 @@ mod tests {
                 env: &fx.env,
                 env_ids: &[],
                 episode_rewards: &[],
+                episode_rewards_normalized: &[],
             };
             ramp.update(&ctx, &mut levels);
             assert_eq!(levels.get(push), want);
@@ -137,6 +340,7 @@ mod tests {
                 env: &fx.env,
                 env_ids: &ids,
                 episode_rewards: &low,
+                episode_rewards_normalized: &[],
             },
             &mut levels,
         );
@@ -146,6 +350,7 @@ mod tests {
                 env: &fx.env,
                 env_ids: &ids,
                 episode_rewards: &high,
+                episode_rewards_normalized: &[],
             },
             &mut levels,
         );
@@ -155,6 +360,7 @@ mod tests {
                 env: &fx.env,
                 env_ids: &ids,
                 episode_rewards: &high,
+                episode_rewards_normalized: &[],
             },
             &mut levels,
         );

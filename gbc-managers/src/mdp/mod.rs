@@ -3,7 +3,9 @@
 
 pub mod curriculum;
 pub mod events;
+pub mod imitation;
 pub mod observations;
+pub mod physics_modifiers;
 pub mod rewards;
 pub mod terminations;
 

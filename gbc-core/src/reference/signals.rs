@@ -1,0 +1,725 @@
+//! Reference signals of a kinematic robot trajectory (paper III-A.3): from the root pose and joint
+//! positions per frame, everything a [`ReferenceClip`] stores — root velocities in the world and
+//! root frames, projected gravity, root height, joint velocities, link poses and velocities by
+//! CPU FK, foot contacts and their phase — plus ground alignment and the sagittal mirror.
+//!
+//! Derivatives are finite differences: central inside the clip, one-sided at the two ends.
+//! Angular velocity comes from the relative rotation between neighbouring frames
+//! (`rotvec(q[t+1] q[t-1]^-1) / 2dt`), which is exact for a constant angular velocity.
+//!
+//! Ground alignment lives here rather than in the retargeting post-processing because it needs
+//! the same FK and collision geometry as the contact labels, and the simulator team builds clips
+//! through this module too: a clip made here never has a foot below `z = 0`.
+
+use std::collections::BTreeMap;
+
+use crate::error::{CoreError, Result};
+use crate::kinematics::fk::{FkTree, POSE_DIM};
+use crate::math::{quat_conj, quat_mul, quat_normalize, quat_rotate, quat_to_rotvec};
+use crate::robot::{ResolvedDescription, RobotModel, Shape};
+
+use super::ReferenceClip;
+
+/// Which points define the ground in [`GroundAlign`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GroundAlign {
+    /// Keep the root height as given.
+    Off,
+    /// Shift the clip vertically so the lowest point of any foot's collision geometry over the
+    /// whole clip is at `z = 0`: the lowest foot touches the ground and no foot sinks below it.
+    Feet,
+    /// Like `Feet`, over the collision geometry of every link (for crawling, kneeling, rolling).
+    AllLinks,
+}
+
+/// Options of [`clip_from_trajectory`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SignalOptions {
+    /// A foot is in contact when its origin moves slower than this (m/s) ...
+    pub contact_speed: f32,
+    /// ... and its lowest collision point is below this height (m) above the ground.
+    pub contact_height: f32,
+    pub ground: GroundAlign,
+    /// Free-form provenance stored in the clip.
+    pub source: String,
+}
+
+impl Default for SignalOptions {
+    fn default() -> Self {
+        SignalOptions {
+            contact_speed: 0.05,
+            contact_height: 0.05,
+            ground: GroundAlign::Feet,
+            source: String::new(),
+        }
+    }
+}
+
+/// A kinematic robot trajectory: the input of [`clip_from_trajectory`].
+#[derive(Clone, Copy, Debug)]
+pub struct Trajectory<'a> {
+    pub fps: f32,
+    /// Root (link 0) position per frame, world frame.
+    pub root_pos_w: &'a [[f32; 3]],
+    /// Root orientation `[w, x, y, z]` per frame, world frame (normalized here).
+    pub root_quat_w: &'a [[f32; 4]],
+    /// Joint positions, `frames x dofs`, frame-major, in [`RobotModel::dofs`] order.
+    pub dof_pos: &'a [f32],
+}
+
+/// What [`clip_from_trajectory_with_info`] found besides the clip.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SignalInfo {
+    /// Vertical shift added to the root by ground alignment (m).
+    pub ground_shift: f32,
+    /// Number of frames in contact, per foot.
+    pub contact_frames: Vec<usize>,
+    /// Number of touch-downs (0 -> 1 transitions), per foot.
+    pub touchdowns: Vec<usize>,
+}
+
+fn invalid(name: &str, field: &str, message: impl Into<String>) -> CoreError {
+    CoreError::Invalid {
+        context: format!("trajectory `{name}`: `{field}`"),
+        message: message.into(),
+    }
+}
+
+/// Builds a full, validated [`ReferenceClip`] (without a cycle) from a kinematic trajectory.
+/// `feet` are link indices of the feet. Errors name the clip and the field at fault.
+pub fn clip_from_trajectory(
+    model: &RobotModel,
+    feet: &[usize],
+    name: &str,
+    traj: &Trajectory,
+    opts: &SignalOptions,
+) -> Result<ReferenceClip> {
+    clip_from_trajectory_with_info(model, feet, name, traj, opts).map(|(c, _)| c)
+}
+
+/// [`clip_from_trajectory`], also returning the ground shift and contact statistics.
+pub fn clip_from_trajectory_with_info(
+    model: &RobotModel,
+    feet: &[usize],
+    name: &str,
+    traj: &Trajectory,
+    opts: &SignalOptions,
+) -> Result<(ReferenceClip, SignalInfo)> {
+    let n = traj.root_pos_w.len();
+    let nd = model.num_dofs();
+    let nl = model.links.len();
+    if !(traj.fps.is_finite() && traj.fps > 0.0) {
+        return Err(invalid(
+            name,
+            "fps",
+            format!("must be > 0, got {}", traj.fps),
+        ));
+    }
+    if n < 2 {
+        return Err(invalid(
+            name,
+            "root_pos_w",
+            format!("need at least 2 frames, got {n}"),
+        ));
+    }
+    if traj.root_quat_w.len() != n {
+        return Err(invalid(
+            name,
+            "root_quat_w",
+            format!("{} frames, root_pos_w has {n}", traj.root_quat_w.len()),
+        ));
+    }
+    if traj.dof_pos.len() != n * nd {
+        return Err(invalid(
+            name,
+            "dof_pos",
+            format!(
+                "{} values, expected {n} frames x {nd} dofs",
+                traj.dof_pos.len()
+            ),
+        ));
+    }
+    for (field, frame) in [
+        (
+            "root_pos_w",
+            traj.root_pos_w
+                .iter()
+                .position(|p| !p.iter().all(|v| v.is_finite())),
+        ),
+        (
+            "root_quat_w",
+            traj.root_quat_w
+                .iter()
+                .position(|q| !q.iter().all(|v| v.is_finite())),
+        ),
+        (
+            "dof_pos",
+            traj.dof_pos
+                .iter()
+                .position(|v| !v.is_finite())
+                .map(|i| i / nd.max(1)),
+        ),
+    ] {
+        if let Some(t) = frame {
+            return Err(invalid(
+                name,
+                field,
+                format!("non-finite value at frame {t}"),
+            ));
+        }
+    }
+    if let Some(&f) = feet.iter().find(|&&f| f >= nl) {
+        return Err(invalid(
+            name,
+            "feet",
+            format!("link index {f} >= {nl} links"),
+        ));
+    }
+    let dt = 1.0 / traj.fps;
+
+    // Root orientation: unit, and on one hemisphere from frame to frame so interpolation and
+    // differences never take the long way round.
+    let mut quat = Vec::with_capacity(n);
+    for (t, q) in traj.root_quat_w.iter().enumerate() {
+        let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+        if norm < 1e-6 {
+            return Err(invalid(
+                name,
+                "root_quat_w",
+                format!("zero quaternion at frame {t}"),
+            ));
+        }
+        let mut q = quat_normalize(*q);
+        if let Some(p) = quat.last()
+            && dot4(p, &q) < 0.0
+        {
+            q = [-q[0], -q[1], -q[2], -q[3]];
+        }
+        quat.push(q);
+    }
+    let mut pos: Vec<[f32; 3]> = traj.root_pos_w.to_vec();
+
+    // FK once with the root as given; a vertical shift moves every link by the same amount.
+    let tree = FkTree::new(model)?;
+    let mut poses = vec![0.0f32; n * nl * POSE_DIM];
+    let roots: Vec<f32> = (0..n)
+        .flat_map(|t| {
+            let (p, q) = (pos[t], quat[t]);
+            [p[0], p[1], p[2], q[0], q[1], q[2], q[3]]
+        })
+        .collect();
+    tree.forward_batch(Some(&roots), traj.dof_pos, &mut poses)?;
+
+    // Lowest collision point per foot per frame (before the shift).
+    // A foot without collision geometry is its link origin.
+    let foot_points: Vec<Vec<([f32; 3], f32)>> = feet
+        .iter()
+        .map(|&f| {
+            let p = support_points(model, f);
+            if p.is_empty() {
+                vec![([0.0; 3], 0.0)]
+            } else {
+                p
+            }
+        })
+        .collect();
+    let lowest = |link: usize, pts: &[([f32; 3], f32)], t: usize| -> f32 {
+        let o = (t * nl + link) * POSE_DIM;
+        let p = [poses[o], poses[o + 1], poses[o + 2]];
+        let q = [poses[o + 3], poses[o + 4], poses[o + 5], poses[o + 6]];
+        pts.iter()
+            .map(|(c, r)| p[2] + quat_rotate(q, *c)[2] - r)
+            .fold(f32::INFINITY, f32::min)
+    };
+    let mut foot_low = vec![0.0f32; n * feet.len()];
+    for t in 0..n {
+        for (k, &f) in feet.iter().enumerate() {
+            foot_low[t * feet.len() + k] = lowest(f, &foot_points[k], t);
+        }
+    }
+    let ground_shift = match opts.ground {
+        GroundAlign::Off => 0.0,
+        GroundAlign::Feet => {
+            if feet.is_empty() {
+                return Err(invalid(name, "feet", "ground alignment on feet needs feet"));
+            }
+            -foot_low.iter().copied().fold(f32::INFINITY, f32::min)
+        }
+        GroundAlign::AllLinks => {
+            let all: Vec<Vec<([f32; 3], f32)>> =
+                (0..nl).map(|l| support_points(model, l)).collect();
+            let mut m = f32::INFINITY;
+            for t in 0..n {
+                for (l, pts) in all.iter().enumerate() {
+                    m = m.min(lowest(l, pts, t));
+                }
+            }
+            if !m.is_finite() {
+                return Err(invalid(name, "ground", "no link has collision geometry"));
+            }
+            -m
+        }
+    };
+    if ground_shift != 0.0 {
+        for p in &mut pos {
+            p[2] += ground_shift;
+        }
+        for t in 0..n {
+            for l in 0..nl {
+                poses[(t * nl + l) * POSE_DIM + 2] += ground_shift;
+            }
+        }
+        for v in &mut foot_low {
+            *v += ground_shift;
+        }
+    }
+
+    // Root signals.
+    let lin_w = diff_vec3(&pos, dt);
+    let ang_w = angular_velocity(&quat, dt);
+    let mut root_lin_vel_b = Vec::with_capacity(n * 3);
+    let mut root_ang_vel_b = Vec::with_capacity(n * 3);
+    let mut gravity_b = Vec::with_capacity(n * 3);
+    for t in 0..n {
+        let inv = quat_conj(quat[t]);
+        root_lin_vel_b.extend(quat_rotate(inv, lin_w[t]));
+        root_ang_vel_b.extend(quat_rotate(inv, ang_w[t]));
+        gravity_b.extend(quat_rotate(inv, [0.0, 0.0, -1.0]));
+    }
+    let dof_vel = diff_flat(traj.dof_pos, nd, dt);
+
+    // Links.
+    let mut link_pos_w = Vec::with_capacity(n * nl * 3);
+    let mut link_quat_w = Vec::with_capacity(n * nl * 4);
+    let mut link_pos_b = Vec::with_capacity(n * nl * 3);
+    for t in 0..n {
+        let inv = quat_conj(quat[t]);
+        for l in 0..nl {
+            let o = (t * nl + l) * POSE_DIM;
+            let p = [poses[o], poses[o + 1], poses[o + 2]];
+            link_pos_w.extend(p);
+            link_quat_w.extend(&poses[o + 3..o + 7]);
+            let r = [p[0] - pos[t][0], p[1] - pos[t][1], p[2] - pos[t][2]];
+            link_pos_b.extend(quat_rotate(inv, r));
+        }
+    }
+    let link_lin_vel_w = diff_flat(&link_pos_w, nl * 3, dt);
+
+    // Contacts: slow and low. The speed is the foot link origin's full 3-D speed.
+    let nf = feet.len();
+    let mut contact = vec![0.0f32; n * nf];
+    for t in 0..n {
+        for (k, &f) in feet.iter().enumerate() {
+            let v = &link_lin_vel_w[(t * nl + f) * 3..(t * nl + f) * 3 + 3];
+            let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            if speed < opts.contact_speed && foot_low[t * nf + k] < opts.contact_height {
+                contact[t * nf + k] = 1.0;
+            }
+        }
+    }
+    let mut phase = vec![0.0f32; n * nf * 2];
+    let mut touchdowns = Vec::with_capacity(nf);
+    for k in 0..nf {
+        let c: Vec<bool> = (0..n).map(|t| contact[t * nf + k] > 0.5).collect();
+        let (ph, td) = contact_phase(&c);
+        touchdowns.push(td);
+        for (t, a) in ph.iter().enumerate() {
+            phase[(t * nf + k) * 2] = a.sin();
+            phase[(t * nf + k) * 2 + 1] = a.cos();
+        }
+    }
+    let contact_frames = (0..nf)
+        .map(|k| (0..n).filter(|t| contact[t * nf + k] > 0.5).count())
+        .collect();
+
+    let mut data = BTreeMap::new();
+    data.insert("root_pos_w".into(), pos.iter().flatten().copied().collect());
+    data.insert(
+        "root_quat_w".into(),
+        quat.iter().flatten().copied().collect(),
+    );
+    data.insert(
+        "root_lin_vel_w".into(),
+        lin_w.iter().flatten().copied().collect(),
+    );
+    data.insert(
+        "root_ang_vel_w".into(),
+        ang_w.iter().flatten().copied().collect(),
+    );
+    data.insert("root_lin_vel_b".into(), root_lin_vel_b);
+    data.insert("root_ang_vel_b".into(), root_ang_vel_b);
+    data.insert("projected_gravity_b".into(), gravity_b);
+    data.insert("root_height".into(), pos.iter().map(|p| p[2]).collect());
+    data.insert("dof_pos".into(), traj.dof_pos.to_vec());
+    data.insert("dof_vel".into(), dof_vel);
+    data.insert("link_pos_w".into(), link_pos_w);
+    data.insert("link_quat_w".into(), link_quat_w);
+    data.insert("link_pos_b".into(), link_pos_b);
+    data.insert("link_lin_vel_w".into(), link_lin_vel_w);
+    data.insert("feet_contact".into(), contact);
+    data.insert("feet_phase".into(), phase);
+    let clip = ReferenceClip {
+        name: name.to_string(),
+        fps: traj.fps,
+        num_frames: n,
+        dof_names: model.dof_names().iter().map(|s| s.to_string()).collect(),
+        link_names: model.links.iter().map(|l| l.name.clone()).collect(),
+        feet: feet.iter().map(|&f| model.links[f].name.clone()).collect(),
+        cycle: None,
+        mirror_of: None,
+        source: opts.source.clone(),
+        data,
+    };
+    clip.validate()?;
+    Ok((
+        clip,
+        SignalInfo {
+            ground_shift,
+            contact_frames,
+            touchdowns,
+        },
+    ))
+}
+
+/// Root positions, root quaternions and flat joint positions of a clip.
+pub type OwnedTrajectory = (Vec<[f32; 3]>, Vec<[f32; 4]>, Vec<f32>);
+
+/// The root trajectory and joint positions of a clip, to rebuild it (e.g. after editing).
+pub fn trajectory_of(clip: &ReferenceClip) -> Result<OwnedTrajectory> {
+    let pos = clip
+        .get("root_pos_w")?
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    let quat = clip
+        .get("root_quat_w")?
+        .chunks_exact(4)
+        .map(|c| [c[0], c[1], c[2], c[3]])
+        .collect();
+    Ok((pos, quat, clip.get("dof_pos")?.to_vec()))
+}
+
+#[inline]
+fn dot4(a: &[f32; 4], b: &[f32; 4]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]
+}
+
+/// Central differences inside, one-sided at the ends, of `n x width` frame-major data.
+pub fn diff_flat(x: &[f32], width: usize, dt: f32) -> Vec<f32> {
+    let n = x.len().checked_div(width).unwrap_or(0);
+    let mut out = vec![0.0f32; x.len()];
+    if n < 2 {
+        return out;
+    }
+    for t in 0..n {
+        let (a, b, h) = if t == 0 {
+            (0, 1, dt)
+        } else if t == n - 1 {
+            (n - 2, n - 1, dt)
+        } else {
+            (t - 1, t + 1, 2.0 * dt)
+        };
+        for i in 0..width {
+            out[t * width + i] = (x[b * width + i] - x[a * width + i]) / h;
+        }
+    }
+    out
+}
+
+fn diff_vec3(x: &[[f32; 3]], dt: f32) -> Vec<[f32; 3]> {
+    let flat: Vec<f32> = x.iter().flatten().copied().collect();
+    diff_flat(&flat, 3, dt)
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect()
+}
+
+/// World-frame angular velocity of a unit-quaternion sequence (central differences of the
+/// relative rotation, one-sided at the ends).
+pub fn angular_velocity(q: &[[f32; 4]], dt: f32) -> Vec<[f32; 3]> {
+    let n = q.len();
+    if n < 2 {
+        return vec![[0.0; 3]; n];
+    }
+    (0..n)
+        .map(|t| {
+            let (a, b, h) = if t == 0 {
+                (0, 1, dt)
+            } else if t == n - 1 {
+                (n - 2, n - 1, dt)
+            } else {
+                (t - 1, t + 1, 2.0 * dt)
+            };
+            // q_b = d q_a with d in the world frame.
+            let r = quat_to_rotvec(quat_mul(q[b], quat_conj(q[a])));
+            [r[0] / h, r[1] / h, r[2] / h]
+        })
+        .collect()
+}
+
+/// Contact phase angle per frame (rad) and the number of touch-downs. Phase 0 at a
+/// touch-down (0 -> 1), rising linearly to 2 pi at the next one; before the first and after the
+/// last touch-down the neighbouring period is extended. With fewer than two touch-downs there is
+/// no period: the phase is 0 in contact and pi in the air.
+pub fn contact_phase(contact: &[bool]) -> (Vec<f32>, usize) {
+    use std::f32::consts::{PI, TAU};
+    let td: Vec<usize> = (1..contact.len())
+        .filter(|&t| contact[t] && !contact[t - 1])
+        .collect();
+    if td.len() < 2 {
+        let ph = contact.iter().map(|&c| if c { 0.0 } else { PI }).collect();
+        return (ph, td.len());
+    }
+    let ph = (0..contact.len())
+        .map(|t| {
+            // The touch-down interval [a, b) holding t (or the nearest one at the ends).
+            let k = td.partition_point(|&d| d <= t);
+            let (a, b) = if k == 0 {
+                (td[0], td[1])
+            } else if k >= td.len() {
+                (td[td.len() - 2], td[td.len() - 1])
+            } else {
+                (td[k - 1], td[k])
+            };
+            let frac = (t as f32 - a as f32) / (b - a) as f32;
+            (TAU * frac).rem_euclid(TAU)
+        })
+        .collect();
+    (ph, td.len())
+}
+
+/// Points (link frame) and radii whose `z - r` bound the link's collision geometry from below.
+/// Empty for a link without collision geometry.
+pub fn support_points(model: &RobotModel, link: usize) -> Vec<([f32; 3], f32)> {
+    let mut out = Vec::new();
+    for c in &model.links[link].collisions {
+        let put = |out: &mut Vec<([f32; 3], f32)>, p: glam::DVec3, r: f64| {
+            let w = c.origin.transform_point(p);
+            out.push(([w.x as f32, w.y as f32, w.z as f32], r as f32));
+        };
+        match &c.shape {
+            Shape::Box { half_extents: h } => {
+                for i in 0..8 {
+                    let s = |b: usize| if i & b != 0 { 1.0 } else { -1.0 };
+                    put(
+                        &mut out,
+                        glam::DVec3::new(s(1) * h.x, s(2) * h.y, s(4) * h.z),
+                        0.0,
+                    );
+                }
+            }
+            Shape::Sphere { radius } => put(&mut out, glam::DVec3::ZERO, *radius),
+            Shape::Capsule { radius, length } => {
+                for z in [-0.5 * length, 0.5 * length] {
+                    put(&mut out, glam::DVec3::new(0.0, 0.0, z), *radius);
+                }
+            }
+            Shape::Cylinder { radius, length } => {
+                // 32 rim points per cap: within 0.5% of the radius of the true lowest point.
+                for z in [-0.5 * length, 0.5 * length] {
+                    for k in 0..32 {
+                        let a = k as f64 * std::f64::consts::TAU / 32.0;
+                        put(
+                            &mut out,
+                            glam::DVec3::new(radius * a.cos(), radius * a.sin(), z),
+                            0.0,
+                        );
+                    }
+                }
+            }
+            Shape::ConvexHull { points } => {
+                for p in points {
+                    put(&mut out, *p, 0.0);
+                }
+            }
+        }
+    }
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
+// Mirroring
+
+/// The robot's sagittal symmetry: DoF and link partners and the DoF sign flips.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Symmetry {
+    /// Mirror partner of each DoF (itself for centre joints).
+    pub dof_mirror: Vec<usize>,
+    /// `q_mirrored[dof_mirror[i]] = dof_sign[i] * q[i]`.
+    pub dof_sign: Vec<f32>,
+    /// Mirror partner of each link.
+    pub link_mirror: Vec<usize>,
+}
+
+impl Symmetry {
+    /// Checks the maps are involutions (partners of partners are themselves, partners share
+    /// their sign), so mirroring twice gives the original back.
+    pub fn new(
+        dof_mirror: Vec<usize>,
+        dof_sign: Vec<f32>,
+        link_mirror: Vec<usize>,
+    ) -> Result<Self> {
+        let bad = |field: &str, message: String| CoreError::Invalid {
+            context: format!("symmetry map: `{field}`"),
+            message,
+        };
+        if dof_sign.len() != dof_mirror.len() {
+            return Err(bad(
+                "dof_sign",
+                format!(
+                    "{} entries, dof_mirror has {}",
+                    dof_sign.len(),
+                    dof_mirror.len()
+                ),
+            ));
+        }
+        for (i, &m) in dof_mirror.iter().enumerate() {
+            if dof_mirror.get(m) != Some(&i) {
+                return Err(bad(
+                    "dof_mirror",
+                    format!("dof {i} -> {m} is not an involution"),
+                ));
+            }
+            if dof_sign[i].abs() != 1.0 || dof_sign[i] != dof_sign[m] {
+                return Err(bad(
+                    "dof_sign",
+                    format!("dof {i} and its partner {m} need the same sign of +-1"),
+                ));
+            }
+        }
+        for (i, &m) in link_mirror.iter().enumerate() {
+            if link_mirror.get(m) != Some(&i) {
+                return Err(bad(
+                    "link_mirror",
+                    format!("link {i} -> {m} is not an involution"),
+                ));
+            }
+        }
+        Ok(Symmetry {
+            dof_mirror,
+            dof_sign,
+            link_mirror,
+        })
+    }
+
+    /// The symmetry of a resolved `robot.toml`.
+    pub fn from_resolved(r: &ResolvedDescription) -> Result<Self> {
+        Symmetry::new(
+            r.dof_mirror.clone(),
+            r.dof_sign.clone(),
+            r.link_mirror.clone(),
+        )
+    }
+}
+
+/// Suffix of the name of a mirrored clip.
+pub const MIRROR_SUFFIX: &str = "_mirror";
+
+/// The clip mirrored across the sagittal (x-z) plane of the world: left and right DoFs, links
+/// and feet swap (with the sign flips), positions and polar vectors get `y -> -y`, angular
+/// velocities (axial vectors) `(x, z) -> -(x, z)`, quaternions `[w, -x, y, -z]`.
+///
+/// An involution: `mirror_clip(mirror_clip(c)) == c`, names included (the mirror of `a` is
+/// `a_mirror` with `mirror_of = a`, and the mirror of that is `a` again).
+pub fn mirror_clip(clip: &ReferenceClip, sym: &Symmetry) -> Result<ReferenceClip> {
+    let bad = |field: &str, message: String| CoreError::Invalid {
+        context: format!("mirroring clip `{}`: `{field}`", clip.name),
+        message,
+    };
+    let (nd, nl, nf, n) = (
+        clip.num_dofs(),
+        clip.num_links(),
+        clip.feet.len(),
+        clip.num_frames,
+    );
+    if sym.dof_mirror.len() != nd {
+        return Err(bad(
+            "dof_mirror",
+            format!("{} entries for {nd} dofs", sym.dof_mirror.len()),
+        ));
+    }
+    if sym.link_mirror.len() != nl {
+        return Err(bad(
+            "link_mirror",
+            format!("{} entries for {nl} links", sym.link_mirror.len()),
+        ));
+    }
+    let mut foot_mirror = Vec::with_capacity(nf);
+    for f in &clip.feet {
+        let l = clip
+            .link_names
+            .iter()
+            .position(|x| x == f)
+            .ok_or_else(|| bad("feet", format!("foot `{f}` is not a link")))?;
+        let partner = &clip.link_names[sym.link_mirror[l]];
+        let k = clip.feet.iter().position(|x| x == partner).ok_or_else(|| {
+            bad(
+                "feet",
+                format!("mirror `{partner}` of foot `{f}` is no foot"),
+            )
+        })?;
+        foot_mirror.push(k);
+    }
+    let polar = |v: &[f32]| vec![v[0], -v[1], v[2]];
+    let axial = |v: &[f32]| vec![-v[0], v[1], -v[2]];
+    let rot = |v: &[f32]| vec![v[0], -v[1], v[2], -v[3]];
+    // Applies `f` per item of `k` floats, item `i` going to slot `perm[i]`.
+    let permuted = |a: &[f32], k: usize, perm: &[usize], f: &dyn Fn(&[f32]) -> Vec<f32>| {
+        let m = perm.len();
+        let mut out = vec![0.0f32; a.len()];
+        for t in 0..n {
+            for (i, &p) in perm.iter().enumerate() {
+                let src = &a[(t * m + i) * k..(t * m + i + 1) * k];
+                out[(t * m + p) * k..(t * m + p + 1) * k].copy_from_slice(&f(src));
+            }
+        }
+        out
+    };
+    let id = |v: &[f32]| v.to_vec();
+    let mut data = BTreeMap::new();
+    for (key, a) in &clip.data {
+        let a = a.as_slice();
+        let m = match key.as_str() {
+            "root_pos_w" | "root_lin_vel_w" | "root_lin_vel_b" | "projected_gravity_b" => {
+                permuted(a, 3, &[0], &polar)
+            }
+            "root_ang_vel_w" | "root_ang_vel_b" => permuted(a, 3, &[0], &axial),
+            "root_quat_w" => permuted(a, 4, &[0], &rot),
+            "root_height" => a.to_vec(),
+            "dof_pos" | "dof_vel" => {
+                let mut out = vec![0.0f32; a.len()];
+                for t in 0..n {
+                    for i in 0..nd {
+                        out[t * nd + sym.dof_mirror[i]] = sym.dof_sign[i] * a[t * nd + i];
+                    }
+                }
+                out
+            }
+            "link_pos_w" | "link_pos_b" | "link_lin_vel_w" => {
+                permuted(a, 3, &sym.link_mirror, &polar)
+            }
+            "link_quat_w" => permuted(a, 4, &sym.link_mirror, &rot),
+            "feet_contact" => permuted(a, 1, &foot_mirror, &id),
+            "feet_phase" => permuted(a, 2, &foot_mirror, &id),
+            other => return Err(bad(other, "unknown key: cannot mirror".into())),
+        };
+        data.insert(key.clone(), m);
+    }
+    let (name, mirror_of) = match &clip.mirror_of {
+        Some(orig) if clip.name == format!("{orig}{MIRROR_SUFFIX}") => (orig.clone(), None),
+        _ => (
+            format!("{}{MIRROR_SUFFIX}", clip.name),
+            Some(clip.name.clone()),
+        ),
+    };
+    let out = ReferenceClip {
+        name,
+        mirror_of,
+        data,
+        ..clip.clone()
+    };
+    out.validate()?;
+    Ok(out)
+}

@@ -1,0 +1,366 @@
+//! ReferenceObservationManager: owns the [`RefDataBuffer`] and the one reference assignment per
+//! env, and computes the reference observation stream (`EnvState::reference.obs` / `.mask`).
+//!
+//! Per term: the key's selected columns at each look-ahead offset -> noise -> clip -> scale.
+//! Rows of envs without a reference this step are zero (the `VecEnv` convention) and their mask
+//! is false. Terms with `observe = false` are computed into their own buffer
+//! ([`ReferenceObservationManager::term_values`]) but are not part of the stream.
+
+use std::sync::Arc;
+
+use gbc_core::components::Components;
+use gbc_core::physics::RobotStateBatch;
+use gbc_core::reference::ReferenceDataset;
+use gbc_core::{CoreError, Result};
+
+use super::{RefDataBuffer, RefKey, RefKeySet};
+use crate::components::{EnvState, RobotInfo};
+use crate::config::{ClipWeighting, NoiseCfg, ReferenceCfg};
+use crate::rng::EnvRngs;
+use crate::term::BuildCtx;
+
+struct Slot {
+    name: String,
+    key: RefKey,
+    /// Columns of the key's row taken, in order.
+    cols: Vec<usize>,
+    offsets: Vec<f32>,
+    observe: bool,
+    noise: Option<NoiseCfg>,
+    clip: Option<[f32; 2]>,
+    scale: f32,
+    dim: usize,
+    /// `[N, dim]`.
+    value: Vec<f32>,
+}
+
+pub struct ReferenceObservationManager {
+    cfg: ReferenceCfg,
+    slots: Vec<Slot>,
+    dim: usize,
+    num_envs: usize,
+    buffer: Option<RefDataBuffer>,
+    assign_rngs: EnvRngs,
+    noise_rngs: EnvRngs,
+    /// One key row at a look-ahead time.
+    scratch: Vec<f32>,
+    /// Cumulative clip weights for the draw.
+    cdf: Vec<f32>,
+    keys: RefKeySet,
+}
+
+impl ReferenceObservationManager {
+    /// Checks and lays out the terms (no dataset needed: widths come from the robot).
+    pub fn build(cfg: &ReferenceCfg, b: &mut BuildCtx) -> Result<Self> {
+        let n = b.num_envs;
+        let robot = b.robot;
+        let (d, l, f) = (robot.num_dofs(), robot.link_names.len(), robot.feet.len());
+        if !(0.0..=1.0).contains(&cfg.no_reference_fraction) {
+            b.field = "reference".into();
+            return Err(b.error("no_reference_fraction", "must be in [0, 1]"));
+        }
+        let mut slots: Vec<Slot> = Vec::new();
+        let mut max_w = 0;
+        for (i, c) in cfg.terms.iter().enumerate() {
+            b.field = format!("reference.terms[{i}]");
+            let key = super::parse_key(b, "key", &c.key)?;
+            let name = c.name.clone().unwrap_or_else(|| c.key.clone());
+            if slots.iter().any(|s| s.name == name) {
+                return Err(b.error("name", format!("duplicate reference term `{name}`")));
+            }
+            let width = key.width(d, l, f);
+            max_w = max_w.max(width);
+            let cols = super::select_columns(b, key, &c.links, &c.joints)?;
+            if c.offsets_s.is_empty() {
+                return Err(b.error("offsets_s", "needs at least one offset"));
+            }
+            for &o in &c.offsets_s {
+                if !(o.is_finite() && o >= 0.0) {
+                    return Err(b.error("offsets_s", format!("{o} must be finite and >= 0")));
+                }
+                if o != 0.0 && key.is_world() {
+                    return Err(b.error(
+                        "offsets_s",
+                        format!(
+                            "world-frame key `{}` only at offset 0 (its future pose is not \
+                             integrated); use a body-frame key for look-ahead",
+                            key.name()
+                        ),
+                    ));
+                }
+            }
+            check_noise(c.noise, b)?;
+            if !c.scale.is_finite() {
+                return Err(b.error("scale", "must be finite"));
+            }
+            let dim = cols.len() * c.offsets_s.len();
+            slots.push(Slot {
+                name,
+                key,
+                cols,
+                offsets: c.offsets_s.clone(),
+                observe: c.observe,
+                noise: c.noise,
+                clip: c.clip,
+                scale: c.scale,
+                dim,
+                value: vec![0.0; n * dim],
+            });
+        }
+        let dim = slots.iter().filter(|s| s.observe).map(|s| s.dim).sum();
+        // Built last: every other term has declared its keys by now.
+        let keys = b.reference_keys.union(RefKeySet::root());
+        Ok(ReferenceObservationManager {
+            cfg: cfg.clone(),
+            slots,
+            dim,
+            num_envs: n,
+            buffer: None,
+            assign_rngs: EnvRngs::new(n, b.seed, "reference.assign"),
+            noise_rngs: EnvRngs::new(n, b.seed, "reference.noise"),
+            scratch: vec![0.0; max_w],
+            cdf: Vec::new(),
+            keys,
+        })
+    }
+
+    /// The keys the frames hold (declared by the terms, plus the root keys).
+    pub fn keys(&self) -> RefKeySet {
+        self.keys
+    }
+
+    /// Loads the dataset into the buffer.
+    pub fn attach(
+        &mut self,
+        dataset: Arc<ReferenceDataset>,
+        robot: &RobotInfo,
+        dt: f32,
+    ) -> Result<()> {
+        let buf = RefDataBuffer::new(
+            dataset,
+            robot,
+            self.num_envs,
+            dt,
+            super::buffer::BufferOptions {
+                mode: self.cfg.mode,
+                integration: self.cfg.root_integration,
+                include_mirrored: self.cfg.include_mirrored,
+                keys: self.keys,
+            },
+        )?;
+        let mut acc = 0.0;
+        self.cdf = buf
+            .clips()
+            .iter()
+            .map(|c| {
+                acc += match self.cfg.clip_weighting {
+                    ClipWeighting::Uniform => 1.0,
+                    ClipWeighting::Duration => c.duration_s(),
+                };
+                acc
+            })
+            .collect();
+        if acc <= 0.0 {
+            return Err(CoreError::Invalid {
+                context: "reference.clip_weighting".into(),
+                message: "every clip has zero duration".into(),
+            });
+        }
+        self.buffer = Some(buf);
+        Ok(())
+    }
+
+    pub fn cfg(&self) -> &ReferenceCfg {
+        &self.cfg
+    }
+
+    pub fn buffer(&self) -> Option<&RefDataBuffer> {
+        self.buffer.as_ref()
+    }
+
+    /// Width of the reference observation (observed terms).
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// `(name, columns)` of the observed terms, in stream order.
+    pub fn layout(&self) -> impl Iterator<Item = (&str, usize)> {
+        self.slots
+            .iter()
+            .filter(|s| s.observe)
+            .map(|s| (s.name.as_str(), s.dim))
+    }
+
+    /// `[N, dim]` of term `name` (observed or not) after noise, clip and scale.
+    pub fn term_values(&self, name: &str) -> Option<&[f32]> {
+        self.slots
+            .iter()
+            .find(|s| s.name == name)
+            .map(|s| s.value.as_slice())
+    }
+
+    /// Draws the assignment of each env in `ids` (has-reference, clip, start time). Without a
+    /// dataset every env is without reference.
+    pub fn assign(&mut self, ids: &[usize]) {
+        let Some(buf) = &mut self.buffer else {
+            return;
+        };
+        let total = self.cdf.last().copied().unwrap_or(1.0);
+        for &e in ids {
+            let has = !self
+                .assign_rngs
+                .bernoulli(e, self.cfg.no_reference_fraction);
+            let u = self.assign_rngs.uniform(e, 0.0, total);
+            let clip = self
+                .cdf
+                .iter()
+                .position(|&c| u < c)
+                .unwrap_or(self.cdf.len() - 1);
+            let dur = buf.clips()[clip].duration_s();
+            let start = if self.cfg.random_start {
+                self.assign_rngs.uniform(e, 0.0, dur)
+            } else {
+                0.0
+            };
+            buf.assign(e, clip, start, has);
+        }
+    }
+
+    /// True when env `e` is reset into its reference state.
+    pub fn resets_from_reference(&self, e: usize) -> bool {
+        self.cfg.reset_from_reference && self.buffer.as_ref().is_some_and(|b| b.has_reference(e))
+    }
+
+    /// Appends env `e`'s reference reset state to `s` (see [`RefDataBuffer::reset_state`]).
+    pub fn push_reset_state(&self, e: usize, s: &mut RobotStateBatch) {
+        if let Some(b) = &self.buffer {
+            b.reset_state(e, s);
+        }
+    }
+
+    /// After the physics reset of `ids`: starts their root integration at the pose they were
+    /// reset to and fills their frames and mask at the start time.
+    pub fn begin_episodes(&mut self, ids: &[usize], comps: &Components, env: &mut EnvState) {
+        let r = &mut env.reference;
+        for &e in ids {
+            let ok = match &mut self.buffer {
+                Some(b) => {
+                    let p = &comps.root.pos_w[3 * e..3 * e + 3];
+                    let q = &comps.root.quat_w[4 * e..4 * e + 4];
+                    b.begin_episode(
+                        e,
+                        [p[0], p[1], p[2]],
+                        [q[0], q[1], q[2], q[3]],
+                        &mut r.frames,
+                    )
+                }
+                None => false,
+            };
+            r.mask[e] = ok;
+            r.has_reference[e] = self.buffer.as_ref().is_some_and(|b| b.has_reference(e));
+        }
+    }
+
+    /// One control step of reference time for every env (the counters stage).
+    pub fn advance(&mut self, env: &mut EnvState) {
+        if let Some(b) = &mut self.buffer {
+            let r = &mut env.reference;
+            b.advance(&mut r.frames, &mut r.mask);
+        }
+    }
+
+    /// Where a reference is available: command = the reference's `[v_x, v_y, w_z]` (body).
+    pub fn override_commands(&self, env: &mut EnvState) {
+        if !self.cfg.override_commands || self.buffer.is_none() {
+            return;
+        }
+        let r = &env.reference;
+        for e in 0..self.num_envs {
+            if r.mask[e] {
+                let v = r.frames.row(RefKey::RootLinVelB, e);
+                let w = r.frames.row(RefKey::RootAngVelB, e);
+                env.commands.vel[3 * e..3 * e + 3].copy_from_slice(&[v[0], v[1], w[2]]);
+            }
+        }
+    }
+
+    /// Computes every term and writes the reference observation stream into `env.reference.obs`.
+    pub fn compute(&mut self, env: &mut EnvState) {
+        let n = self.num_envs;
+        let r = &mut env.reference;
+        let row = self.dim;
+        let mut col = 0;
+        for s in &mut self.slots {
+            let kw = r.frames.width(s.key).max(1);
+            let nc = s.cols.len();
+            for e in 0..n {
+                let v = &mut s.value[e * s.dim..(e + 1) * s.dim];
+                if !r.mask[e] {
+                    v.fill(0.0);
+                    continue;
+                }
+                for (k, &o) in s.offsets.iter().enumerate() {
+                    let dst = &mut v[k * nc..(k + 1) * nc];
+                    let src: &[f32] = match (&self.buffer, o == 0.0) {
+                        (Some(b), false) => {
+                            let loc = b.locate(b.clip_of(e), b.time_of(e) + o);
+                            let w = &mut self.scratch[..kw];
+                            b.sample(s.key, loc, w);
+                            w
+                        }
+                        _ => r.frames.row(s.key, e),
+                    };
+                    for (d, &c) in dst.iter_mut().zip(&s.cols) {
+                        *d = src[c];
+                    }
+                }
+                if self.cfg.enable_noise {
+                    match s.noise {
+                        Some(NoiseCfg::Uniform { min, max }) => v
+                            .iter_mut()
+                            .for_each(|x| *x += self.noise_rngs.uniform(e, min, max)),
+                        Some(NoiseCfg::Gaussian { mean, std }) => v
+                            .iter_mut()
+                            .for_each(|x| *x += self.noise_rngs.gaussian(e, mean, std)),
+                        None => {}
+                    }
+                }
+                if let Some([lo, hi]) = s.clip {
+                    v.iter_mut().for_each(|x| *x = x.clamp(lo, hi));
+                }
+                if s.scale != 1.0 {
+                    v.iter_mut().for_each(|x| *x *= s.scale);
+                }
+            }
+            if s.observe {
+                for e in 0..n {
+                    r.obs[e * row + col..e * row + col + s.dim]
+                        .copy_from_slice(&s.value[e * s.dim..(e + 1) * s.dim]);
+                }
+                col += s.dim;
+            }
+        }
+    }
+}
+
+fn check_noise(noise: Option<NoiseCfg>, b: &BuildCtx) -> Result<()> {
+    match noise {
+        Some(NoiseCfg::Uniform { min, max })
+            if !(min.is_finite() && max.is_finite() && min <= max) =>
+        {
+            Err(b.error(
+                "noise",
+                format!("uniform [{min}, {max}] needs finite min <= max"),
+            ))
+        }
+        Some(NoiseCfg::Gaussian { mean, std })
+            if !(std >= 0.0 && std.is_finite() && mean.is_finite()) =>
+        {
+            Err(b.error(
+                "noise",
+                format!("gaussian std {std} must be finite and >= 0"),
+            ))
+        }
+        _ => Ok(()),
+    }
+}
