@@ -18,6 +18,7 @@ pub mod math;
 pub mod physics;
 pub mod reference;
 pub mod robot;
+pub mod runtime;
 pub mod vec_env;
 
 pub use error::{CoreError, Result};

@@ -13,6 +13,7 @@ use tasks::config::{load_task, robot_toml};
 use tch::{Device, Kind, Tensor};
 
 fn main() -> anyhow::Result<()> {
+    gbc_core::runtime::ensure_passive_omp();
     gbc_core::logging::init_logging();
     let mut cli = CliArgs::parse(std::env::args().skip(1))?;
     let steps = cli

@@ -14,6 +14,7 @@ use std::process::ExitCode;
 use tasks::config::{load_task, robot_toml};
 
 fn main() -> ExitCode {
+    gbc_core::runtime::ensure_passive_omp();
     gbc_core::logging::init_logging();
     match run() {
         Ok(()) => ExitCode::SUCCESS,

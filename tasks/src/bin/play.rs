@@ -1,0 +1,404 @@
+//! `cargo run --release --bin play -- task=h1_2_velocity checkpoint=PATH [backend=rapier|mujoco|both]
+//! [episodes=N] [noise=false] [key.path=value ...]`
+//!
+//! Evaluates a trained policy: loads the run's `config.toml` beside the checkpoint when there is
+//! one (else the task config), builds the environment (`env.num_envs` = min(episodes, 16)
+//! unless overridden), loads the actor-critic weights and normalizer statistics, and runs the
+//! deterministic policy (the action mean) until `episodes` episodes have ended on each backend.
+//! With `backend=both` (sim-to-sim) the same policy runs in rapier and in MuJoCo (MuJoCo needs
+//! the `mujoco` feature) and the metrics are printed side by side, as a table and as one JSON
+//! line:
+//! - mean episode length (steps and s) and the fraction of episodes that reached the time-out
+//!   (success; an episode that is both terminated and timed out counts as terminated);
+//! - mean episode return and, per reward term, `Episode_Reward/<term>`: the mean over the
+//!   episodes of the term's episode sum per second of the episode limit (the quantity of the
+//!   training log's extras, here over exactly the counted episodes);
+//! - for the tracking terms (`track*`), the tracking index: that value divided by the term's
+//!   |weight| (1 = perfect tracking over a full-length episode for an exp-kernel term).
+//!
+//! Episodes are counted without a bias towards short ones: env `i` contributes its first
+//! `quota_i` episodes, the quotas summing to `episodes`. Observation noise is off by default
+//! (`noise=true` keeps the task's); domain randomization stays as configured.
+
+use anyhow::{Context, Result, bail};
+use gbc_core::config::{self, CliArgs, Override};
+use gbc_core::robot::description::load_robot;
+use gbc_core::vec_env::VecEnv;
+use gbc_envs::env::BackendKind;
+use gbc_rl::modules::actor_critic::{ActorCritic, MlpActorCritic};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use tasks::config::{LoadedTask, TaskConfig, load_task, robot_toml};
+
+fn main() -> ExitCode {
+    gbc_core::runtime::ensure_passive_omp();
+    gbc_core::logging::init_logging();
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The metrics of one backend.
+#[derive(Debug, serde::Serialize)]
+struct Metrics {
+    episodes: usize,
+    /// The time-out (steps).
+    max_episode_length: usize,
+    mean_episode_length: f64,
+    mean_episode_length_s: f64,
+    success_rate: f64,
+    mean_episode_return: f64,
+    /// `term -> mean episode sum / episode_length_s`.
+    episode_reward: BTreeMap<String, f64>,
+    /// `track* term -> episode_reward / |weight|`.
+    tracking_index: BTreeMap<String, f64>,
+}
+
+fn take_str(cli: &mut CliArgs, key: &str) -> Result<Option<String>> {
+    match cli.take(key) {
+        None => Ok(None),
+        Some(toml::Value::String(s)) => Ok(Some(s)),
+        Some(v) => Ok(Some(v.to_string())),
+    }
+}
+
+fn run() -> Result<()> {
+    let mut cli = CliArgs::parse(std::env::args().skip(1))?;
+    let checkpoint = take_str(&mut cli, "checkpoint")?
+        .map(PathBuf::from)
+        .context("checkpoint=PATH is required (a model_<it>.safetensors of a run)")?;
+    let backends = match take_str(&mut cli, "backend")?.as_deref() {
+        None => None,
+        Some("rapier") => Some(vec![BackendKind::Rapier]),
+        Some("mujoco") => Some(vec![BackendKind::Mujoco]),
+        Some("both") => Some(vec![BackendKind::Rapier, BackendKind::Mujoco]),
+        Some(other) => bail!("backend=`{other}`: expected rapier, mujoco or both"),
+    };
+    let episodes = match cli.take("episodes") {
+        None => 10,
+        Some(toml::Value::Integer(n)) if n > 0 => n as usize,
+        Some(v) => bail!("episodes={v}: expected a positive integer"),
+    };
+    let noise = match cli.take("noise") {
+        None => false,
+        Some(toml::Value::Boolean(b)) => b,
+        Some(v) => bail!("noise={v}: expected true or false"),
+    };
+    if let Some(extra) = cli.positional.first() {
+        bail!(
+            "unexpected argument `{extra}`: arguments are task=NAME, checkpoint=PATH, \
+             backend=..., episodes=N, noise=BOOL and key.path=value"
+        );
+    }
+    if !checkpoint.is_file() {
+        bail!("{}: no such checkpoint file", checkpoint.display());
+    }
+    let task = load_config(&cli, &checkpoint, episodes, noise)?;
+    let cfg = &task.config;
+    let backends = backends.unwrap_or_else(|| vec![cfg.env.backend]);
+    let robot = load_robot(&robot_toml(&cfg.task.robot))?;
+    gbc_rl::runners::seed_torch(cfg.train.seed, cfg.train.torch_threads);
+    if cfg.policy.class != "mlp" {
+        bail!(
+            "{}: policy.class: `{}` is not supported by play yet (known: mlp)",
+            task.source.display(),
+            cfg.policy.class
+        );
+    }
+    let ck = gbc_rl::checkpoint::load(&checkpoint)?;
+    tracing::info!(
+        iteration = ck.iteration,
+        "checkpoint {} loaded",
+        checkpoint.display()
+    );
+    let reference = tasks::load_reference(&task)?;
+    let mut results: Vec<(BackendKind, Metrics)> = Vec::new();
+    for &backend in &backends {
+        let mut t = LoadedTask {
+            config: cfg.clone(),
+            table: task.table.clone(),
+            source: task.source.clone(),
+        };
+        t.config.env.backend = backend;
+        let mut env = tasks::build_env_with(&t, &robot, reference.clone())
+            .with_context(|| format!("building the {backend:?} environment"))?;
+        let mut policy = MlpActorCritic::new(
+            &env.observation_spec(),
+            env.num_actions(),
+            cfg.policy.mlp.clone(),
+            cfg.train.seed,
+        )?;
+        policy.load_state_dict(&ck.policy).with_context(|| {
+            format!(
+                "{}: the checkpoint does not fit the policy of {}",
+                checkpoint.display(),
+                task.source.display()
+            )
+        })?;
+        policy.set_training(false);
+        let m = evaluate(&mut env, &policy, &t.config, &t.source, episodes)
+            .with_context(|| format!("playing on {backend:?}"))?;
+        results.push((backend, m));
+    }
+    print_table(&results);
+    let json = serde_json::json!({
+        "play": cfg.task.name,
+        "checkpoint": checkpoint.display().to_string(),
+        "iteration": ck.iteration,
+        "episodes": episodes,
+        "backends": results
+            .iter()
+            .map(|(b, m)| (backend_name(*b).to_string(), serde_json::to_value(m).unwrap_or_default()))
+            .collect::<serde_json::Map<_, _>>(),
+    });
+    println!("{json}");
+    Ok(())
+}
+
+fn backend_name(b: BackendKind) -> &'static str {
+    match b {
+        BackendKind::Rapier => "rapier",
+        BackendKind::Mujoco => "mujoco",
+    }
+}
+
+/// The run's `config.toml` beside the checkpoint when present (the config it was trained
+/// with), else the task config; then play's defaults, then the user's overrides.
+fn load_config(
+    cli: &CliArgs,
+    checkpoint: &Path,
+    episodes: usize,
+    noise: bool,
+) -> Result<LoadedTask> {
+    let run_cfg = checkpoint
+        .parent()
+        .map(|d| d.join("config.toml"))
+        .filter(|p| p.is_file());
+    let (mut table, source) = match &run_cfg {
+        Some(p) => {
+            tracing::info!("config of the run: {}", p.display());
+            (config::read_table(p)?, p.clone())
+        }
+        None => {
+            let Some(name) = cli.task.as_deref() else {
+                bail!(
+                    "{}: no config.toml beside the checkpoint; give the task it was trained \
+                     on with task=NAME",
+                    checkpoint.display()
+                );
+            };
+            let bare = CliArgs {
+                task: Some(name.to_string()),
+                ..Default::default()
+            };
+            let t = load_task(&bare, name)?;
+            tracing::warn!(
+                "no config.toml beside {}: using the task config {}",
+                checkpoint.display(),
+                t.source.display()
+            );
+            (t.table, t.source)
+        }
+    };
+    if let (Some(name), Some(_)) = (cli.task.as_deref(), &run_cfg) {
+        let trained = table
+            .get("task")
+            .and_then(|t| t.get("name"))
+            .and_then(|n| n.as_str())
+            .unwrap_or_default();
+        if trained != name && Path::new(name).file_stem().and_then(|s| s.to_str()) != Some(trained)
+        {
+            bail!(
+                "task={name}, but the run of {} trained task `{trained}` ({})",
+                checkpoint.display(),
+                source.display()
+            );
+        }
+    }
+    let mut defaults = vec![format!("env.num_envs={}", episodes.min(16))];
+    if !noise {
+        let groups: Vec<String> = table
+            .get("managers")
+            .and_then(|m| m.get("observations"))
+            .and_then(|o| o.as_table())
+            .map(|o| o.keys().cloned().collect())
+            .unwrap_or_default();
+        defaults.extend(
+            groups
+                .iter()
+                .map(|g| format!("managers.observations.{g}.enable_noise=false")),
+        );
+    }
+    for d in &defaults {
+        Override::parse(d)?.apply(&mut table)?;
+    }
+    config::apply_overrides(&mut table, &cli.overrides)?;
+    let config: TaskConfig = config::from_table(table.clone(), &source)?;
+    Ok(LoadedTask {
+        config,
+        table,
+        source,
+    })
+}
+
+/// Runs the deterministic policy until every env has finished its quota of episodes.
+fn evaluate(
+    env: &mut gbc_envs::env::ManagerBasedRlEnv,
+    policy: &MlpActorCritic,
+    cfg: &TaskConfig,
+    source: &Path,
+    episodes: usize,
+) -> Result<Metrics> {
+    let n = env.num_envs();
+    let quota: Vec<usize> = (0..n)
+        .map(|i| episodes / n + usize::from(i < episodes % n))
+        .collect();
+    let max_len = env.max_episode_length().unwrap_or(usize::MAX);
+    let names: Vec<String> = env.managers().reward.names().to_vec();
+    let weights: BTreeMap<String, f32> = cfg
+        .managers(source)?
+        .rewards
+        .iter()
+        .map(|r| (r.name.clone().unwrap_or_else(|| r.term.clone()), r.weight))
+        .collect();
+    let episode_s = env.managers().episode_length_s as f64;
+    let nt = names.len();
+    let (mut len, mut ret, mut sums) = (vec![0usize; n], vec![0.0f64; n], vec![0.0f64; n * nt]);
+    let mut done_count = vec![0usize; n];
+    let (mut tot_len, mut tot_ret, mut successes) = (0usize, 0.0f64, 0usize);
+    let mut tot_sums = vec![0.0f64; nt];
+    let mut counted = 0usize;
+    // Every env ends an episode at the latest at the time-out.
+    let cap = max_len.saturating_add(1).saturating_mul(quota[0].max(1));
+    let bar = gbc_core::logging::progress_bar(episodes as u64, "episodes");
+    let mut obs = env.reset()?;
+    let mut steps = 0usize;
+    while counted < episodes {
+        if steps >= cap {
+            bail!(
+                "{counted} of {episodes} episodes ended after {steps} steps (time-out {max_len})"
+            );
+        }
+        let actions = tch::no_grad(|| policy.act_inference(&obs))?;
+        obs = env.step(&actions)?.obs;
+        steps += 1;
+        let m = env.managers();
+        let (term, trunc) = (m.termination.terminated(), m.termination.truncated());
+        let reward = m.reward.reward();
+        for t in 0..nt {
+            for (e, &v) in m.reward.step_values(t).iter().enumerate() {
+                sums[e * nt + t] += v as f64;
+            }
+        }
+        for e in 0..n {
+            len[e] += 1;
+            ret[e] += reward[e] as f64;
+            if !(term[e] || trunc[e]) {
+                continue;
+            }
+            if done_count[e] < quota[e] {
+                done_count[e] += 1;
+                counted += 1;
+                tot_len += len[e];
+                tot_ret += ret[e];
+                successes += usize::from(trunc[e] && !term[e]);
+                for t in 0..nt {
+                    tot_sums[t] += sums[e * nt + t];
+                }
+                bar.inc(1);
+            }
+            len[e] = 0;
+            ret[e] = 0.0;
+            sums[e * nt..(e + 1) * nt].fill(0.0);
+        }
+    }
+    bar.finish_and_clear();
+    let k = counted as f64;
+    let control_dt = cfg.env.dt * cfg.env.decimation as f64;
+    let episode_reward: BTreeMap<String, f64> = names
+        .iter()
+        .zip(&tot_sums)
+        .map(|(name, s)| (name.clone(), s / k / episode_s))
+        .collect();
+    let tracking_index = episode_reward
+        .iter()
+        .filter(|(name, _)| name.starts_with("track"))
+        .filter_map(|(name, v)| {
+            let w = weights.get(name)?.abs() as f64;
+            (w > 0.0).then(|| (name.clone(), v / w))
+        })
+        .collect();
+    Ok(Metrics {
+        episodes: counted,
+        max_episode_length: max_len,
+        mean_episode_length: tot_len as f64 / k,
+        mean_episode_length_s: tot_len as f64 / k * control_dt,
+        success_rate: successes as f64 / k,
+        mean_episode_return: tot_ret / k,
+        episode_reward,
+        tracking_index,
+    })
+}
+
+fn print_table(results: &[(BackendKind, Metrics)]) {
+    let mut rows: Vec<(String, Vec<f64>)> = vec![
+        (
+            "episodes".into(),
+            results.iter().map(|r| r.1.episodes as f64).collect(),
+        ),
+        (
+            "mean episode length (steps)".into(),
+            results.iter().map(|r| r.1.mean_episode_length).collect(),
+        ),
+        (
+            "mean episode length (s)".into(),
+            results.iter().map(|r| r.1.mean_episode_length_s).collect(),
+        ),
+        (
+            "success (time-out) fraction".into(),
+            results.iter().map(|r| r.1.success_rate).collect(),
+        ),
+        (
+            "mean episode return".into(),
+            results.iter().map(|r| r.1.mean_episode_return).collect(),
+        ),
+    ];
+    if let Some((_, first)) = results.first() {
+        for name in first.tracking_index.keys() {
+            rows.push((
+                format!("tracking index {name}"),
+                results
+                    .iter()
+                    .map(|r| r.1.tracking_index.get(name).copied().unwrap_or(f64::NAN))
+                    .collect(),
+            ));
+        }
+        for name in first.episode_reward.keys() {
+            rows.push((
+                format!("Episode_Reward/{name}"),
+                results
+                    .iter()
+                    .map(|r| r.1.episode_reward.get(name).copied().unwrap_or(f64::NAN))
+                    .collect(),
+            ));
+        }
+    }
+    let w = rows.iter().map(|r| r.0.len()).max().unwrap_or(0);
+    let mut header = format!("{:<w$}", "metric");
+    for (b, _) in results {
+        header.push_str(&format!(" {:>12}", backend_name(*b)));
+    }
+    println!("{header}");
+    for (name, vals) in rows {
+        let mut line = format!("{name:<w$}");
+        for v in vals {
+            line.push_str(&format!(" {v:>12.4}"));
+        }
+        println!("{line}");
+    }
+}

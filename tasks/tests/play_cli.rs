@@ -1,0 +1,159 @@
+//! Black-box tests of the `play` binary: a tiny run trained by `train`, played back on rapier
+//! (and on MuJoCo too with the `mujoco` feature), and the errors for a missing or corrupt
+//! checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin(name: &str, args: &[&str]) -> Output {
+    let exe = match name {
+        "train" => env!("CARGO_BIN_EXE_train"),
+        _ => env!("CARGO_BIN_EXE_play"),
+    };
+    Command::new(exe).args(args).output().expect("run binary")
+}
+
+fn ok(out: &Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+/// Trains one PPO iteration on 4 envs and returns the run folder.
+fn tiny_run(runs: &Path) -> PathBuf {
+    let runs_arg = format!("runs_dir={}", runs.display());
+    ok(&bin(
+        "train",
+        &[
+            "task=h1_2_velocity",
+            "env.num_envs=4",
+            "train.max_iterations=1",
+            "runner.num_steps_per_env=8",
+            "algorithm.num_mini_batches=2",
+            &runs_arg,
+        ],
+    ));
+    std::fs::read_dir(runs.join("h1_2_velocity"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path()
+}
+
+/// Checks one backend's metrics for internal consistency and returns its mean length.
+fn check_backend(m: &serde_json::Value, episodes: u64) -> f64 {
+    assert_eq!(m["episodes"].as_u64(), Some(episodes), "{m}");
+    let max_len = m["max_episode_length"].as_f64().unwrap();
+    // episode_length_s = 0.5 at 50 Hz: the time-out is 25 control steps.
+    assert_eq!(max_len, 25.0, "{m}");
+    let len = m["mean_episode_length"].as_f64().unwrap();
+    let success = m["success_rate"].as_f64().unwrap();
+    assert!((1.0..=max_len).contains(&len), "{m}");
+    assert!((0.0..=1.0).contains(&success), "{m}");
+    // Timed-out episodes last exactly the time-out; the others are shorter.
+    assert!(len >= success * max_len - 1e-9, "{m}");
+    assert!((success < 1.0) || (len == max_len), "{m}");
+    assert!((m["mean_episode_length_s"].as_f64().unwrap() - len * 0.02).abs() < 1e-9);
+    // The per-term episode rewards (per second of the 0.5 s limit) add up to the return.
+    let terms = m["episode_reward"].as_object().unwrap();
+    assert!(terms.contains_key("track_lin_vel_xy_exp"), "{m}");
+    let sum: f64 = terms.values().map(|v| v.as_f64().unwrap()).sum::<f64>() * 0.5;
+    let ret = m["mean_episode_return"].as_f64().unwrap();
+    assert!(
+        (sum - ret).abs() < 1e-3 * (1.0 + ret.abs()),
+        "terms {sum} vs return {ret}"
+    );
+    // Tracking index = term / |weight| (weight 1 in the task), in [0, 1] for an exp kernel
+    // over at most a full-length episode.
+    let idx = m["tracking_index"]["track_lin_vel_xy_exp"]
+        .as_f64()
+        .unwrap();
+    assert_eq!(idx, terms["track_lin_vel_xy_exp"].as_f64().unwrap());
+    assert!((0.0..=1.0).contains(&idx), "{m}");
+    len
+}
+
+fn json_line(stdout: &str) -> serde_json::Value {
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON line in {stdout}"));
+    serde_json::from_str(line).unwrap()
+}
+
+#[test]
+fn plays_a_trained_run_and_explains_bad_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path());
+    let ck = run.join("model_1.safetensors");
+    let ck_arg = format!("checkpoint={}", ck.display());
+    let backend = if cfg!(feature = "mujoco") {
+        "backend=both"
+    } else {
+        "backend=rapier"
+    };
+    let args = [
+        "task=h1_2_velocity",
+        ck_arg.as_str(),
+        backend,
+        "episodes=3",
+        "managers.episode_length_s=0.5",
+    ];
+    let stdout = ok(&bin("play", &args));
+    assert!(stdout.contains("mean episode length (steps)"), "{stdout}");
+    assert!(stdout.contains("success (time-out) fraction"), "{stdout}");
+    let j = json_line(&stdout);
+    assert_eq!(j["play"], "h1_2_velocity");
+    assert_eq!(j["iteration"].as_u64(), Some(1));
+    let rapier_len = check_backend(&j["backends"]["rapier"], 3);
+    if cfg!(feature = "mujoco") {
+        check_backend(&j["backends"]["mujoco"], 3);
+        assert!(
+            stdout.lines().next().unwrap().contains("mujoco"),
+            "{stdout}"
+        );
+    } else {
+        assert!(j["backends"].get("mujoco").is_none());
+    }
+    // Deterministic: the same command, the same numbers.
+    let again = json_line(&ok(&bin("play", &args)));
+    assert_eq!(again, j);
+    assert!(rapier_len > 0.0);
+
+    // A missing checkpoint names the file.
+    let missing = run.join("model_999.safetensors");
+    let out = bin(
+        "play",
+        &[
+            "task=h1_2_velocity",
+            &format!("checkpoint={}", missing.display()),
+        ],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&missing.display().to_string()), "{err}");
+    // A corrupt one too (same folder, so the run's config.toml is found).
+    let corrupt = run.join("model_7.safetensors");
+    std::fs::write(&corrupt, b"not a safetensors file").unwrap();
+    let out = bin(
+        "play",
+        &[
+            "task=h1_2_velocity",
+            &format!("checkpoint={}", corrupt.display()),
+        ],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&corrupt.display().to_string()), "{err}");
+    // A checkpoint of another task's run is refused.
+    let out = bin("play", &["task=h1_2_imitate", &ck_arg]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("h1_2_velocity"), "{err}");
+}
