@@ -10,10 +10,12 @@
 //! - [`error`]: [`RetargetError`], naming file and field.
 
 pub mod calibration;
+pub mod convert;
 pub mod error;
 pub mod human;
 pub mod ik;
 pub mod motion;
+pub mod postprocess;
 
 pub use error::{Result, RetargetError};
 pub use motion::MotionClip;

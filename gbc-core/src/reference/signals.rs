@@ -42,6 +42,9 @@ pub struct SignalOptions {
     /// ... and its lowest collision point is below this height (m) above the ground.
     pub contact_height: f32,
     pub ground: GroundAlign,
+    /// Debounce (s): contact runs and air gaps shorter than this are removed (gaps filled
+    /// first), so IK jitter around the thresholds does not make spurious touch-downs. 0: off.
+    pub contact_min_duration_s: f32,
     /// Free-form provenance stored in the clip.
     pub source: String,
 }
@@ -52,6 +55,7 @@ impl Default for SignalOptions {
             contact_speed: 0.05,
             contact_height: 0.05,
             ground: GroundAlign::Feet,
+            contact_min_duration_s: 0.0,
             source: String::new(),
         }
     }
@@ -319,6 +323,16 @@ pub fn clip_from_trajectory_with_info(
             }
         }
     }
+    let min_run = (opts.contact_min_duration_s.max(0.0) * traj.fps).round() as usize;
+    if min_run > 1 {
+        for k in 0..nf {
+            let mut c: Vec<bool> = (0..n).map(|t| contact[t * nf + k] > 0.5).collect();
+            debounce(&mut c, min_run);
+            for (t, v) in c.iter().enumerate() {
+                contact[t * nf + k] = f32::from(u8::from(*v));
+            }
+        }
+    }
     let mut phase = vec![0.0f32; n * nf * 2];
     let mut touchdowns = Vec::with_capacity(nf);
     for k in 0..nf {
@@ -457,6 +471,38 @@ pub fn angular_velocity(q: &[[f32; 4]], dt: f32) -> Vec<[f32; 3]> {
             [r[0] / h, r[1] / h, r[2] / h]
         })
         .collect()
+}
+
+/// Removes interior air gaps shorter than `min_run` frames (filling them), then contact runs
+/// shorter than `min_run`. Gaps touching the clip ends are kept: what happens outside the clip
+/// is unknown.
+pub fn debounce(c: &mut [bool], min_run: usize) {
+    let runs = |c: &[bool], value: bool| -> Vec<(usize, usize)> {
+        let mut out = vec![];
+        let mut t = 0;
+        while t < c.len() {
+            if c[t] == value {
+                let s = t;
+                while t < c.len() && c[t] == value {
+                    t += 1;
+                }
+                out.push((s, t));
+            } else {
+                t += 1;
+            }
+        }
+        out
+    };
+    for (s, e) in runs(c, false) {
+        if s > 0 && e < c.len() && e - s < min_run {
+            c[s..e].fill(true);
+        }
+    }
+    for (s, e) in runs(c, true) {
+        if e - s < min_run {
+            c[s..e].fill(false);
+        }
+    }
 }
 
 /// Contact phase angle per frame (rad) and the number of touch-downs. Phase 0 at a

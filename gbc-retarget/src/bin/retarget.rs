@@ -7,6 +7,15 @@
 //! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
 //!   `input` is a BVH or AMASS `.npz` file, or a folder of them.
 //!
+//! - end to end (no subcommand, or `run`): `retarget robot=h1_2 input=DIR_OR_FILE_OR_LIBRARY
+//!   output=datasets/h1_2`: calibration and IK training cached by a hash of their inputs,
+//!   conversion of every clip (IK in sequence, post-processing in parallel), one safetensors
+//!   file per clip (and its mirror) plus `manifest.json`, `report.json` and per-clip plots in
+//!   `output/plots/`. `input` is a BVH / AMASS `.npz` file, a folder searched recursively, or
+//!   built-in library clips: `library` (all) or `library:walk,squat`. Finished clips are not
+//!   redone on a second run; the exit code is 1 when any clip failed. Overrides of the
+//!   conversion go under `convert.` (e.g. `convert.postprocess.fps=30`).
+//!
 //! `robot=` is a robot name under `robots=DIR` (default `assets/robots`) or a robot.toml path.
 
 use std::path::{Path, PathBuf};
@@ -17,6 +26,7 @@ use gbc_core::robot::description::{Robot, load_robot};
 use gbc_retarget::MotionClip;
 use gbc_retarget::calibration::MappingIndex;
 use gbc_retarget::calibration::{CalibrationConfig, calibrate_cached};
+use gbc_retarget::convert::pipeline::RunSpec;
 use gbc_retarget::ik::dataset::{clip_poses, pose_set};
 use gbc_retarget::ik::train::{
     IkConfig, IkModel, build_datasets, error_stats, library_split, train,
@@ -32,6 +42,7 @@ struct RetargetConfig {
     network: NetworkConfig,
     loss: LossWeights,
     train: TrainConfig,
+    convert: gbc_retarget::convert::ConvertConfig,
 }
 
 fn take_str(args: &mut CliArgs, key: &str) -> Option<String> {
@@ -81,6 +92,16 @@ fn read_inputs(input: &Path) -> Result<Vec<MotionClip>> {
 }
 
 fn main() -> Result<()> {
+    match run() {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
+
+fn run() -> Result<i32> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
     // 2 intra-op threads by default; `threads=1` avoids OpenMP spin-waits on a busy machine.
@@ -92,13 +113,36 @@ fn main() -> Result<()> {
     let robot = load(&mut args)?;
     let cache = PathBuf::from(take_str(&mut args, "cache").unwrap_or_else(|| "runs/cache".into()));
     let default_ckpt = PathBuf::from(format!("runs/ik/{}.safetensors", robot.desc.name));
-    let out = take_str(&mut args, "out").map(PathBuf::from);
+    let out = take_str(&mut args, "out")
+        .or_else(|| take_str(&mut args, "output"))
+        .map(PathBuf::from);
     let ckpt = take_str(&mut args, "checkpoint").map(PathBuf::from);
-    let input = take_str(&mut args, "input").map(PathBuf::from);
+    let input = take_str(&mut args, "input");
     let mut table = toml::Table::new();
     apply_overrides(&mut table, &args.overrides)?;
     let cfg: RetargetConfig = from_table(table, Path::new("<command line>"))?;
     match stage.as_str() {
+        "" | "run" => {
+            let input = input.context("missing `input=DIR_OR_FILE_OR_library`")?;
+            let output = out.context("missing `output=DIR`")?;
+            let ik = IkConfig {
+                network: cfg.network,
+                loss: cfg.loss,
+                train: cfg.train,
+            };
+            let report = gbc_retarget::convert::pipeline::run(&RunSpec {
+                robot: &robot,
+                calibration: &cfg.calibration,
+                ik: &ik,
+                convert: &cfg.convert,
+                cache: &cache,
+                checkpoint: ckpt.as_deref(),
+                input: &input,
+                output: &output,
+            })?;
+            println!("{}", serde_json::to_string(&report.summary)?);
+            return Ok(i32::from(report.summary.failed > 0));
+        }
         "fit" => {
             let cal = calibrate_cached(&robot, &cfg.calibration, &cache)?;
             println!("{}", serde_json::to_string(&cal)?);
@@ -142,7 +186,7 @@ fn main() -> Result<()> {
             let (tr, va) =
                 build_datasets(&train_clips, &model.calibration, &map, &model.config.train)?;
             let input = input.context("missing `input=FILE_OR_DIR`")?;
-            let clips = read_inputs(&input)?;
+            let clips = read_inputs(Path::new(&input))?;
             let poses: Vec<_> = clips.iter().map(|c| clip_poses(c, 1)).collect();
             let te = pose_set(tch::Tensor::cat(&poses, 0), &model.calibration, &map);
             let row = |s: &PoseSetRef| error_stats(&model, &robot, &losses, s);
@@ -152,9 +196,9 @@ fn main() -> Result<()> {
                     "train": row(&tr)?, "val": row(&va)?, "test": row(&te)?})
             );
         }
-        other => bail!("unknown stage `{other}`; use fit, train or eval"),
+        other => bail!("unknown stage `{other}`; use fit, train, eval or run"),
     }
-    Ok(())
+    Ok(0)
 }
 
 type PoseSetRef = gbc_retarget::ik::dataset::PoseSet;

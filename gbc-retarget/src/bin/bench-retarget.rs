@@ -1,0 +1,179 @@
+//! Retargeting throughput and dataset load time. Prints one JSON line per figure:
+//!
+//! - `convert_s_per_motion_min`: seconds of compute (IK network + post-processing + reference
+//!   signals + mirror) per minute of 60 fps motion, over the whole built-in library at 60 fps;
+//!   the IK network is the cached checkpoint when `checkpoint=PATH` is given, else an untrained
+//!   one of the default architecture (the cost does not depend on the weights);
+//! - `dataset_load_s_1000_clips`: `ReferenceDataset::load` of 1,000 clips (`frames=` per clip,
+//!   default 250 = 5 s at 50 fps) written to a temporary folder.
+//!
+//! `cargo run --release -p gbc-retarget --bin bench-retarget [robot=h1_2] [frames=250]
+//! [threads=1] [checkpoint=runs/cache/ik/....safetensors]`
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rayon::prelude::*;
+
+use gbc_core::config::CliArgs;
+use gbc_core::reference::signals::{SignalOptions, Trajectory, clip_from_trajectory};
+use gbc_core::reference::{Manifest, ReferenceDataset};
+use gbc_core::robot::load_robot;
+use gbc_retarget::calibration::{CalibrationConfig, calibrate_cached};
+use gbc_retarget::convert::{ConvertConfig, Converter, finish_clip};
+use gbc_retarget::human::skeleton::HumanSkeleton;
+use gbc_retarget::ik::train::{IkConfig, IkModel};
+use gbc_retarget::motion::library;
+
+fn emit(figure: &str, value: f64, unit: &str) {
+    println!(
+        r#"{{"bench": "retarget", "figure": "{figure}", "value": {value:.4}, "unit": "{unit}"}}"#
+    );
+}
+
+fn arg(args: &mut CliArgs, key: &str) -> Option<String> {
+    args.take(key).map(|v| match v {
+        toml::Value::String(s) => s,
+        other => other.to_string(),
+    })
+}
+
+fn main() -> Result<()> {
+    gbc_core::logging::init_logging();
+    let mut args = CliArgs::parse(std::env::args().skip(1))?;
+    let name = arg(&mut args, "robot").unwrap_or_else(|| "h1_2".into());
+    let frames: usize = arg(&mut args, "frames")
+        .map(|f| f.parse())
+        .transpose()
+        .context("frames=N")?
+        .unwrap_or(250);
+    let threads: i32 = arg(&mut args, "threads")
+        .map(|f| f.parse())
+        .transpose()
+        .context("threads=N")?
+        // One intra-op thread: on the shared 2-core machine 2 threads measured ~5x slower
+        // (OpenMP spin-waits against the other processes).
+        .unwrap_or(1);
+    tch::set_num_threads(threads);
+    let toml_path = PathBuf::from(format!("assets/robots/{name}/robot.toml"));
+    let robot = load_robot(&toml_path).with_context(|| toml_path.display().to_string())?;
+
+    // Conversion of the library at 60 fps.
+    let model = match arg(&mut args, "checkpoint") {
+        Some(p) => IkModel::load(Path::new(&p), &robot)?,
+        None => {
+            let cal = calibrate_cached(
+                &robot,
+                &CalibrationConfig::default(),
+                Path::new("runs/cache"),
+            )?;
+            IkModel::new(&robot, cal, IkConfig::default())
+        }
+    };
+    let skel = HumanSkeleton::default();
+    let clips = library::clip_names()
+        .iter()
+        .map(|n| library::generate_with(n, &skel, 60.0))
+        .collect::<gbc_retarget::Result<Vec<_>>>()?;
+    let motion_min: f64 = clips.iter().map(|c| c.duration()).sum::<f64>() / 60.0;
+    // The network alone, for the breakdown.
+    let t = Instant::now();
+    for c in &clips {
+        let _ = model.predict(&gbc_retarget::ik::dataset::clip_poses(c, 1));
+    }
+    emit(
+        "ik_network_s_per_motion_min",
+        t.elapsed().as_secs_f64() / motion_min,
+        "s/min",
+    );
+    let conv = Converter::new(&robot, &model)?;
+    let cfg = ConvertConfig::default();
+    let t = Instant::now();
+    let raws = clips
+        .iter()
+        .map(|c| conv.raw_clip(c, &c.name))
+        .collect::<gbc_retarget::Result<Vec<_>>>()?;
+    let ik_s = t.elapsed().as_secs_f64();
+    let fin = conv.finisher();
+    let t = Instant::now();
+    let done = raws
+        .into_par_iter()
+        .map(|r| finish_clip(&fin, r, &cfg))
+        .collect::<gbc_retarget::Result<Vec<_>>>()?;
+    let pp_s = t.elapsed().as_secs_f64();
+    let out_frames: usize = done.iter().map(|c| c.clip.num_frames).sum();
+    emit(
+        "convert_s_per_motion_min",
+        (ik_s + pp_s) / motion_min,
+        "s/min",
+    );
+    emit("convert_ik_s_per_motion_min", ik_s / motion_min, "s/min");
+    emit(
+        "convert_postprocess_s_per_motion_min",
+        pp_s / motion_min,
+        "s/min",
+    );
+    emit("convert_output_frames", out_frames as f64, "frames");
+
+    // Dataset load: 1,000 clips of a synthetic (in-place swaying) trajectory.
+    let nd = robot.model.num_dofs();
+    let fps = 50.0f32;
+    let root_pos: Vec<[f32; 3]> = (0..frames)
+        .map(|t| {
+            [
+                0.01 * t as f32,
+                0.0,
+                robot.resolved.default_root_height as f32,
+            ]
+        })
+        .collect();
+    let root_quat = vec![[1.0, 0.0, 0.0, 0.0]; frames];
+    let dof_pos: Vec<f32> = (0..frames)
+        .flat_map(|t| {
+            let s = (t as f32 / fps * 2.0).sin();
+            robot.resolved.q0.iter().map(move |q| *q as f32 + 0.1 * s)
+        })
+        .collect();
+    debug_assert_eq!(dof_pos.len(), frames * nd);
+    let base = clip_from_trajectory(
+        &robot.model,
+        &robot.resolved.feet,
+        "synthetic",
+        &Trajectory {
+            fps,
+            root_pos_w: &root_pos,
+            root_quat_w: &root_quat,
+            dof_pos: &dof_pos,
+        },
+        &SignalOptions::default(),
+    )?;
+    let dir = tempfile::tempdir()?;
+    let mut man = Manifest::new(
+        &robot.desc.name,
+        fps,
+        base.dof_names.clone(),
+        base.link_names.clone(),
+        base.feet.clone(),
+    );
+    let bytes = base.to_safetensors()?;
+    let entries: Vec<_> = (0..1000)
+        .into_par_iter()
+        .map(|i| {
+            let mut c = base.clone();
+            c.name = format!("clip_{i:04}");
+            let file = format!("{}.safetensors", c.name);
+            c.save(&dir.path().join(&file))
+                .map(|_| Manifest::entry(&c, &file, None))
+        })
+        .collect::<gbc_core::Result<_>>()?;
+    man.clips = entries;
+    man.save(dir.path())?;
+    let t = Instant::now();
+    let ds = ReferenceDataset::load(dir.path())?;
+    let load_s = t.elapsed().as_secs_f64();
+    assert_eq!(ds.clips.len(), 1000);
+    emit("dataset_load_s_1000_clips", load_s, "s");
+    emit("dataset_clip_bytes", bytes.len() as f64, "bytes");
+    Ok(())
+}
