@@ -4,7 +4,8 @@
 //! Layout follows rsl_rl:
 //! - [`envs`]: small batched test environments implementing [`gbc_core::vec_env::VecEnv`].
 //! - [`modules`]: observation normalization, the Gaussian policy distribution, the
-//!   [`modules::ActorCritic`] trait and its MLP implementation.
+//!   [`modules::ActorCritic`] trait, its MLP and MMTransformer implementations, the
+//!   DAgger-MMPPO stage-2 terms and the policy factory ([`modules::build_policy`]).
 //! - [`storage`]: the `[T, N, ...]` rollout storage and GAE with time-out bootstrapping.
 //! - [`algorithms`]: PPO (clipped surrogate, clipped value loss, adaptive KL learning rate).
 //! - [`optim`]: Adam / AdamW with checkpointable state.

@@ -88,7 +88,7 @@ pub struct DatasetSection {
 }
 
 fn d_motions() -> String {
-    "builtin".into()
+    "library".into()
 }
 
 fn d_iterations() -> usize {

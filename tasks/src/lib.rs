@@ -70,7 +70,7 @@ pub fn load_reference(task: &LoadedTask) -> gbc_core::Result<Option<Arc<Referenc
             field: "dataset.path".into(),
             message: format!(
                 "no reference dataset at {} (no {}); build it with `cargo run --release --bin \
-                 retarget -- robot={} input=builtin output={}`",
+                 retarget -- robot={} input=library output={}`",
                 dir.display(),
                 gbc_core::reference::MANIFEST_FILE,
                 task.config.task.robot,
@@ -88,6 +88,55 @@ pub fn load_reference(task: &LoadedTask) -> gbc_core::Result<Option<Arc<Referenc
         t.elapsed().as_secs_f64()
     );
     Ok(Some(Arc::new(d)))
+}
+
+/// Builds the task's dataset with the retargeting pipeline (calibration and IK network cached
+/// under `runs/cache`) when the task follows a reference and the dataset folder has no
+/// manifest yet. Returns the folder when something was built.
+pub fn ensure_dataset(task: &LoadedTask, robot: &Robot) -> anyhow::Result<Option<PathBuf>> {
+    let managers = task.config.managers(&task.source)?;
+    let (Some(_), Some(dir)) = (managers.reference.as_ref(), dataset_dir(task)) else {
+        return Ok(None);
+    };
+    if dir.join(gbc_core::reference::MANIFEST_FILE).is_file() {
+        return Ok(None);
+    }
+    let motions = task
+        .config
+        .dataset
+        .as_ref()
+        .map(|d| d.motions.clone())
+        .unwrap_or_else(|| "library".into());
+    tracing::info!(
+        "no dataset at {}: retargeting `{motions}` to {} (first run only; calibration and the \
+         IK network are cached in runs/cache)",
+        dir.display(),
+        robot.desc.name
+    );
+    // One intra-op thread: faster than two for the small IK network on a busy 2-core machine.
+    let threads = tch::get_num_threads();
+    tch::set_num_threads(1);
+    let ik = gbc_retarget::ik::train::IkConfig::default();
+    let report = gbc_retarget::convert::pipeline::run(&gbc_retarget::convert::pipeline::RunSpec {
+        robot,
+        calibration: &Default::default(),
+        ik: &ik,
+        convert: &Default::default(),
+        cache: std::path::Path::new("runs/cache"),
+        checkpoint: None,
+        input: &motions,
+        output: &dir,
+    });
+    tch::set_num_threads(threads);
+    let report = report?;
+    if report.summary.converted + report.summary.resumed == 0 {
+        anyhow::bail!(
+            "retargeting `{motions}` produced no clip (see {})",
+            dir.join(gbc_retarget::convert::pipeline::REPORT_FILE)
+                .display()
+        );
+    }
+    Ok(Some(dir))
 }
 
 /// Builds the environment of `task` for `robot` (loading its dataset if it follows one).

@@ -2,6 +2,8 @@
 
 use std::process::Command;
 
+mod common;
+
 fn train(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_train"))
         .args(args)
@@ -84,4 +86,48 @@ fn bad_key_and_bad_task_are_explained() {
     assert!(err.contains("did you mean `g1_imitate`?"), "{err}");
     // Nothing was written for the failed runs.
     assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+}
+
+/// The default imitation task trains on a dataset (here a small one the test writes) and logs
+/// the imitation terms and the curriculum levels.
+#[test]
+fn imitation_task_trains_on_a_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let robot =
+        gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
+    common::write_dataset(&robot, &data, 2, 3.0);
+    let runs = format!("runs_dir={}", dir.path().join("runs").display());
+    let ds = format!("dataset.path=\"{}\"", data.display());
+    let out = train(&[
+        "task=h1_2_imitate",
+        "env.num_envs=4",
+        "train.max_iterations=2",
+        "runner.num_steps_per_env=8",
+        "algorithm.num_mini_batches=2",
+        &ds,
+        &runs,
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("2 iterations of PPO"), "{stdout}");
+    let run = std::fs::read_dir(dir.path().join("runs/h1_2_imitate"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let csv = std::fs::read_to_string(run.join("progress.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    for col in [
+        "Episode_Reward/tracking_joint_pos",
+        "Curriculum/sigma_joint_pos",
+        "Curriculum/toddler",
+    ] {
+        assert!(header.contains(col), "{col} not in {header}");
+    }
 }

@@ -478,3 +478,48 @@ impl ActorCritic for MlpActorCritic {
         Ok(())
     }
 }
+
+/// A boxed actor-critic (what [`super::factory::build_policy`] returns) is one too, so the runner
+/// and PPO take `Box<dyn ActorCritic>` like a concrete network. Every method forwards, including
+/// the provided ones a network may override.
+impl<T: ActorCritic + ?Sized> ActorCritic for Box<T> {
+    fn distribution(&self, obs: &Observations) -> Result<Gaussian> {
+        (**self).distribution(obs)
+    }
+    fn value(&self, obs: &Observations) -> Result<Tensor> {
+        (**self).value(obs)
+    }
+    fn update_normalization(&mut self, obs: &Observations) {
+        (**self).update_normalization(obs)
+    }
+    fn set_training(&mut self, training: bool) {
+        (**self).set_training(training)
+    }
+    fn is_training(&self) -> bool {
+        (**self).is_training()
+    }
+    fn actor_parameters(&self) -> Vec<(String, Tensor)> {
+        (**self).actor_parameters()
+    }
+    fn critic_parameters(&self) -> Vec<(String, Tensor)> {
+        (**self).critic_parameters()
+    }
+    fn state_dict(&self) -> Vec<(String, Tensor)> {
+        (**self).state_dict()
+    }
+    fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        (**self).load_state_dict(state)
+    }
+    fn act(&self, obs: &Observations, rng: &mut TrainerRng) -> Result<ActOutput> {
+        (**self).act(obs, rng)
+    }
+    fn act_inference(&self, obs: &Observations) -> Result<Tensor> {
+        (**self).act_inference(obs)
+    }
+    fn log_prob(&self, obs: &Observations, actions: &Tensor) -> Result<Tensor> {
+        (**self).log_prob(obs, actions)
+    }
+    fn entropy(&self, obs: &Observations) -> Result<Tensor> {
+        (**self).entropy(obs)
+    }
+}

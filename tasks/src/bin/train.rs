@@ -67,6 +67,9 @@ fn run() -> anyhow::Result<()> {
         );
     }
     gbc_rl::runners::seed_torch(cfg.train.seed, cfg.train.torch_threads);
+    if let Some(dir) = tasks::ensure_dataset(&task, &robot)? {
+        println!("reference dataset built in {}", dir.display());
+    }
     let t0 = std::time::Instant::now();
     let env = tasks::build_env(&task, &robot)?;
     tracing::info!(
