@@ -6,6 +6,8 @@ use gbc_envs::env::EnvCfg;
 use gbc_managers::ManagersCfg;
 use gbc_rl::algorithms::ppo::PpoConfig;
 use gbc_rl::modules::actor_critic::MlpActorCriticConfig;
+use gbc_rl::modules::factory::PolicyConfig;
+use gbc_rl::modules::mm_transformer::MmTransformerConfig;
 use gbc_rl::runners::RunnerConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -118,15 +120,17 @@ fn d_class() -> String {
     "mlp".into()
 }
 
-/// `[policy]`: which actor-critic and its settings.
+/// `[policy]`: which actor-critic (`class`) and the settings of each class.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PolicySection {
-    /// "mlp".
+    /// "mlp" or "mm_transformer".
     #[serde(default = "d_class")]
     pub class: String,
     #[serde(default)]
     pub mlp: MlpActorCriticConfig,
+    #[serde(default)]
+    pub mm_transformer: MmTransformerConfig,
 }
 
 impl Default for PolicySection {
@@ -134,6 +138,24 @@ impl Default for PolicySection {
         PolicySection {
             class: d_class(),
             mlp: MlpActorCriticConfig::default(),
+            mm_transformer: MmTransformerConfig::default(),
+        }
+    }
+}
+
+impl PolicySection {
+    /// The trainer's policy config for `class`, or an error naming `source` and the field.
+    pub fn policy_config(&self, source: &Path) -> Result<PolicyConfig> {
+        match self.class.as_str() {
+            "mlp" => Ok(PolicyConfig::Mlp(self.mlp.clone())),
+            "mm_transformer" => Ok(PolicyConfig::MmTransformer(Box::new(
+                self.mm_transformer.clone(),
+            ))),
+            other => Err(CoreError::Config {
+                path: source.to_path_buf(),
+                field: "policy.class".into(),
+                message: format!("unknown class `{other}` (known: mlp, mm_transformer)"),
+            }),
         }
     }
 }

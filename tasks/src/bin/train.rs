@@ -7,7 +7,6 @@
 use gbc_core::config::CliArgs;
 use gbc_core::robot::description::load_robot;
 use gbc_core::vec_env::VecEnv;
-use gbc_rl::modules::actor_critic::MlpActorCritic;
 use gbc_rl::runners::{OnPolicyRunner, RunnerConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -95,18 +94,13 @@ fn run() -> anyhow::Result<()> {
         }
     }
     let spec = env.observation_spec();
-    let policy = match cfg.policy.class.as_str() {
-        "mlp" => MlpActorCritic::new(
-            &spec,
-            env.num_actions(),
-            cfg.policy.mlp.clone(),
-            cfg.train.seed,
-        )?,
-        other => anyhow::bail!(
-            "{}: policy.class: unknown `{other}` (known: mlp)",
-            task.source.display()
-        ),
-    };
+    let policy = gbc_rl::modules::factory::build_policy(
+        &cfg.policy.policy_config(&task.source)?,
+        &spec,
+        env.num_actions(),
+        cfg.train.seed,
+    )?;
+    tracing::info!(class = %cfg.policy.class, "policy built");
     let runner_cfg = RunnerConfig {
         log_dir: Some(run_dir.clone()),
         seed: cfg.train.seed,
