@@ -7,7 +7,7 @@ use std::path::Path;
 use gbc_core::math::{quat_from_axis_angle, quat_rotate};
 use gbc_core::reference::signals::{
     GroundAlign, SignalOptions, Symmetry, Trajectory, clip_from_trajectory,
-    clip_from_trajectory_with_info, contact_phase, mirror_clip,
+    clip_from_trajectory_with_info, contact_phase, debounce, mirror_clip,
 };
 use gbc_core::reference::{KEYS, Manifest, ReferenceClip, ReferenceDataset};
 use gbc_core::robot::{RobotModel, load_urdf_str};
@@ -123,6 +123,7 @@ const OFF: SignalOptions = SignalOptions {
     contact_speed: 0.05,
     contact_height: 0.05,
     ground: GroundAlign::Off,
+    contact_min_duration_s: 0.0,
     source: String::new(),
 };
 
@@ -326,6 +327,19 @@ fn contacts_and_phase_of_a_synthetic_foot_path() {
         info.ground_shift
     );
     assert_rows(&clip, "root_height", 1e-5, |_| vec![0.52]);
+}
+
+#[test]
+fn contact_debounce_fills_short_gaps_and_drops_blips() {
+    let parse = |s: &str| s.chars().map(|c| c == '1').collect::<Vec<_>>();
+    let mut c = parse("0011101100001000111111011");
+    debounce(&mut c, 3);
+    // The 1-frame gap inside the first stance is filled, the 1-frame blip dropped; the short
+    // run at the end stays a contact after its gap is filled.
+    assert_eq!(c, parse("0011111100000000111111111"));
+    let mut c = parse("0110");
+    debounce(&mut c, 3);
+    assert_eq!(c, parse("0000"));
 }
 
 #[test]
