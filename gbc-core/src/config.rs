@@ -111,6 +111,21 @@ pub struct Override {
     pub raw: String,
 }
 
+/// Splits `a.b."c.d"` into `[a, b, c.d]`: dots separate segments, a double-quoted segment
+/// keeps its dots (TOML's quoted keys, e.g. a stage's `overrides."env.base"`).
+fn split_key_path(key: &str) -> Option<Vec<String>> {
+    let mut out = vec![String::new()];
+    let mut quoted = false;
+    for c in key.chars() {
+        match c {
+            '"' => quoted = !quoted,
+            '.' if !quoted => out.push(String::new()),
+            c => out.last_mut()?.push(c),
+        }
+    }
+    (!quoted).then_some(out)
+}
+
 impl Override {
     pub fn parse(arg: &str) -> Result<Override> {
         let bad = |message: &str| CoreError::Config {
@@ -121,7 +136,7 @@ impl Override {
         let (key, value) = arg
             .split_once('=')
             .ok_or_else(|| bad("expected key.path=value"))?;
-        let path: Vec<String> = key.split('.').map(str::to_string).collect();
+        let path = split_key_path(key).ok_or_else(|| bad("unterminated quote in the key path"))?;
         if path.iter().any(|p| p.is_empty()) {
             return Err(bad("empty segment in the key path"));
         }
@@ -342,6 +357,14 @@ mod tests {
         assert!(err.starts_with("train.toml: ppo"), "{err}");
         assert!(err.contains("unknown field `learning_rte`"), "{err}");
         assert!(err.contains("did you mean `learning_rate`?"), "{err}");
+    }
+
+    #[test]
+    fn quoted_key_segments_keep_their_dots() {
+        let o = Override::parse(r#"stage.s1.overrides."env.base"="fixed""#).unwrap();
+        assert_eq!(o.path, ["stage", "s1", "overrides", "env.base"]);
+        assert_eq!(o.value.as_str(), Some("fixed"));
+        assert!(Override::parse(r#"a."b=1"#).is_err());
     }
 
     #[test]

@@ -114,6 +114,9 @@ pub struct ReferenceState {
     /// Every key of the reference at the current time (see [`ReferenceFrames`]); empty when the
     /// managers were built without the robot's link count (unit-test states).
     pub frames: ReferenceFrames,
+    /// The base-state observation terms read `frames` instead of the physics where `mask` is
+    /// set (`reference.base_state_from_reference`, DAgger stage 1).
+    pub base_from_reference: bool,
 }
 
 /// Joint quantities derived across control steps.
@@ -242,6 +245,7 @@ impl EnvState {
                 mask: vec![false; n],
                 has_reference: vec![false; n],
                 frames: ReferenceFrames::default(),
+                base_from_reference: false,
             },
             joint_history: JointHistory {
                 prev_vel: vec![0.0; n * d],

@@ -87,6 +87,10 @@ pub struct ManagersCfg {
     pub rewards: Vec<RewardTermCfg>,
     #[serde(default)]
     pub terminations: Vec<TermCfg>,
+    /// Evaluation metrics: reward terms computed every step and logged as `Metrics/{name}`
+    /// (mean over the envs with a reference), never added to the reward.
+    #[serde(default)]
+    pub metrics: Vec<TermCfg>,
     /// Observation groups by name (`policy`, `critic`, ...).
     #[serde(default)]
     pub observations: BTreeMap<String, ObsGroupCfg>,
@@ -322,6 +326,12 @@ pub struct ReferenceCfg {
     /// the mirroring itself done by the retargeting pipeline.
     #[serde(default = "yes")]
     pub include_mirrored: bool,
+    /// DAgger-MMPPO stage 1 (paper Algorithm 1): in the fixed-base world the base does not
+    /// move, so the base-state observation terms (`base_lin_vel`, `base_ang_vel`,
+    /// `projected_gravity`) read the reference's base state instead, for envs with a reference.
+    /// The prior then learns joint motion conditioned on the base motion it will see in stage 2.
+    #[serde(default)]
+    pub base_state_from_reference: bool,
     /// Reference observation terms, concatenated in this order (those with `observe = true`).
     #[serde(default)]
     pub terms: Vec<RefTermCfg>,

@@ -39,8 +39,8 @@ use gbc_core::{CoreError, Result};
 use crate::components::{EnvState, RobotInfo};
 use crate::config::ManagersCfg;
 use crate::managers::{
-    ActionManager, CommandManager, CurriculumManager, EventManager, ObservationManager,
-    PhysicsModifierManager, RewardManager, TerminationManager,
+    ActionManager, CommandManager, CurriculumManager, EventManager, MetricManager,
+    ObservationManager, PhysicsModifierManager, RewardManager, TerminationManager,
 };
 use crate::reference::{ReferenceFrames, ReferenceObservationManager};
 use crate::registry::TermRegistry;
@@ -88,6 +88,7 @@ pub struct Managers {
     pub curriculum: CurriculumManager,
     pub termination: TerminationManager,
     pub reward: RewardManager,
+    pub metrics: MetricManager,
     pub observation: ObservationManager,
     /// Present when the config has a `[reference]` section; its buffer is loaded by
     /// [`Managers::with_reference`].
@@ -153,6 +154,7 @@ impl Managers {
         let termination =
             TerminationManager::build(&cfg.terminations, &registry.terminations, &mut b)?;
         let reward = RewardManager::build(&cfg.rewards, &registry.rewards, &mut b)?;
+        let metrics = MetricManager::build(&cfg.metrics, &registry.rewards, &mut b)?;
         let observation =
             ObservationManager::build(&cfg.observations, &registry.observations, &mut b)?;
         let physics_modifiers = PhysicsModifierManager::build(
@@ -180,6 +182,7 @@ impl Managers {
             curriculum,
             termination,
             reward,
+            metrics,
             observation,
             reference,
             physics_modifiers,
@@ -240,6 +243,11 @@ impl Managers {
         }
         for (n, v) in self.state.curriculum.iter() {
             out.push((format!("Curriculum/{n}"), v));
+        }
+        for (n, v) in self.metrics.values() {
+            if v.is_finite() {
+                out.push((format!("Metrics/{n}"), *v));
+            }
         }
         if self.reference.is_some() {
             let m = &self.state.reference.mask;
@@ -342,6 +350,7 @@ impl Managers {
         let ids = std::mem::take(&mut self.reset_ids);
         if !ids.is_empty() {
             self.reward.reset(&ids, self.episode_length_s);
+            self.metrics.reset(&ids);
             self.termination.reset(&ids);
             self.curriculum.update(
                 &mut self.state,
@@ -471,8 +480,9 @@ impl Managers {
                     self.termination.write(&mut self.state);
                 }
                 Stage::Rewards => {
-                    self.reward
-                        .compute(&Self::ctx(&self.state, &self.robot, comps, self.dt));
+                    let ctx = Self::ctx(&self.state, &self.robot, comps, self.dt);
+                    self.reward.compute(&ctx);
+                    self.metrics.compute(&ctx, self.reference.is_some());
                 }
                 Stage::Resets => {
                     let mut ids = std::mem::take(&mut self.reset_ids);

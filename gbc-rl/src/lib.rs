@@ -11,12 +11,14 @@
 //! - [`optim`]: Adam / AdamW with checkpointable state.
 //! - [`runners`]: the on-policy runner (rollout, update, logging, checkpoints).
 //! - [`logging`]: per-iteration CSV and TensorBoard event files.
+//! - [`export`]: the deterministic actor traced to TorchScript for deployment.
 //! - [`rng`]: the trainer's own seeded, serializable random stream.
 
 pub mod algorithms;
 pub mod checkpoint;
 pub mod envs;
 pub mod error;
+pub mod export;
 pub mod logging;
 pub mod modules;
 pub mod optim;

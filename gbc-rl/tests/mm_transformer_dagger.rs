@@ -84,7 +84,7 @@ fn loss_terms_match_hand_computed_values() {
 #[test]
 fn the_imitation_term_pulls_the_actor_to_the_teacher() {
     let o = batch();
-    let teacher = LoraTeacher::new(net(2), DaggerConfig::default()).unwrap();
+    let teacher = LoraTeacher::new(Box::new(net(2)), DaggerConfig::default(), 0).unwrap();
     let target = teacher.actions(&o).unwrap();
     let actor = net(1);
     let mut opt = Adam::new(actor.actor_parameters(), OptimizerKind::Adam);
@@ -107,7 +107,7 @@ fn the_lora_teacher_follows_the_actor_through_its_adapters_only() {
         teacher_learning_rate: 3e-3,
         ..Default::default()
     };
-    let mut teacher = LoraTeacher::new(net(2), config).unwrap();
+    let mut teacher = LoraTeacher::new(Box::new(net(2)), config, 0).unwrap();
     let before: BTreeMap<String, Tensor> = teacher
         .net
         .state_dict()

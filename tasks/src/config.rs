@@ -6,6 +6,7 @@ use gbc_envs::env::EnvCfg;
 use gbc_managers::ManagersCfg;
 use gbc_rl::algorithms::ppo::PpoConfig;
 use gbc_rl::modules::actor_critic::MlpActorCriticConfig;
+use gbc_rl::modules::dagger::DaggerConfig;
 use gbc_rl::modules::factory::PolicyConfig;
 use gbc_rl::modules::mm_transformer::MmTransformerConfig;
 use gbc_rl::runners::RunnerConfig;
@@ -57,6 +58,32 @@ pub struct TaskConfig {
     pub algorithm: PpoConfig,
     #[serde(default)]
     pub runner: RunnerConfig,
+    /// Per-stage settings (`[stage.dagger_stage1]`, ...) of the stages `train.stages` lists.
+    #[serde(default)]
+    pub stage: std::collections::BTreeMap<String, StageSection>,
+}
+
+/// The known training stages.
+pub const STAGES: [&str; 3] = ["ppo", "dagger_stage1", "dagger_stage2"];
+
+/// How one stage of `train.stages` differs from the task: its length, config overrides (the
+/// stage-1 fixed-base world), reward weights and, for stage 2, the DAgger settings.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageSection {
+    /// Iterations of this stage; default `train.max_iterations`.
+    #[serde(default)]
+    pub max_iterations: Option<usize>,
+    /// Dotted key paths into this task config and their values while the stage runs, e.g.
+    /// `"env.base" = "fixed"`; tables merge, other values (arrays included) replace.
+    #[serde(default)]
+    pub overrides: toml::Table,
+    /// Reward weights by reward name (its `name`, else its `term`) while the stage runs.
+    #[serde(default)]
+    pub reward_weights: std::collections::BTreeMap<String, f64>,
+    /// DAgger-MMPPO stage 2: the teacher's LoRA and the imitation loss.
+    #[serde(default)]
+    pub dagger: DaggerConfig,
 }
 
 impl TaskConfig {
@@ -203,6 +230,122 @@ pub fn load_task(cli: &CliArgs, default_task: &str) -> Result<LoadedTask> {
     })
 }
 
+/// The config a stage runs with: the task's merged table with the stage's `overrides` and
+/// `reward_weights` applied, deserialized again (so an override is checked like any key).
+pub fn stage_task(task: &LoadedTask, stage: &str) -> Result<LoadedTask> {
+    let Some(sec) = task.config.stage.get(stage) else {
+        return Ok(LoadedTask {
+            config: task.config.clone(),
+            table: task.table.clone(),
+            source: task.source.clone(),
+        });
+    };
+    let err = |field: String, message: String| CoreError::Config {
+        path: task.source.clone(),
+        field,
+        message,
+    };
+    let mut table = task.table.clone();
+    for (key, value) in &sec.overrides {
+        let raw = format!("stage.{stage}.overrides.\"{key}\"");
+        let path: Vec<String> = key.split('.').map(str::to_string).collect();
+        if path.iter().any(|p| p.is_empty()) {
+            return Err(err(raw, "empty segment in the key path".into()));
+        }
+        config::Override {
+            path,
+            value: value.clone(),
+            raw: raw.clone(),
+        }
+        .apply(&mut table)
+        .map_err(|e| err(raw, e.to_string()))?;
+    }
+    if !sec.reward_weights.is_empty() {
+        let rewards = table
+            .get_mut("managers")
+            .and_then(|m| m.as_table_mut())
+            .and_then(|m| m.get_mut("rewards"))
+            .and_then(|r| r.as_array_mut())
+            .ok_or_else(|| {
+                err(
+                    format!("stage.{stage}.reward_weights"),
+                    "the task has no managers.rewards".into(),
+                )
+            })?;
+        for (name, w) in &sec.reward_weights {
+            let mut found = false;
+            for r in rewards.iter_mut().filter_map(|r| r.as_table_mut()) {
+                let n = r
+                    .get("name")
+                    .or_else(|| r.get("term"))
+                    .and_then(|v| v.as_str())
+                    .unwrap_or_default();
+                if n == name {
+                    r.insert("weight".into(), toml::Value::Float(*w));
+                    found = true;
+                }
+            }
+            if !found {
+                let names: Vec<String> = rewards
+                    .iter()
+                    .filter_map(|r| r.as_table())
+                    .filter_map(|r| r.get("name").or_else(|| r.get("term")))
+                    .filter_map(|v| v.as_str().map(str::to_string))
+                    .collect();
+                let hint = config::closest(name, names.iter().map(String::as_str))
+                    .map(|c| format!(" (did you mean `{c}`?)"))
+                    .unwrap_or_default();
+                return Err(err(
+                    format!("stage.{stage}.reward_weights.{name}"),
+                    format!("no reward named `{name}`{hint}"),
+                ));
+            }
+        }
+    }
+    let config: TaskConfig = config::from_table(table.clone(), &task.source)?;
+    Ok(LoadedTask {
+        config,
+        table,
+        source: task.source.clone(),
+    })
+}
+
+/// Checks `train.stages` (known names, `[stage.X]` tables only for listed stages).
+pub fn check_stages(task: &LoadedTask) -> Result<()> {
+    let err = |field: String, message: String| CoreError::Config {
+        path: task.source.clone(),
+        field,
+        message,
+    };
+    let stages = &task.config.train.stages;
+    if stages.is_empty() {
+        return Err(err(
+            "train.stages".into(),
+            "needs at least one stage".into(),
+        ));
+    }
+    for s in stages {
+        if !STAGES.contains(&s.as_str()) {
+            let hint = config::closest(s, STAGES)
+                .map(|c| format!(" (did you mean `{c}`?)"))
+                .unwrap_or_default();
+            return Err(err(
+                "train.stages".into(),
+                format!("unknown stage `{s}`{hint}; known: {}", STAGES.join(", ")),
+            ));
+        }
+    }
+    for name in task.config.stage.keys() {
+        if !STAGES.contains(&name.as_str()) {
+            let hint = config::closest(name, STAGES)
+                .map(|c| format!(" (did you mean `{c}`?)"))
+                .unwrap_or_default();
+            return Err(err(format!("stage.{name}"), format!("unknown stage{hint}")));
+        }
+    }
+    Ok(())
+}
+
 /// `assets/robots/NAME/robot.toml` for a robot name, or the path itself.
 pub fn robot_toml(robot: &str) -> PathBuf {
     let p = Path::new(robot);
@@ -236,7 +379,55 @@ mod tests {
         let t = load_task(&cli(&["train.seed=7"]), "h1_2_imitate").unwrap();
         assert_eq!(t.config.train.seed, 7);
         assert_eq!(t.config.task.kind, "imitation");
-        assert_eq!(t.config.train.stages, vec!["ppo"]);
+        assert_eq!(
+            t.config.train.stages,
+            vec!["dagger_stage1", "dagger_stage2"]
+        );
+        // Stage 1 runs in the fixed-base world without ground, with its reward weights.
+        let s1 = stage_task(&t, "dagger_stage1").unwrap();
+        assert_eq!(s1.config.env.base, gbc_envs::env::BaseKind::Fixed);
+        assert!(!s1.config.env.ground);
+        assert_eq!(s1.config.train.seed, 7);
+        let m = s1.config.managers(&s1.source).unwrap();
+        let w = |cfg: &gbc_managers::ManagersCfg, n: &str| {
+            cfg.rewards
+                .iter()
+                .find(|r| r.name.as_deref().unwrap_or(&r.term) == n)
+                .map(|r| r.weight)
+        };
+        assert_eq!(w(&m, "tracking_lin_vel"), Some(0.0));
+        assert_eq!(m.terminations.len(), 1);
+        assert!(m.reference.as_ref().unwrap().base_state_from_reference);
+        // Stage 2 is the task itself.
+        let s2 = stage_task(&t, "dagger_stage2").unwrap();
+        assert_eq!(s2.config.env.base, gbc_envs::env::BaseKind::Floating);
+        let m2 = s2.config.managers(&s2.source).unwrap();
+        assert_eq!(w(&m2, "tracking_lin_vel"), Some(1.0));
+    }
+
+    #[test]
+    fn bad_stage_settings_are_explained() {
+        let t = load_task(&cli(&["train.stages=[\"dagger_stage3\"]"]), "h1_2_imitate").unwrap();
+        let e = check_stages(&t).unwrap_err().to_string();
+        assert!(
+            e.contains("did you mean `dagger_stage1`?")
+                || e.contains("did you mean `dagger_stage2`?"),
+            "{e}"
+        );
+        let t = load_task(
+            &cli(&["stage.dagger_stage1.reward_weights.tracking_joint_poss=1.0"]),
+            "h1_2_imitate",
+        )
+        .unwrap();
+        let e = stage_task(&t, "dagger_stage1").err().unwrap().to_string();
+        assert!(e.contains("did you mean `tracking_joint_pos`?"), "{e}");
+        let t = load_task(
+            &cli(&["stage.dagger_stage1.overrides.\"env.bse\"=\"fixed\""]),
+            "h1_2_imitate",
+        )
+        .unwrap();
+        let e = stage_task(&t, "dagger_stage1").err().unwrap().to_string();
+        assert!(e.contains("bse"), "{e}");
     }
 
     #[test]

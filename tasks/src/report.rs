@@ -47,3 +47,116 @@ pub fn plot_curves(path: &Path, title: &str, series: &[(&str, Vec<f64>)]) -> any
     std::fs::rename(&tmp, path)?;
     Ok(())
 }
+
+/// Plots several series in one chart with a legend (e.g. every reward term), written
+/// atomically like [`plot_curves`].
+pub fn plot_lines(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> anyhow::Result<()> {
+    let tmp = path.with_extension("tmp.png");
+    {
+        let root = BitMapBackend::new(&tmp, (1000, 600)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (mut lo, mut hi, mut n) = (f64::INFINITY, f64::NEG_INFINITY, 2usize);
+        for (_, ys) in series {
+            n = n.max(ys.len());
+            for &y in ys.iter().filter(|y| y.is_finite()) {
+                lo = lo.min(y);
+                hi = hi.max(y);
+            }
+        }
+        let (lo, hi) = if lo.is_finite() && hi > lo {
+            (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+        } else if lo.is_finite() {
+            (lo - 1.0, lo + 1.0)
+        } else {
+            (0.0, 1.0)
+        };
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(10)
+            .x_label_area_size(30)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..(n - 1) as f64, lo..hi)?;
+        chart.configure_mesh().x_desc("iteration").draw()?;
+        for (i, (name, ys)) in series.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            let pts: Vec<(f64, f64)> = ys
+                .iter()
+                .enumerate()
+                .filter(|(_, y)| y.is_finite())
+                .map(|(i, &y)| (i as f64, y))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))?
+                .label(name.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()?;
+        root.present()?;
+    }
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+/// The plots of one training stage in `dir`: `learning_curve.png` (episode return and length,
+/// step reward), `rewards.png` (every reward term's episode mean) and, when the task has
+/// curricula, `curriculum.png` (their levels).
+pub fn plot_stage(
+    dir: &Path,
+    title: &str,
+    stats: &[gbc_rl::runners::IterationStats],
+) -> anyhow::Result<()> {
+    if stats.is_empty() {
+        return Ok(());
+    }
+    let col = |f: &dyn Fn(&gbc_rl::runners::IterationStats) -> f64| -> Vec<f64> {
+        stats.iter().map(f).collect()
+    };
+    let curves = [
+        (
+            "mean episode return",
+            col(&|s| s.mean_episode_return.unwrap_or(f64::NAN)),
+        ),
+        (
+            "mean episode length (steps)",
+            col(&|s| s.mean_episode_length.unwrap_or(f64::NAN)),
+        ),
+        ("mean step reward", col(&|s| s.mean_step_reward)),
+    ];
+    plot_curves(&dir.join("learning_curve.png"), title, &curves)?;
+    let mut keys: Vec<&String> = stats.iter().flat_map(|s| s.extras.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    let series = |prefix: &str| -> Vec<(String, Vec<f64>)> {
+        keys.iter()
+            .filter_map(|k| k.strip_prefix(prefix).map(|n| (k, n)))
+            .map(|(k, n)| {
+                (
+                    n.to_string(),
+                    col(&|s| s.extras.get(*k).copied().unwrap_or(f64::NAN)),
+                )
+            })
+            .collect()
+    };
+    let rewards = series("Episode_Reward/");
+    if !rewards.is_empty() {
+        plot_lines(
+            &dir.join("rewards.png"),
+            &format!("{title}: reward terms (episode mean per second)"),
+            &rewards,
+        )?;
+    }
+    let levels = series("Curriculum/");
+    if !levels.is_empty() {
+        plot_lines(
+            &dir.join("curriculum.png"),
+            &format!("{title}: curriculum levels"),
+            &levels,
+        )?;
+    }
+    Ok(())
+}

@@ -57,7 +57,7 @@ fn random_rollout(name: &str) {
     let mut with_reference = 0.0f64;
     tch::manual_seed(3);
     let (mut episodes, mut terminated, mut steps_in_finished) = (0i64, 0i64, 0i64);
-    let mut length = vec![0i64; N];
+    let mut length = [0i64; N];
     let mut reward_sum = 0.0;
     for _ in 0..STEPS {
         let actions = Tensor::randn([N as i64, a], (Kind::Float, tch::Device::Cpu)) * 0.5;

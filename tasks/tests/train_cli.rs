@@ -31,7 +31,8 @@ fn saves_the_merged_config_with_overrides() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(stdout.contains("seed = 7"), "{stdout}");
-    assert!(stdout.contains("2 iterations of PPO"), "{stdout}");
+    assert!(stdout.contains("ppo: 2 iterations"), "{stdout}");
+    assert!(stdout.contains("play it: cargo run"), "{stdout}");
     let task_dir = dir.path().join("h1_2_velocity");
     let run = std::fs::read_dir(&task_dir)
         .unwrap()
@@ -58,7 +59,13 @@ fn saves_the_merged_config_with_overrides() {
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
-    for want in ["learning_curve.png", "model_2.safetensors"] {
+    for want in [
+        "learning_curve.png",
+        "rewards.png",
+        "model_2.safetensors",
+        "policy.pt",
+        "policy.json",
+    ] {
         assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
     }
     assert!(
@@ -102,7 +109,8 @@ fn imitation_task_trains_on_a_dataset() {
     let out = train(&[
         "task=h1_2_imitate",
         "env.num_envs=4",
-        "train.max_iterations=2",
+        "stage.dagger_stage1.max_iterations=2",
+        "stage.dagger_stage2.max_iterations=2",
         "runner.num_steps_per_env=8",
         "algorithm.num_mini_batches=2",
         &ds,
@@ -114,20 +122,57 @@ fn imitation_task_trains_on_a_dataset() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stdout.contains("2 iterations of PPO"), "{stdout}");
+    // DAgger-MMPPO: stage 1 in the fixed-base world, then stage 2 with the teacher.
+    assert!(
+        stdout
+            .contains("stage 1/2: `dagger_stage1`, 2 iterations, 4 envs (Fixed base, ground off)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("dagger_stage2: 2 iterations"), "{stdout}");
     let run = std::fs::read_dir(dir.path().join("runs/h1_2_imitate"))
         .unwrap()
         .next()
         .unwrap()
         .unwrap()
         .path();
-    let csv = std::fs::read_to_string(run.join("progress.csv")).unwrap();
-    let header = csv.lines().next().unwrap();
-    for col in [
-        "Episode_Reward/tracking_joint_pos",
-        "Curriculum/sigma_joint_pos",
-        "Curriculum/toddler",
+    for (stage, extra) in [
+        ("1_dagger_stage1", None),
+        ("2_dagger_stage2", Some("Loss/dagger/imitation_nll")),
     ] {
-        assert!(header.contains(col), "{col} not in {header}");
+        let d = run.join(stage);
+        let csv = std::fs::read_to_string(d.join("progress.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 3, "{csv}");
+        let header = csv.lines().next().unwrap();
+        for col in [
+            "Episode_Reward/tracking_joint_pos",
+            "Curriculum/sigma_joint_pos",
+            "Curriculum/toddler",
+            "Metrics/joint_pos_index",
+        ]
+        .into_iter()
+        .chain(extra)
+        {
+            assert!(header.contains(col), "{stage}: {col} not in {header}");
+        }
+        for png in ["learning_curve.png", "rewards.png", "curriculum.png"] {
+            let bytes = std::fs::read(d.join(png)).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG", "{stage}/{png}");
+        }
+        assert!(d.join("model_2.safetensors").is_file(), "{stage}");
     }
+    // The exported actor loads in libtorch and maps an observation batch to actions.
+    let spec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("policy.json")).unwrap()).unwrap();
+    let module = tch::CModule::load(run.join("policy.pt")).unwrap();
+    let obs_dim = spec["groups"][0][1].as_i64().unwrap();
+    let ref_dim = spec["reference_dim"].as_i64().unwrap();
+    let b = 3;
+    let out = module
+        .forward_ts(&[
+            tch::Tensor::zeros([b, obs_dim], (tch::Kind::Float, tch::Device::Cpu)),
+            tch::Tensor::zeros([b, ref_dim], (tch::Kind::Float, tch::Device::Cpu)),
+            tch::Tensor::from_slice(&[true, false, true]),
+        ])
+        .unwrap();
+    assert_eq!(out.size(), [b, spec["num_actions"].as_i64().unwrap()]);
 }

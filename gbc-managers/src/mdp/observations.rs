@@ -1,6 +1,7 @@
 //! Observation terms (before the manager's noise, clip, scale and history).
 
 use super::{NoParams, row};
+use crate::reference::RefKey;
 use crate::registry::Registry;
 use crate::term::{ObservationTerm, TermCtx};
 
@@ -49,13 +50,26 @@ impl ObservationTerm for Copy3 {
         3
     }
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
-        let src = match self.0 {
-            Source::LinVelB => &ctx.comps.root.lin_vel_b,
-            Source::AngVelB => &ctx.comps.root.ang_vel_b,
-            Source::Gravity => &ctx.comps.root.projected_gravity_b,
-            Source::Command => &ctx.env.commands.vel,
+        let (src, key) = match self.0 {
+            Source::LinVelB => (&ctx.comps.root.lin_vel_b, Some(RefKey::RootLinVelB)),
+            Source::AngVelB => (&ctx.comps.root.ang_vel_b, Some(RefKey::RootAngVelB)),
+            Source::Gravity => (
+                &ctx.comps.root.projected_gravity_b,
+                Some(RefKey::ProjectedGravityB),
+            ),
+            Source::Command => (&ctx.env.commands.vel, None),
         };
         out.copy_from_slice(src);
+        let r = &ctx.env.reference;
+        if let Some(k) = key.filter(|&k| {
+            r.base_from_reference && !r.frames.is_empty() && r.frames.filled().contains(k)
+        }) {
+            for (e, o) in out.chunks_exact_mut(3).enumerate() {
+                if r.mask[e] {
+                    o.copy_from_slice(r.frames.row(k, e));
+                }
+            }
+        }
     }
 }
 
@@ -136,5 +150,43 @@ mod tests {
         assert_eq!(eval(&mut fx, "joint_pos_rel"), [0.0, 0.4, 1.0, 0.0]);
         assert_eq!(eval(&mut fx, "joint_vel"), [3.0, 4.0, 5.0, 6.0]);
         assert_eq!(eval(&mut fx, "last_action"), [0.25, -0.25, 1.0, 2.0]);
+    }
+
+    /// DAgger stage 1: with `base_from_reference`, the base-state terms of envs that have a
+    /// reference read the reference frames; the others (and the commands) stay physical.
+    #[test]
+    fn base_state_from_reference() {
+        let mut fx = Fixture::new(2, 2, 3);
+        fx.comps.root.lin_vel_b = vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        fx.comps.root.ang_vel_b = vec![-1.0, -2.0, -3.0, -4.0, -5.0, -6.0];
+        let r = &mut fx.env.reference;
+        let mut keys = crate::reference::RefKeySet::root();
+        keys.insert(RefKey::ProjectedGravityB);
+        r.frames.set_filled(keys);
+        r.frames
+            .row_mut(RefKey::RootLinVelB, 1)
+            .copy_from_slice(&[0.7, 0.0, 0.0]);
+        r.frames
+            .row_mut(RefKey::RootAngVelB, 1)
+            .copy_from_slice(&[0.0, 0.0, 0.3]);
+        r.frames
+            .row_mut(RefKey::ProjectedGravityB, 1)
+            .copy_from_slice(&[0.1, 0.0, -0.99]);
+        r.mask = vec![false, true];
+        // Off: physical values everywhere.
+        assert_eq!(eval(&mut fx, "base_lin_vel"), fx.comps.root.lin_vel_b);
+        fx.env.reference.base_from_reference = true;
+        assert_eq!(
+            eval(&mut fx, "base_lin_vel"),
+            [1.0, 2.0, 3.0, 0.7, 0.0, 0.0]
+        );
+        assert_eq!(
+            eval(&mut fx, "base_ang_vel"),
+            [-1.0, -2.0, -3.0, 0.0, 0.0, 0.3]
+        );
+        assert_eq!(
+            eval(&mut fx, "projected_gravity"),
+            [0.0, 0.0, -1.0, 0.1, 0.0, -0.99]
+        );
     }
 }

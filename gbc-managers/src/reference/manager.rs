@@ -109,7 +109,10 @@ impl ReferenceObservationManager {
         }
         let dim = slots.iter().filter(|s| s.observe).map(|s| s.dim).sum();
         // Built last: every other term has declared its keys by now.
-        let keys = b.reference_keys.union(RefKeySet::root());
+        let mut keys = b.reference_keys.union(RefKeySet::root());
+        if cfg.base_state_from_reference {
+            keys.insert(RefKey::ProjectedGravityB);
+        }
         Ok(ReferenceObservationManager {
             cfg: cfg.clone(),
             slots,
@@ -288,6 +291,7 @@ impl ReferenceObservationManager {
     pub fn compute(&mut self, env: &mut EnvState) {
         let n = self.num_envs;
         let r = &mut env.reference;
+        r.base_from_reference = self.cfg.base_state_from_reference;
         let row = self.dim;
         let mut col = 0;
         for s in &mut self.slots {

@@ -2,4 +2,4 @@
 
 pub mod ppo;
 
-pub use ppo::{Ppo, PpoConfig, Schedule, UpdateStats};
+pub use ppo::{AuxiliaryLoss, Ppo, PpoConfig, Schedule, UpdateStats};

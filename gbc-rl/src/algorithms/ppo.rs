@@ -187,6 +187,34 @@ pub struct UpdateStats {
     pub kl: f64,
     /// Learning rate after the update.
     pub learning_rate: f64,
+    /// Means of the auxiliary losses' own figures (`<loss name>/<figure>`).
+    pub auxiliary: Vec<(String, f64)>,
+}
+
+/// An extra term of the actor's loss, computed per mini-batch beside the PPO loss (DAgger's
+/// imitation term, a symmetry loss, ...). `loss` is added before the backward pass;
+/// `after_step` runs once the optimizer has stepped (e.g. a teacher's own update);
+/// `end_update` returns the figures to log and closes the update.
+pub trait AuxiliaryLoss {
+    fn name(&self) -> &str;
+    /// The term for this mini-batch (already weighted), or `None` to skip it.
+    fn loss(
+        &mut self,
+        obs: &gbc_core::vec_env::Observations,
+        actor: &crate::modules::distribution::Gaussian,
+    ) -> Result<Option<Tensor>>;
+    /// `actor_mean` is the mini-batch's action mean before the step, detached.
+    fn after_step(
+        &mut self,
+        obs: &gbc_core::vec_env::Observations,
+        actor_mean: &Tensor,
+    ) -> Result<()> {
+        let _ = (obs, actor_mean);
+        Ok(())
+    }
+    fn end_update(&mut self) -> Vec<(String, f64)> {
+        Vec::new()
+    }
 }
 
 /// The PPO learner: configuration, optimizer and the current learning rate.
@@ -230,6 +258,18 @@ impl Ppo {
         rng: &mut TrainerRng,
         iteration: usize,
     ) -> Result<UpdateStats> {
+        self.update_with(policy, storage, rng, iteration, &mut [])
+    }
+
+    /// [`Ppo::update`] with auxiliary actor losses added to every mini-batch's loss.
+    pub fn update_with(
+        &mut self,
+        policy: &mut dyn ActorCritic,
+        storage: &RolloutStorage,
+        rng: &mut TrainerRng,
+        iteration: usize,
+        auxiliary: &mut [Box<dyn AuxiliaryLoss>],
+    ) -> Result<UpdateStats> {
         let c = self.config.clone();
         let mut stats = UpdateStats::default();
         let mut n = 0usize;
@@ -268,7 +308,12 @@ impl Ppo {
                 c.clip_param,
                 c.use_clipped_value_loss,
             );
-            let loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
+            let mut loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
+            for aux in auxiliary.iter_mut() {
+                if let Some(extra) = aux.loss(&batch.obs, &dist)? {
+                    loss += extra;
+                }
+            }
 
             let loss_value = loss.double_value(&[]);
             if !loss_value.is_finite() {
@@ -282,6 +327,12 @@ impl Ppo {
             clip_grad_norm(&self.actor_params, c.max_grad_norm);
             clip_grad_norm(&self.critic_params, c.max_grad_norm);
             self.optimizer.step(self.learning_rate);
+            if !auxiliary.is_empty() {
+                let mean = dist.mean.detach();
+                for aux in auxiliary.iter_mut() {
+                    aux.after_step(&batch.obs, &mean)?;
+                }
+            }
 
             stats.value_loss += v_loss.double_value(&[]);
             stats.surrogate_loss += surrogate.double_value(&[]);
@@ -295,6 +346,14 @@ impl Ppo {
         stats.entropy /= k;
         stats.kl /= k;
         stats.learning_rate = self.learning_rate;
+        for aux in auxiliary.iter_mut() {
+            let name = aux.name().to_string();
+            stats.auxiliary.extend(
+                aux.end_update()
+                    .into_iter()
+                    .map(|(k, v)| (format!("{name}/{k}"), v)),
+            );
+        }
         Ok(stats)
     }
 }

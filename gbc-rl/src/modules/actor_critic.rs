@@ -11,6 +11,7 @@ use tch::{Device, Kind, Tensor, nn, nn::Module};
 
 use super::distribution::Gaussian;
 use super::normalizer::EmpiricalNormalization;
+use super::transformer::LoraTarget;
 use crate::rng::TrainerRng;
 use crate::{Result, RlError};
 
@@ -47,6 +48,28 @@ pub trait ActorCritic {
     fn state_dict(&self) -> Vec<(String, Tensor)>;
     /// Restores a [`Self::state_dict`]; every tensor must be present with the same shape.
     fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()>;
+
+    /// The observation groups the actor reads, in input order (what an exported actor takes).
+    fn actor_groups(&self) -> Vec<String> {
+        vec![POLICY_GROUP.to_string()]
+    }
+
+    /// Freezes the network and adds LoRA adapters (the DAgger-MMPPO stage-2 teacher); from then
+    /// on [`Self::actor_parameters`] lists only the adapters. `seed` draws their `A` matrices.
+    /// Returns the number of adapted linears.
+    fn add_lora(
+        &mut self,
+        rank: i64,
+        alpha: f64,
+        targets: &[LoraTarget],
+        seed: u64,
+    ) -> Result<usize> {
+        let _ = (rank, alpha, targets, seed);
+        Err(RlError::config(
+            "dagger",
+            "this policy class has no LoRA adapters",
+        ))
+    }
 
     /// Samples an action and records what PPO stores. Call inside `tch::no_grad` in rollouts.
     fn act(&self, obs: &Observations, rng: &mut TrainerRng) -> Result<ActOutput> {
@@ -150,11 +173,20 @@ impl Default for MlpActorCriticConfig {
     }
 }
 
-/// A plain feed-forward network: linear layers with `activation` between them.
+/// A plain feed-forward network: linear layers with `activation` between them, each with an
+/// optional LoRA adapter (`scale * B A x`, added by [`MlpActorCritic::add_lora`]).
 #[derive(Debug)]
 struct Mlp {
     layers: Vec<nn::Linear>,
     activation: Activation,
+    lora: Vec<Option<MlpLora>>,
+}
+
+#[derive(Debug)]
+struct MlpLora {
+    a: Tensor,
+    b: Tensor,
+    scale: f64,
 }
 
 impl Mlp {
@@ -166,13 +198,26 @@ impl Mlp {
             d = h;
         }
         layers.push(nn::linear(&p / hidden.len(), d, output, Default::default()));
-        Self { layers, activation }
+        let lora = layers.iter().map(|_| None).collect();
+        Self {
+            layers,
+            activation,
+            lora,
+        }
+    }
+
+    fn layer(&self, i: usize, x: &Tensor) -> Tensor {
+        let y = self.layers[i].forward(x);
+        match &self.lora[i] {
+            Some(l) => y + x.matmul(&l.a.tr()).matmul(&l.b.tr()) * l.scale,
+            None => y,
+        }
     }
 
     fn forward(&self, x: &Tensor) -> Tensor {
-        let mut h = self.layers[0].forward(x);
-        for layer in &self.layers[1..] {
-            h = layer.forward(&self.activation.apply(&h));
+        let mut h = self.layer(0, x);
+        for i in 1..self.layers.len() {
+            h = self.layer(i, &self.activation.apply(&h));
         }
         h
     }
@@ -192,6 +237,8 @@ pub struct MlpActorCritic {
     normalizers: BTreeMap<String, EmpiricalNormalization>,
     training: bool,
     num_actions: i64,
+    /// Set by [`MlpActorCritic::add_lora`]: only the adapters train.
+    frozen: bool,
 }
 
 impl MlpActorCritic {
@@ -308,7 +355,58 @@ impl MlpActorCritic {
             normalizers,
             training: true,
             num_actions: a,
+            frozen: false,
         })
+    }
+
+    /// Turns this network into a LoRA teacher (DAgger-MMPPO stage 2): freezes every tensor and
+    /// adds rank-`rank` adapters scaled `alpha / rank` to every linear of the actor (an MLP has
+    /// no attention projections, so the MMTransformer's `targets` do not apply here). `A` is
+    /// drawn like a linear layer from `seed`, `B` is zero, so the teacher starts as the prior.
+    /// Afterwards [`ActorCritic::actor_parameters`] lists only the adapters and the critic
+    /// none. Returns the number of adapted linears.
+    pub fn add_lora(&mut self, rank: i64, alpha: f64, seed: u64) -> Result<usize> {
+        if rank <= 0 {
+            return Err(RlError::config("lora.rank", "must be positive"));
+        }
+        if !(alpha > 0.0 && alpha.is_finite()) {
+            return Err(RlError::config("lora.alpha", "must be a positive number"));
+        }
+        for (_, t) in self.vs.variables() {
+            let _ = t.set_requires_grad(false);
+        }
+        let mut rng = TrainerRng::seed_from_u64(seed ^ 0x10ba);
+        let mut n = 0;
+        for (layer, slot) in self.actor.layers.iter().zip(self.actor.lora.iter_mut()) {
+            if slot.is_some() {
+                continue;
+            }
+            let [out, input] = [layer.ws.size()[0], layer.ws.size()[1]];
+            let bound = 1.0 / (input as f64).sqrt();
+            let a = rng
+                .uniform_tensor(&[rank, input], -bound, bound)
+                .set_requires_grad(true);
+            let b = Tensor::zeros([out, rank], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+            *slot = Some(MlpLora {
+                a,
+                b,
+                scale: alpha / rank as f64,
+            });
+            n += 1;
+        }
+        self.frozen = true;
+        Ok(n)
+    }
+
+    fn lora_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut v = Vec::new();
+        for (i, l) in self.actor.lora.iter().enumerate() {
+            if let Some(l) = l {
+                v.push((format!("actor_lora.{i}.a"), l.a.shallow_clone()));
+                v.push((format!("actor_lora.{i}.b"), l.b.shallow_clone()));
+            }
+        }
+        v
     }
 
     pub fn var_store(&self) -> &nn::VarStore {
@@ -350,9 +448,10 @@ impl MlpActorCritic {
                     format!("reference width {got}, policy built for {d}"),
                 ));
             }
-            let m = r.mask.to_kind(Kind::Float).unsqueeze(1);
-            parts.push(&r.obs * &m);
-            parts.push(m);
+            // `where`, not a product: a masked row may hold anything, NaN included.
+            let keep = r.mask.to_kind(Kind::Bool).unsqueeze(1);
+            parts.push(r.obs.where_scalarother(&keep, 0.0));
+            parts.push(keep.to_kind(Kind::Float));
         }
         Ok(if parts.len() == 1 {
             parts.pop().unwrap_or_else(Tensor::new)
@@ -408,17 +507,38 @@ impl ActorCritic for MlpActorCritic {
     }
 
     fn actor_parameters(&self) -> Vec<(String, Tensor)> {
+        if self.frozen {
+            return self.lora_tensors();
+        }
         let mut v = self.named("actor");
         v.extend(self.named("std"));
         v
     }
 
     fn critic_parameters(&self) -> Vec<(String, Tensor)> {
+        if self.frozen {
+            return Vec::new();
+        }
         self.named("critic")
+    }
+
+    fn add_lora(
+        &mut self,
+        rank: i64,
+        alpha: f64,
+        _targets: &[LoraTarget],
+        seed: u64,
+    ) -> Result<usize> {
+        MlpActorCritic::add_lora(self, rank, alpha, seed)
+    }
+
+    fn actor_groups(&self) -> Vec<String> {
+        self.actor_groups.clone()
     }
 
     fn state_dict(&self) -> Vec<(String, Tensor)> {
         let mut v = self.named("");
+        v.extend(self.lora_tensors());
         for (g, n) in &self.normalizers {
             v.push((format!("normalizer.{g}.mean"), n.mean.shallow_clone()));
             v.push((format!("normalizer.{g}.var"), n.var.shallow_clone()));
@@ -449,7 +569,7 @@ impl ActorCritic for MlpActorCritic {
         };
         // Validate everything before touching the model so a bad file leaves it unchanged.
         let mut params = Vec::new();
-        for (name, p) in self.named("") {
+        for (name, p) in self.named("").into_iter().chain(self.lora_tensors()) {
             params.push((take(&name, &p)?, p));
         }
         let mut norms = Vec::new();
@@ -509,6 +629,18 @@ impl<T: ActorCritic + ?Sized> ActorCritic for Box<T> {
     }
     fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         (**self).load_state_dict(state)
+    }
+    fn add_lora(
+        &mut self,
+        rank: i64,
+        alpha: f64,
+        targets: &[LoraTarget],
+        seed: u64,
+    ) -> Result<usize> {
+        (**self).add_lora(rank, alpha, targets, seed)
+    }
+    fn actor_groups(&self) -> Vec<String> {
+        (**self).actor_groups()
     }
     fn act(&self, obs: &Observations, rng: &mut TrainerRng) -> Result<ActOutput> {
         (**self).act(obs, rng)

@@ -13,8 +13,8 @@ use tch::{Kind, Tensor};
 
 use super::actor_critic::ActorCritic;
 use super::distribution::Gaussian;
-use super::mm_transformer::MmTransformerActorCritic;
 use super::transformer::LoraTarget;
+use crate::algorithms::AuxiliaryLoss;
 use crate::optim::{Adam, OptimizerKind, clip_grad_norm};
 use crate::{Result, RlError};
 
@@ -40,6 +40,10 @@ pub struct DaggerConfig {
     pub rho_end: f64,
     /// Iterations of the linear annealing. Default 1000.
     pub rho_anneal_iterations: usize,
+    /// Weight of an L2 penalty on the adapters' weight change `||scale * B A||^2` in the
+    /// teacher's loss: it keeps the teacher near the prior (our stand-in for the paper's
+    /// gradient penalty, which it does not specify further). Default 1e-3.
+    pub adapter_penalty: f64,
 }
 
 impl Default for DaggerConfig {
@@ -54,6 +58,7 @@ impl Default for DaggerConfig {
             rho_start: 0.0,
             rho_end: 1.0,
             rho_anneal_iterations: 1000,
+            adapter_penalty: 1e-3,
         }
     }
 }
@@ -88,17 +93,20 @@ pub fn teacher_alignment_loss(
         * (1.0 - rho)
 }
 
-/// The frozen prior with trainable LoRA adapters, and their optimizer.
+/// The frozen prior with trainable LoRA adapters, and their optimizer. Any policy class with
+/// [`ActorCritic::add_lora`] works (MMTransformer: the configured encoder linears; MLP: every
+/// actor linear).
 pub struct LoraTeacher {
-    pub net: MmTransformerActorCritic,
+    pub net: Box<dyn ActorCritic>,
     pub config: DaggerConfig,
     optimizer: Adam,
     adapters: Vec<(String, Tensor)>,
 }
 
 impl LoraTeacher {
-    /// Freezes `prior` (the stage-1 policy, already loaded) and adds the adapters.
-    pub fn new(mut prior: MmTransformerActorCritic, config: DaggerConfig) -> Result<Self> {
+    /// Freezes `prior` (the stage-1 policy, already loaded) and adds the adapters (`seed` draws
+    /// their `A` matrices where the class takes one).
+    pub fn new(mut prior: Box<dyn ActorCritic>, config: DaggerConfig, seed: u64) -> Result<Self> {
         let pos = |field: &str, v: f64| {
             if v > 0.0 && v.is_finite() {
                 Ok(())
@@ -116,8 +124,25 @@ impl LoraTeacher {
                 return Err(RlError::config(f, format!("must be in [0, 1], got {v}")));
             }
         }
+        if !(config.adapter_penalty >= 0.0 && config.adapter_penalty.is_finite()) {
+            return Err(RlError::config(
+                "dagger.adapter_penalty",
+                format!("must be finite and >= 0, got {}", config.adapter_penalty),
+            ));
+        }
+        if !(config.imitation_weight >= 0.0 && config.imitation_weight.is_finite()) {
+            return Err(RlError::config(
+                "dagger.imitation_weight",
+                format!("must be finite and >= 0, got {}", config.imitation_weight),
+            ));
+        }
         prior.set_training(false);
-        prior.add_lora(config.lora_rank, config.lora_alpha, &config.lora_targets)?;
+        prior.add_lora(
+            config.lora_rank,
+            config.lora_alpha,
+            &config.lora_targets,
+            seed,
+        )?;
         let adapters = prior.actor_parameters();
         let optimizer = Adam::new(
             adapters
@@ -142,7 +167,10 @@ impl LoraTeacher {
     /// One adapter step on eq. 7 against the actor's actions; returns the loss before the step.
     pub fn update(&mut self, obs: &Observations, actor_actions: &Tensor, rho: f64) -> Result<f64> {
         let a = self.net.act_inference(obs)?;
-        let loss = teacher_alignment_loss(&a, actor_actions, rho);
+        let mut loss = teacher_alignment_loss(&a, actor_actions, rho);
+        if self.config.adapter_penalty > 0.0 {
+            loss += self.adapter_norm() * self.config.adapter_penalty;
+        }
         let value = loss.double_value(&[]);
         if !value.is_finite() {
             return Err(RlError::NonFinite {
@@ -157,5 +185,98 @@ impl LoraTeacher {
             self.optimizer.step(self.config.teacher_learning_rate);
         }
         Ok(value)
+    }
+}
+
+impl LoraTeacher {
+    /// `sum_layers ||B A||_F^2` over the adapters (pairs `*.a`/`*.b` or `*.lora_a`/`*.lora_b`
+    /// in parameter order), the weight change they make up to the scale.
+    fn adapter_norm(&self) -> Tensor {
+        let mut total = Tensor::zeros([], (Kind::Float, tch::Device::Cpu));
+        for pair in self.adapters.chunks_exact(2) {
+            let (a, b) = (&pair[0].1, &pair[1].1);
+            // Parameters are listed `a` then `b` ([r, in] and [out, r]).
+            if a.dim() == 2 && b.dim() == 2 && b.size()[1] == a.size()[0] {
+                total += b.matmul(a).square().sum(Kind::Float);
+            }
+        }
+        total
+    }
+}
+
+/// DAgger-MMPPO stage 2 as a PPO auxiliary loss: per mini-batch, the actor's loss gains
+/// `w_im * L_im` against the teacher's actions (eq. 6), and after the actor's step the teacher's
+/// adapters take one step on eq. 7 towards the actor's (new) mean. `rho` follows the schedule
+/// over the stage's own iterations.
+pub struct DaggerImitation {
+    pub teacher: LoraTeacher,
+    stage_iteration: usize,
+    sums: [f64; 3],
+    count: usize,
+}
+
+impl DaggerImitation {
+    pub fn new(teacher: LoraTeacher) -> Self {
+        Self {
+            teacher,
+            stage_iteration: 0,
+            sums: [0.0; 3],
+            count: 0,
+        }
+    }
+
+    pub fn rho(&self) -> f64 {
+        self.teacher.config.rho(self.stage_iteration)
+    }
+}
+
+impl AuxiliaryLoss for DaggerImitation {
+    fn name(&self) -> &str {
+        "dagger"
+    }
+
+    fn loss(&mut self, obs: &Observations, actor: &Gaussian) -> Result<Option<Tensor>> {
+        let target = self.teacher.actions(obs)?;
+        // The std is held fixed in this term: actor and teacher start identical, and a
+        // learnable std would collapse towards their (near-zero) distance, killing PPO's
+        // exploration. The mean is pulled like eq. 6, each action weighted by 1 / sigma^2.
+        let held = Gaussian {
+            mean: actor.mean.shallow_clone(),
+            std: actor.std.detach(),
+        };
+        let l = imitation_loss(&held, &target);
+        self.sums[0] += l.double_value(&[]);
+        Ok(Some(l * self.teacher.config.imitation_weight))
+    }
+
+    fn after_step(&mut self, obs: &Observations, actor_mean: &Tensor) -> Result<()> {
+        let rho = self.rho();
+        let l = self.teacher.update(obs, actor_mean, rho)?;
+        self.sums[1] += l;
+        self.sums[2] += tch::no_grad(|| {
+            self.teacher.actions(obs).map(|a| {
+                (a - actor_mean)
+                    .square()
+                    .mean(Kind::Float)
+                    .sqrt()
+                    .double_value(&[])
+            })
+        })?;
+        self.count += 1;
+        Ok(())
+    }
+
+    fn end_update(&mut self) -> Vec<(String, f64)> {
+        let k = self.count.max(1) as f64;
+        let out = vec![
+            ("imitation_nll".to_string(), self.sums[0] / k),
+            ("teacher_alignment".to_string(), self.sums[1] / k),
+            ("teacher_actor_rms".to_string(), self.sums[2] / k),
+            ("rho".to_string(), self.rho()),
+        ];
+        self.sums = [0.0; 3];
+        self.count = 0;
+        self.stage_iteration += 1;
+        out
     }
 }

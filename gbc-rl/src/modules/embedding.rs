@@ -271,7 +271,6 @@ impl TokenEmbedding {
 
     /// `[B, W] -> [B, T, d_model]`.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let b = x.size()[0];
         let term = |i: usize| {
             let (s, w) = self.terms[i];
             x.narrow(1, s, w)
@@ -286,7 +285,7 @@ impl TokenEmbedding {
                     .enumerate()
                     .map(|(i, p)| {
                         p.forward(&term(i))
-                            .view([b, *tokens_per_term, self.d_model])
+                            .view([-1, *tokens_per_term, self.d_model])
                     })
                     .collect();
                 if toks.len() == 1 {
@@ -303,12 +302,12 @@ impl TokenEmbedding {
                         None => term(i),
                         Some(c) => {
                             // [B, H*F] (frames consecutive) -> [B, F, H]: channels = features.
-                            let seq = term(i).view([b, c.history, c.features]).transpose(1, 2);
+                            let seq = term(i).view([-1, c.history, c.features]).transpose(1, 2);
                             let k = c.weight.size()[2];
                             seq.conv1d(&c.weight, Some(&c.bias), [1], [k / 2], [1], 1)
                                 .gelu("none")
                                 .transpose(1, 2)
-                                .reshape([b, c.history * c.features])
+                                .reshape([-1, c.history * c.features])
                         }
                     })
                     .collect();

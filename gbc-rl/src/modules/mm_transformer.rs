@@ -261,27 +261,27 @@ impl Tower {
         })
     }
 
-    fn special(&self, token: &Tensor, b: i64) -> Tensor {
-        (token + self.types.get(TYPE_SPECIAL))
-            .view([1, 1, -1])
-            .expand([b, 1, -1], false)
+    /// `[B, 1, d]` special token; `like` is `[B, ...]` (expand_as keeps a traced graph's batch
+    /// size dynamic).
+    fn special(&self, token: &Tensor, like: &Tensor) -> Tensor {
+        let t = (token + self.types.get(TYPE_SPECIAL)).view([1, 1, -1]);
+        t.expand_as(&like.narrow(1, 0, 1))
     }
 
     /// `[B, d]` output of `[cls]`.
     fn forward(&self, obs: &Tensor, reference: Option<&RefInput>) -> Tensor {
-        let b = obs.size()[0];
         let e_obs = self.obs_embed.forward(obs) + self.types.get(TYPE_OBS);
-        let mut parts = vec![self.special(&self.cls, b), e_obs];
+        let mut parts = vec![self.special(&self.cls, &e_obs), e_obs.shallow_clone()];
         let mut mask = None;
         if let (Some(r), Some(embed)) = (reference, &self.ref_embed) {
             let e_ref = embed.forward(&r.x) + self.types.get(TYPE_REF);
             let n_ref = 1 + embed.num_tokens();
-            parts.push(self.special(&self.sep, b));
+            parts.push(self.special(&self.sep, &e_obs));
             parts.push(e_ref);
             if !r.all_present {
                 let n_obs = 1 + self.obs_embed.num_tokens();
-                let keep_obs = Tensor::ones([b, n_obs], (Kind::Bool, obs.device()));
-                let keep_ref = r.mask.view([b, 1]).expand([b, n_ref], false);
+                let keep_obs = r.mask.view([-1, 1]).expand([-1, n_obs], false).ones_like();
+                let keep_ref = r.mask.view([-1, 1]).expand([-1, n_ref], false);
                 mask = Some(Tensor::cat(&[keep_obs, keep_ref], 1));
             }
         }
@@ -649,6 +649,20 @@ impl MmTransformerActorCritic {
 }
 
 impl ActorCritic for MmTransformerActorCritic {
+    fn add_lora(
+        &mut self,
+        rank: i64,
+        alpha: f64,
+        targets: &[LoraTarget],
+        _seed: u64,
+    ) -> Result<usize> {
+        MmTransformerActorCritic::add_lora(self, rank, alpha, targets)
+    }
+
+    fn actor_groups(&self) -> Vec<String> {
+        self.actor_groups.clone()
+    }
+
     fn distribution(&self, obs: &Observations) -> Result<Gaussian> {
         Ok(self.gaussian(self.actor_mean(obs)?.0))
     }

@@ -262,14 +262,15 @@ impl MultiHeadAttention {
         queries: Option<i64>,
         bf16: bool,
     ) -> Tensor {
-        let (b, l, d) = x.size3().unwrap_or((0, 0, 0));
+        // Batch dims stay -1 in views: a traced (TorchScript) graph then takes any batch size.
+        let (_, l, d) = x.size3().unwrap_or((0, 0, 0));
         let h = self.heads;
         let dh = d / h;
         // [B, L, 3d] -> [3, B, h, L, dh]
         let qkv = self
             .qkv
             .forward_mixed(x, bf16)
-            .view([b, l, 3, h, dh])
+            .view([-1, l, 3, h, dh])
             .permute([2, 0, 3, 1, 4]);
         let mut q = qkv.get(0);
         let k = qkv.get(1);
@@ -282,7 +283,7 @@ impl MultiHeadAttention {
             None => l,
         };
         // [B, 1, 1, L]: broadcast over heads and queries.
-        let keep = mask.map(|m| m.view([b, 1, 1, l]));
+        let keep = mask.map(|m| m.view([-1, 1, 1, l]));
         let att = if self.fused {
             Tensor::scaled_dot_product_attention(&q, &k, &v, keep, 0.0, false, None, false)
         } else {
@@ -294,7 +295,7 @@ impl MultiHeadAttention {
         };
         // [B, h, Lq, dh] -> [B, Lq, d]
         self.out
-            .forward_mixed(&att.transpose(1, 2).reshape([b, lq, d]), bf16)
+            .forward_mixed(&att.transpose(1, 2).reshape([-1, lq, d]), bf16)
     }
 }
 

@@ -8,7 +8,7 @@ use std::time::Instant;
 use gbc_core::vec_env::{Observations, VecEnv, check_finite};
 use tch::{Device, Kind, Tensor};
 
-use crate::algorithms::{Ppo, PpoConfig, UpdateStats};
+use crate::algorithms::{AuxiliaryLoss, Ppo, PpoConfig, UpdateStats};
 use crate::checkpoint::{self, CheckpointData};
 use crate::logging::{CsvLogger, EventWriter};
 use crate::modules::ActorCritic;
@@ -100,6 +100,12 @@ impl IterationStats {
             ("Perf/total_fps".into(), self.steps_per_s),
         ];
         v.extend(
+            self.update
+                .auxiliary
+                .iter()
+                .map(|(k, x)| (format!("Loss/{k}"), *x)),
+        );
+        v.extend(
             self.extras
                 .iter()
                 .map(|(k, x)| (format!("Episode/{k}"), *x)),
@@ -123,6 +129,7 @@ pub struct OnPolicyRunner<E: VecEnv, P: ActorCritic> {
     recent_lengths: VecDeque<f64>,
     csv: Option<CsvLogger>,
     events: Option<EventWriter>,
+    auxiliary: Vec<Box<dyn AuxiliaryLoss>>,
 }
 
 impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
@@ -167,7 +174,13 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             csv,
             events,
             config,
+            auxiliary: Vec::new(),
         })
+    }
+
+    /// Adds an auxiliary actor loss to every PPO update from now on (DAgger stage 2, symmetry).
+    pub fn add_auxiliary_loss(&mut self, loss: Box<dyn AuxiliaryLoss>) {
+        self.auxiliary.push(loss);
     }
 
     /// Iterations completed (including those of a loaded checkpoint).
@@ -252,9 +265,13 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         })?;
         let collection_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
-        let update = self
-            .ppo
-            .update(&mut self.policy, &self.storage, &mut self.rng, it)?;
+        let update = self.ppo.update_with(
+            &mut self.policy,
+            &self.storage,
+            &mut self.rng,
+            it,
+            &mut self.auxiliary,
+        )?;
         self.storage.clear();
         let learn_s = t1.elapsed().as_secs_f64();
         self.iteration += 1;

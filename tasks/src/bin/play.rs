@@ -3,8 +3,9 @@
 //!
 //! Evaluates a trained policy: loads the run's `config.toml` beside the checkpoint when there is
 //! one (else the task config), builds the environment (`env.num_envs` = min(episodes, 16)
-//! unless overridden), loads the actor-critic weights and normalizer statistics, and runs the
-//! deterministic policy (the action mean) until `episodes` episodes have ended on each backend.
+//! unless overridden), builds the actor-critic of `[policy]` (the factory `train` uses) with the
+//! checkpoint's weights and normalizer statistics, and runs the deterministic policy (the action
+//! mean) until `episodes` episodes have ended on each backend.
 //! With `backend=both` (sim-to-sim) the same policy runs in rapier and in MuJoCo (MuJoCo needs
 //! the `mujoco` feature) and the metrics are printed side by side, as a table and as one JSON
 //! line:
@@ -25,7 +26,7 @@ use gbc_core::config::{self, CliArgs, Override};
 use gbc_core::robot::description::load_robot;
 use gbc_core::vec_env::VecEnv;
 use gbc_envs::env::BackendKind;
-use gbc_rl::modules::actor_critic::{ActorCritic, MlpActorCritic};
+use gbc_rl::modules::actor_critic::ActorCritic;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -57,6 +58,9 @@ struct Metrics {
     episode_reward: BTreeMap<String, f64>,
     /// `track* term -> episode_reward / |weight|`.
     tracking_index: BTreeMap<String, f64>,
+    /// The task's `managers.metrics` (e.g. the paper's sigma-0.4 tracking indices), mean over
+    /// all played steps of the per-step mean over the envs with a reference.
+    metrics: BTreeMap<String, f64>,
 }
 
 fn take_str(cli: &mut CliArgs, key: &str) -> Result<Option<String>> {
@@ -103,13 +107,7 @@ fn run() -> Result<()> {
     let backends = backends.unwrap_or_else(|| vec![cfg.env.backend]);
     let robot = load_robot(&robot_toml(&cfg.task.robot))?;
     gbc_rl::runners::seed_torch(cfg.train.seed, cfg.train.torch_threads);
-    if cfg.policy.class != "mlp" {
-        bail!(
-            "{}: policy.class: `{}` is not supported by play yet (known: mlp)",
-            task.source.display(),
-            cfg.policy.class
-        );
-    }
+    let policy_cfg = cfg.policy.policy_config(&task.source)?;
     let ck = gbc_rl::checkpoint::load(&checkpoint)?;
     tracing::info!(
         iteration = ck.iteration,
@@ -127,10 +125,10 @@ fn run() -> Result<()> {
         t.config.env.backend = backend;
         let mut env = tasks::build_env_with(&t, &robot, reference.clone())
             .with_context(|| format!("building the {backend:?} environment"))?;
-        let mut policy = MlpActorCritic::new(
+        let mut policy = gbc_rl::modules::factory::build_policy(
+            &policy_cfg,
             &env.observation_spec(),
             env.num_actions(),
-            cfg.policy.mlp.clone(),
             cfg.train.seed,
         )?;
         policy.load_state_dict(&ck.policy).with_context(|| {
@@ -141,7 +139,7 @@ fn run() -> Result<()> {
             )
         })?;
         policy.set_training(false);
-        let m = evaluate(&mut env, &policy, &t.config, &t.source, episodes)
+        let m = evaluate(&mut env, policy.as_ref(), &t.config, &t.source, episodes)
             .with_context(|| format!("playing on {backend:?}"))?;
         results.push((backend, m));
     }
@@ -175,10 +173,25 @@ fn load_config(
     episodes: usize,
     noise: bool,
 ) -> Result<LoadedTask> {
-    let run_cfg = checkpoint
-        .parent()
+    // A multi-stage run keeps its config at the run root and each stage's checkpoints in
+    // `<k>_<stage>/`: such a checkpoint plays in its stage's world.
+    let parent = checkpoint.parent();
+    let stage_dir = parent
+        .and_then(|d| d.file_name())
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.split_once('_'))
+        .filter(|(k, s)| k.parse::<usize>().is_ok() && tasks::config::STAGES.contains(s))
+        .map(|(_, s)| s.to_string());
+    let run_cfg = parent
         .map(|d| d.join("config.toml"))
-        .filter(|p| p.is_file());
+        .filter(|p| p.is_file())
+        .or_else(|| {
+            stage_dir.as_ref()?;
+            parent?
+                .parent()
+                .map(|d| d.join("config.toml"))
+                .filter(|p| p.is_file())
+        });
     let (mut table, source) = match &run_cfg {
         Some(p) => {
             tracing::info!("config of the run: {}", p.display());
@@ -239,17 +252,24 @@ fn load_config(
     }
     config::apply_overrides(&mut table, &cli.overrides)?;
     let config: TaskConfig = config::from_table(table.clone(), &source)?;
-    Ok(LoadedTask {
+    let task = LoadedTask {
         config,
         table,
         source,
-    })
+    };
+    match stage_dir {
+        Some(stage) if run_cfg.is_some() => {
+            tracing::info!(stage = %stage, "playing in the world of the checkpoint's stage");
+            Ok(tasks::config::stage_task(&task, &stage)?)
+        }
+        _ => Ok(task),
+    }
 }
 
 /// Runs the deterministic policy until every env has finished its quota of episodes.
 fn evaluate(
     env: &mut gbc_envs::env::ManagerBasedRlEnv,
-    policy: &MlpActorCritic,
+    policy: &dyn ActorCritic,
     cfg: &TaskConfig,
     source: &Path,
     episodes: usize,
@@ -278,6 +298,7 @@ fn evaluate(
     let bar = gbc_core::logging::progress_bar(episodes as u64, "episodes");
     let mut obs = env.reset()?;
     let mut steps = 0usize;
+    let mut metric_sums: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     while counted < episodes {
         if steps >= cap {
             bail!(
@@ -288,6 +309,13 @@ fn evaluate(
         obs = env.step(&actions)?.obs;
         steps += 1;
         let m = env.managers();
+        for (name, v) in m.metrics.values() {
+            if v.is_finite() {
+                let e = metric_sums.entry(name.clone()).or_insert((0.0, 0));
+                e.0 += *v as f64;
+                e.1 += 1;
+            }
+        }
         let (term, trunc) = (m.termination.terminated(), m.termination.truncated());
         let reward = m.reward.reward();
         for t in 0..nt {
@@ -342,6 +370,10 @@ fn evaluate(
         mean_episode_return: tot_ret / k,
         episode_reward,
         tracking_index,
+        metrics: metric_sums
+            .into_iter()
+            .map(|(k, (s, c))| (k, s / c.max(1) as f64))
+            .collect(),
     })
 }
 
@@ -369,6 +401,15 @@ fn print_table(results: &[(BackendKind, Metrics)]) {
         ),
     ];
     if let Some((_, first)) = results.first() {
+        for name in first.metrics.keys() {
+            rows.push((
+                format!("Metrics/{name}"),
+                results
+                    .iter()
+                    .map(|r| r.1.metrics.get(name).copied().unwrap_or(f64::NAN))
+                    .collect(),
+            ));
+        }
         for name in first.tracking_index.keys() {
             rows.push((
                 format!("tracking index {name}"),

@@ -1,16 +1,33 @@
 //! `cargo run --release --bin train -- task=h1_2_imitate [key.path=value ...]`
 //!
 //! Loads the task config (printing the merged result and saving it in the run folder), loads
-//! the robot, builds the manager-based environment and trains the policy with PPO, writing
-//! progress.csv, TensorBoard events, checkpoints and a learning-curve PNG into the run folder.
+//! the robot, builds the task's reference dataset if it is missing, then runs the stages of
+//! `train.stages` in order, each in its own environment (the task config with the stage's
+//! `[stage.NAME]` overrides):
+//! - `ppo`: PPO on the task's environment;
+//! - `dagger_stage1`: PPO in the simplified world of DAgger-MMPPO stage 1 (fixed base, ground
+//!   off, base-state observations from the reference), giving the prior `pi_D`;
+//! - `dagger_stage2`: PPO on full physics from `pi_D`, plus the imitation loss towards the
+//!   frozen, LoRA-adapted `pi_D` teacher (paper Algorithm 2).
+//!
+//! A stage after the first starts from the previous stage's policy. Each stage writes
+//! progress.csv, TensorBoard events, checkpoints and PNG plots (one sub-folder per stage when
+//! there are several); the final actor is exported to TorchScript (`policy.pt`).
+//! `resume=PATH` continues the first stage from a checkpoint; `prior=PATH` gives
+//! `dagger_stage2` its prior when it is the first stage.
 
+use anyhow::Context;
 use gbc_core::config::CliArgs;
 use gbc_core::robot::description::load_robot;
 use gbc_core::vec_env::VecEnv;
-use gbc_rl::runners::{OnPolicyRunner, RunnerConfig};
-use std::path::PathBuf;
+use gbc_rl::modules::ActorCritic;
+use gbc_rl::modules::dagger::{DaggerImitation, LoraTeacher};
+use gbc_rl::runners::{IterationStats, OnPolicyRunner, RunnerConfig};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use tasks::config::{load_task, robot_toml};
+use tasks::config::{LoadedTask, check_stages, load_task, robot_toml, stage_task};
+use tch::Tensor;
 
 fn main() -> ExitCode {
     gbc_core::runtime::ensure_passive_omp();
@@ -24,16 +41,36 @@ fn main() -> ExitCode {
     }
 }
 
+fn path_arg(cli: &mut CliArgs, key: &str) -> anyhow::Result<Option<PathBuf>> {
+    match cli.take(key) {
+        None => Ok(None),
+        Some(v) => v
+            .as_str()
+            .map(|s| Some(PathBuf::from(s)))
+            .ok_or_else(|| anyhow::anyhow!("{key}=...: expected a path, got `{v}`")),
+    }
+}
+
+type StateDict = BTreeMap<String, Tensor>;
+
+fn copy_state(policy: &dyn ActorCritic) -> StateDict {
+    policy
+        .state_dict()
+        .into_iter()
+        .map(|(n, t)| (n, t.detach().copy()))
+        .collect()
+}
+
 fn run() -> anyhow::Result<()> {
     let mut cli = CliArgs::parse(std::env::args().skip(1))?;
-    let runs_root = cli
-        .take("runs_dir")
-        .and_then(|v| v.as_str().map(PathBuf::from))
-        .unwrap_or_else(|| PathBuf::from("runs"));
+    let runs_root = path_arg(&mut cli, "runs_dir")?.unwrap_or_else(|| PathBuf::from("runs"));
+    let resume = path_arg(&mut cli, "resume")?;
+    let prior_path = path_arg(&mut cli, "prior")?;
     if let Some(extra) = cli.positional.first() {
         anyhow::bail!("unexpected argument `{extra}`: arguments are task=NAME and key.path=value");
     }
     let task = load_task(&cli, "h1_2_imitate")?;
+    check_stages(&task)?;
     let merged = gbc_core::config::to_toml_string(&task.table);
     let run_dir = runs_root
         .join(&task.config.task.name)
@@ -69,61 +106,162 @@ fn run() -> anyhow::Result<()> {
     if let Some(dir) = tasks::ensure_dataset(&task, &robot)? {
         println!("reference dataset built in {}", dir.display());
     }
-    let t0 = std::time::Instant::now();
-    let env = tasks::build_env(&task, &robot)?;
-    tracing::info!(
-        num_envs = cfg.env.num_envs,
-        backend = ?cfg.env.backend,
-        obs = ?env.observation_spec(),
-        actions = env.num_actions(),
-        "environment built in {:.1} s",
-        t0.elapsed().as_secs_f64()
-    );
-    for stage in &cfg.train.stages {
-        match stage.as_str() {
-            "ppo" => {}
-            "dagger_stage1" | "dagger_stage2" => anyhow::bail!(
-                "{}: train.stages: `{stage}` (DAgger-MMPPO) is not implemented yet (issue #8); \
-                 use train.stages=[\"ppo\"]",
-                task.source.display()
-            ),
-            other => anyhow::bail!(
-                "{}: train.stages: unknown stage `{other}` (known: ppo)",
-                task.source.display()
-            ),
+    let reference = tasks::load_reference(&task)?;
+    let policy_cfg = cfg.policy.policy_config(&task.source)?;
+    let t_all = std::time::Instant::now();
+
+    let mut prior: Option<StateDict> = match &prior_path {
+        Some(p) => Some(gbc_rl::checkpoint::load(p)?.policy),
+        None => None,
+    };
+    let stages = cfg.train.stages.clone();
+    let mut summary = Vec::new();
+    let mut final_policy: Option<(StateDict, LoadedTask)> = None;
+    for (k, stage) in stages.iter().enumerate() {
+        let st = stage_task(&task, stage)?;
+        let scfg = &st.config;
+        let iterations = scfg
+            .stage
+            .get(stage)
+            .and_then(|s| s.max_iterations)
+            .unwrap_or(scfg.train.max_iterations);
+        let stage_dir = if stages.len() == 1 {
+            run_dir.clone()
+        } else {
+            run_dir.join(format!("{}_{stage}", k + 1))
+        };
+        let t0 = std::time::Instant::now();
+        let env = tasks::build_env_with(&st, &robot, reference.clone())
+            .with_context(|| format!("stage `{stage}`: building the environment"))?;
+        tracing::info!(
+            stage = %stage,
+            num_envs = scfg.env.num_envs,
+            backend = ?scfg.env.backend,
+            base = ?scfg.env.base,
+            ground = scfg.env.ground,
+            obs = ?env.observation_spec(),
+            actions = env.num_actions(),
+            "environment built in {:.1} s",
+            t0.elapsed().as_secs_f64()
+        );
+        let spec = env.observation_spec();
+        let na = env.num_actions();
+        let mut policy =
+            gbc_rl::modules::factory::build_policy(&policy_cfg, &spec, na, scfg.train.seed)?;
+        if let Some(p) = &prior {
+            policy
+                .load_state_dict(p)
+                .with_context(|| format!("stage `{stage}`: starting from the previous policy"))?;
         }
+        let teacher = if stage == "dagger_stage2" {
+            let p = prior.as_ref().ok_or_else(|| {
+                anyhow::anyhow!(
+                    "{}: train.stages: `dagger_stage2` needs the stage-1 prior: list \
+                     `dagger_stage1` before it, or pass prior=PATH/model_N.safetensors",
+                    task.source.display()
+                )
+            })?;
+            let mut t =
+                gbc_rl::modules::factory::build_policy(&policy_cfg, &spec, na, scfg.train.seed)?;
+            t.load_state_dict(p)?;
+            let dagger = scfg
+                .stage
+                .get(stage)
+                .map(|s| s.dagger.clone())
+                .unwrap_or_default();
+            Some(LoraTeacher::new(t, dagger, scfg.train.seed)?)
+        } else {
+            None
+        };
+        tracing::info!(stage = %stage, class = %scfg.policy.class, iterations, "policy built");
+        let runner_cfg = RunnerConfig {
+            log_dir: Some(stage_dir.clone()),
+            seed: scfg.train.seed,
+            ..scfg.runner.clone()
+        };
+        let mut runner = OnPolicyRunner::new(env, policy, scfg.algorithm.clone(), runner_cfg)?;
+        if let Some(t) = teacher {
+            runner.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
+        }
+        if k == 0
+            && let Some(r) = &resume
+        {
+            runner.load(r)?;
+            tracing::info!(
+                iteration = runner.iteration(),
+                "resumed from {}",
+                r.display()
+            );
+        }
+        println!(
+            "stage {}/{}: `{stage}`, {iterations} iterations, {} envs ({:?} base, ground {})",
+            k + 1,
+            stages.len(),
+            scfg.env.num_envs,
+            scfg.env.base,
+            if scfg.env.ground { "on" } else { "off" }
+        );
+        let stats = runner.learn(iterations)?;
+        tasks::report::plot_stage(&stage_dir, &format!("{} ({stage})", cfg.task.name), &stats)?;
+        summary.push(stage_summary(
+            stage,
+            &stats,
+            t0.elapsed().as_secs_f64(),
+            &stage_dir,
+        ));
+        prior = Some(copy_state(&runner.policy));
+        final_policy = Some((copy_state(&runner.policy), st));
     }
-    let spec = env.observation_spec();
-    let policy = gbc_rl::modules::factory::build_policy(
-        &cfg.policy.policy_config(&task.source)?,
-        &spec,
-        env.num_actions(),
-        cfg.train.seed,
-    )?;
-    tracing::info!(class = %cfg.policy.class, "policy built");
-    let runner_cfg = RunnerConfig {
-        log_dir: Some(run_dir.clone()),
-        seed: cfg.train.seed,
-        ..cfg.runner.clone()
-    };
-    let mut runner = OnPolicyRunner::new(env, policy, cfg.algorithm.clone(), runner_cfg)?;
-    let stats = runner.learn(cfg.train.max_iterations)?;
-    let col = |f: &dyn Fn(&gbc_rl::runners::IterationStats) -> f64| -> Vec<f64> {
-        stats.iter().map(f).collect()
-    };
-    let curves = [
-        (
-            "mean episode return",
-            col(&|s| s.mean_episode_return.unwrap_or(f64::NAN)),
-        ),
-        (
-            "mean episode length (steps)",
-            col(&|s| s.mean_episode_length.unwrap_or(f64::NAN)),
-        ),
-        ("mean step reward", col(&|s| s.mean_step_reward)),
-    ];
-    let png = run_dir.join("learning_curve.png");
-    tasks::report::plot_curves(&png, &format!("{} (PPO)", cfg.task.name), &curves)?;
+
+    let mut exported = None;
+    if let Some((state, st)) = final_policy {
+        let env = tasks::build_env_with(&st, &robot, reference.clone())?;
+        let spec = env.observation_spec();
+        let mut p = gbc_rl::modules::factory::build_policy(
+            &policy_cfg,
+            &spec,
+            env.num_actions(),
+            st.config.train.seed,
+        )?;
+        p.load_state_dict(&state)?;
+        p.set_training(false);
+        let espec = gbc_rl::export::ExportSpec::new(&spec, &p.actor_groups(), env.num_actions())?;
+        let pt = run_dir.join("policy.pt");
+        gbc_rl::export::export_torchscript(p.as_ref(), &espec, &pt)
+            .context("exporting the policy to TorchScript")?;
+        exported = Some(pt);
+    }
+
+    println!(
+        "\ntrain: `{}` in {:.0} s",
+        cfg.task.name,
+        t_all.elapsed().as_secs_f64()
+    );
+    for line in &summary {
+        println!("  {line}");
+    }
+    println!(
+        "run folder: {} (config.toml; per stage: progress.csv, TensorBoard events, \
+         model_<it>.safetensors, learning_curve.png, rewards.png, curriculum.png)",
+        run_dir.display()
+    );
+    if let Some(pt) = exported {
+        println!(
+            "TorchScript policy: {} (inputs in {})",
+            pt.display(),
+            pt.with_extension("json").display()
+        );
+    }
+    if let Some(ck) = last_checkpoint(&run_dir) {
+        println!(
+            "play it: cargo run --release --bin play -- checkpoint={} episodes=32",
+            ck.display()
+        );
+    }
+    Ok(())
+}
+
+fn stage_summary(stage: &str, stats: &[IterationStats], secs: f64, dir: &Path) -> String {
     let first = stats
         .first()
         .map(|s| s.mean_step_reward)
@@ -133,14 +271,41 @@ fn run() -> anyhow::Result<()> {
         .last()
         .and_then(|s| s.mean_episode_length)
         .unwrap_or(f64::NAN);
-    println!(
-        "\ntrain: {} iterations of PPO on `{}` in {:.0} s; mean step reward {first:.4} -> \
-         {last:.4}, mean episode length {len:.0} steps.\nrun folder: {} (config.toml, \
-         progress.csv, TensorBoard events, checkpoints, learning_curve.png)",
+    format!(
+        "{stage}: {} iterations in {secs:.0} s; mean step reward {first:.4} -> {last:.4}, \
+         mean episode length {len:.0} steps ({})",
         stats.len(),
-        cfg.task.name,
-        t0.elapsed().as_secs_f64(),
-        run_dir.display()
-    );
-    Ok(())
+        dir.display()
+    )
+}
+
+/// The newest `model_<it>.safetensors` of the run (the last stage's last checkpoint).
+fn last_checkpoint(run_dir: &Path) -> Option<PathBuf> {
+    let mut dirs = vec![run_dir.to_path_buf()];
+    let mut subs: Vec<PathBuf> = std::fs::read_dir(run_dir)
+        .ok()?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    subs.sort();
+    dirs.extend(subs);
+    let mut best: Option<(PathBuf, usize)> = None;
+    for d in dirs.iter().rev() {
+        for e in std::fs::read_dir(d).ok()?.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if let Some(it) = name
+                .strip_prefix("model_")
+                .and_then(|s| s.strip_suffix(".safetensors"))
+                .and_then(|s| s.parse::<usize>().ok())
+                && best.as_ref().is_none_or(|(_, b)| it > *b)
+            {
+                best = Some((e.path(), it));
+            }
+        }
+        if best.is_some() {
+            break;
+        }
+    }
+    best.map(|(p, _)| p)
 }

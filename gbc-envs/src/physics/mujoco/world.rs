@@ -55,8 +55,10 @@ impl ParamsRow<'_> {
         if !self.mass_scale.iter().all(|&s| s.is_finite() && s > 0.0) {
             return Err("mass_scale must be finite and > 0".into());
         }
-        if !pos(self.payload) || !self.com_offset.iter().all(|x| x.is_finite()) {
-            return Err("payload must be >= 0 and com_offset finite".into());
+        // A negative payload removes mass (Isaac Lab's `add_mass` over [-5, 5] kg, as rapier
+        // accepts it); the torso mass left is checked where the model is randomized.
+        if !self.payload.is_finite() || !self.com_offset.iter().all(|x| x.is_finite()) {
+            return Err("payload and com_offset must be finite".into());
         }
         if !pos(self.friction_scale)
             || !self.kp_scale.iter().all(|&s| pos(s))
@@ -382,6 +384,15 @@ impl World {
             let b = lay.link_body[t];
             // A point mass at the CoM: mass only, no inertia about the CoM.
             mass[b] += p.payload as f64;
+            if mass[b] <= 0.0 {
+                return Err(CoreError::Invalid {
+                    context: "MuJoCo reset".into(),
+                    message: format!(
+                        "payload {} kg leaves the torso link a mass of {} kg (must stay > 0)",
+                        p.payload, mass[b]
+                    ),
+                });
+            }
             for k in 0..3 {
                 ipos[3 * b + k] += p.com_offset[k] as f64;
             }

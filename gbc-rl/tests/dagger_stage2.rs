@@ -1,0 +1,217 @@
+//! DAgger-MMPPO stage 2 inside PPO, with the MLP policy the imitation tasks use by default:
+//! the MLP's LoRA teacher moves only its adapters; the auxiliary imitation loss pulls the PPO
+//! actor to the teacher; and the TorchScript export of the actor reproduces the Rust forward
+//! pass (MLP and MMTransformer, rows with and without a reference).
+
+use std::collections::BTreeMap;
+
+use gbc_core::vec_env::{
+    ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP, ReferenceObservation, VecEnv,
+};
+use gbc_rl::algorithms::PpoConfig;
+use gbc_rl::envs::toy::{PointMassConfig, PointMassTracking};
+use gbc_rl::export::{ExportSpec, export_torchscript, load_torchscript, run_module};
+use gbc_rl::modules::dagger::{DaggerConfig, DaggerImitation, LoraTeacher};
+use gbc_rl::modules::{
+    ActorCritic, MlpActorCritic, MlpActorCriticConfig, MmTransformerActorCritic,
+    MmTransformerConfig, TokenizerConfig,
+};
+use gbc_rl::rng::TrainerRng;
+use gbc_rl::runners::{OnPolicyRunner, RunnerConfig};
+use tch::{Kind, Tensor};
+
+fn mlp(spec: &ObservationSpec, seed: u64) -> MlpActorCritic {
+    MlpActorCritic::new(
+        spec,
+        2,
+        MlpActorCriticConfig {
+            actor_hidden_dims: vec![32, 32],
+            critic_hidden_dims: vec![32, 32],
+            use_reference: spec.reference_dim.is_some(),
+            ..Default::default()
+        },
+        seed,
+    )
+    .unwrap()
+}
+
+fn sq_dist(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b)
+        .square()
+        .sum_dim_intlist(-1, false, Kind::Float)
+        .mean(Kind::Float)
+        .double_value(&[])
+}
+
+fn tracking_env(seed: u64) -> PointMassTracking {
+    PointMassTracking::new(PointMassConfig {
+        num_envs: 64,
+        seed,
+        ..Default::default()
+    })
+}
+
+#[test]
+fn the_mlp_teacher_learns_through_its_adapters_only() {
+    let mut env = tracking_env(1);
+    let spec = env.observation_spec();
+    let obs = env.reset().unwrap();
+    let config = DaggerConfig {
+        teacher_learning_rate: 3e-3,
+        ..Default::default()
+    };
+    let mut teacher = LoraTeacher::new(Box::new(mlp(&spec, 2)), config, 0).unwrap();
+    // Only adapters train: 3 linears, A and B each.
+    assert_eq!(teacher.net.actor_parameters().len(), 6);
+    assert!(teacher.net.critic_parameters().is_empty());
+    let before: BTreeMap<String, Tensor> = teacher
+        .net
+        .state_dict()
+        .into_iter()
+        .map(|(n, t)| (n, t.copy()))
+        .collect();
+    // A fresh adapter (B = 0) leaves the prior unchanged.
+    let prior = mlp(&spec, 2);
+    let a0 = teacher.actions(&obs).unwrap();
+    assert!(a0.allclose(
+        &tch::no_grad(|| prior.act_inference(&obs).unwrap()),
+        1e-6,
+        1e-6,
+        false
+    ));
+
+    let target = tch::no_grad(|| mlp(&spec, 9).act_inference(&obs).unwrap());
+    let d0 = sq_dist(&a0, &target);
+    for _ in 0..60 {
+        teacher.update(&obs, &target, 0.0).unwrap();
+    }
+    let d1 = sq_dist(&teacher.actions(&obs).unwrap(), &target);
+    assert!(d1 < 0.5 * d0, "teacher-target distance {d0} -> {d1}");
+    let mut moved = 0;
+    for (n, t) in teacher.net.state_dict() {
+        let b = before.get(&n).unwrap_or_else(|| panic!("new tensor {n}"));
+        if n.starts_with("actor_lora.") {
+            moved += usize::from(!t.equal(b));
+        } else {
+            assert!(t.equal(b), "frozen {n} changed");
+        }
+    }
+    assert!(moved >= 3, "only {moved} adapter tensors moved");
+}
+
+/// PPO with the stage-2 auxiliary loss (teacher frozen, rho = 1) ends far closer to the teacher
+/// than the same PPO run without it, from the same start.
+#[test]
+fn the_imitation_loss_pulls_the_ppo_actor_to_the_teacher() {
+    let spec = tracking_env(3).observation_spec();
+    let probe = tracking_env(5).reset().unwrap();
+    let teacher_net = mlp(&spec, 11);
+    let target = tch::no_grad(|| teacher_net.act_inference(&probe).unwrap());
+    let run = |with_dagger: bool| -> f64 {
+        let cfg = RunnerConfig {
+            progress: false,
+            save_interval: 0,
+            num_steps_per_env: 16,
+            ..Default::default()
+        };
+        let mut r =
+            OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+        if with_dagger {
+            let dagger = DaggerConfig {
+                imitation_weight: 1.0,
+                rho_start: 1.0,
+                rho_end: 1.0,
+                ..Default::default()
+            };
+            let t = LoraTeacher::new(Box::new(mlp(&spec, 11)), dagger, 0).unwrap();
+            r.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
+        }
+        let stats = r.learn(8).unwrap();
+        if with_dagger {
+            let names: Vec<&str> = stats[0]
+                .update
+                .auxiliary
+                .iter()
+                .map(|(n, _)| n.as_str())
+                .collect();
+            assert!(names.contains(&"dagger/imitation_nll"), "{names:?}");
+            assert!(names.contains(&"dagger/rho"), "{names:?}");
+        }
+        tch::no_grad(|| sq_dist(&r.policy.act_inference(&probe).unwrap(), &target))
+    };
+    let plain = run(false);
+    let dagger = run(true);
+    assert!(
+        dagger < 0.3 * plain,
+        "distance to the teacher: {dagger} with DAgger vs {plain} without"
+    );
+}
+
+fn check_round_trip(policy: &dyn ActorCritic, spec: &ObservationSpec, dir: &std::path::Path) {
+    let espec = ExportSpec::new(spec, &policy.actor_groups(), 2).unwrap();
+    let path = dir.join("policy.pt");
+    let json = export_torchscript(policy, &espec, &path).unwrap();
+    assert!(json.is_file());
+    let module = load_torchscript(&path).unwrap();
+    // A batch the trace never saw: other values, another size, garbage in masked rows.
+    let mut rng = TrainerRng::seed_from_u64(17);
+    let b = 9;
+    let x = rng.normal_tensor(&[b, spec.group_dim(POLICY_GROUP).unwrap() as i64]);
+    let mut inputs = vec![x.shallow_clone()];
+    let mut reference = None;
+    if let Some(r) = spec.reference_dim {
+        let mask = Tensor::from_slice(&[true, false, true, true, false, false, true, false, true]);
+        let ref_obs = rng.normal_tensor(&[b, r as i64]);
+        // Masked rows may hold anything.
+        let _ = ref_obs.get(1).fill_(1e9);
+        inputs.push(ref_obs.shallow_clone());
+        inputs.push(mask.shallow_clone());
+        reference = Some(ReferenceObservation { obs: ref_obs, mask });
+    }
+    let obs = Observations::new(vec![(POLICY_GROUP.into(), x)], reference);
+    let want = tch::no_grad(|| policy.act_inference(&obs).unwrap());
+    let got = run_module(&module, &inputs).unwrap();
+    assert_eq!(got.size(), [b, 2]);
+    let err = (&got - &want).abs().max().double_value(&[]);
+    assert!(
+        err < 1e-5,
+        "TorchScript vs Rust forward: max abs error {err}"
+    );
+}
+
+#[test]
+fn torchscript_export_matches_the_rust_forward_pass() {
+    let dir = tempfile::tempdir().unwrap();
+    // MLP with the reference stream and running normalization folded in.
+    let mut env = tracking_env(7);
+    let spec = env.observation_spec();
+    let mut m = mlp(&spec, 3);
+    let obs = env.reset().unwrap();
+    m.update_normalization(&obs);
+    m.update_normalization(&obs);
+    m.set_training(false);
+    check_round_trip(&m, &spec, dir.path());
+
+    // MMTransformer with the key-padding mask.
+    let spec = ObservationSpec {
+        groups: vec![ObsGroupSpec {
+            name: POLICY_GROUP.into(),
+            dim: 4,
+        }],
+        reference_dim: Some(4),
+    };
+    let c = MmTransformerConfig {
+        d_model: 16,
+        num_heads: 2,
+        num_layers: 2,
+        observation: TokenizerConfig::per_term(vec![2, 2]),
+        reference: TokenizerConfig::per_term(vec![2, 2]),
+        critic_hidden_dims: vec![16],
+        ..Default::default()
+    };
+    let mut t = MmTransformerActorCritic::new(&spec, 2, c, 5).unwrap();
+    t.set_training(false);
+    let sub = dir.path().join("mmt");
+    std::fs::create_dir_all(&sub).unwrap();
+    check_round_trip(&t, &spec, &sub);
+}
