@@ -63,5 +63,13 @@ fn main() -> anyhow::Result<()> {
     emit("manager_time_share", (total - physics) / total, "fraction");
     emit("physics_ms_per_step", 1e3 * physics / steps as f64, "ms");
     emit("env_ms_per_step", 1e3 * total / steps as f64, "ms");
+    // The physics timer wraps exactly the backend's batched step (all worlds, decimation
+    // substeps, state written to the components), i.e. bare stepping of the same worlds; the
+    // rest of the env step is this framework's overhead around it.
+    let peer = match task.config.env.backend {
+        gbc_envs::env::BackendKind::Mujoco => "overhead_vs_bare_mujoco",
+        gbc_envs::env::BackendKind::Rapier => "overhead_vs_bare_rapier",
+    };
+    emit(peer, total / physics - 1.0, "fraction");
     Ok(())
 }
