@@ -76,6 +76,8 @@ struct Standing {
     sim: RapierBackend,
     comps: gbc_core::components::Components,
     q0: Vec<f32>,
+    /// Root height at the start.
+    z0: f32,
 }
 
 fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, String)> {
@@ -98,7 +100,19 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
         torso_link: res.torso_link,
         ..Default::default()
     };
-    let mut sim = RapierBackend::build(&model, &DofDrive::from_description(&res), &opts, worlds)?;
+    // The standing setting (as in `tests/physics_standing.rs` and MuJoCo's reference script):
+    // the training ankle gains cannot hold the robot upright under PD alone (an inverted
+    // pendulum needs `2 kp > m g h`), and a fallen robot would time a different contact load.
+    let mut drives = DofDrive::from_description(&res);
+    let load_bearing = regex::Regex::new("hip|knee|ankle|torso|waist")?;
+    for (d, name) in drives.iter_mut().zip(model.dof_names()) {
+        if load_bearing.is_match(name) {
+            d.stiffness = 1000.0;
+            d.damping = 20.0;
+            d.armature = d.armature.max(0.01);
+        }
+    }
+    let mut sim = RapierBackend::build(&model, &drives, &opts, worlds)?;
     let mut comps = sim.new_components();
     let q0: Vec<f32> = res.q0.iter().map(|&x| x as f32).collect();
     let ids: Vec<usize> = (0..worlds).collect();
@@ -111,7 +125,15 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
     for row in comps.targets.pos.chunks_mut(q0.len()) {
         row.copy_from_slice(&q0);
     }
-    Ok((Standing { sim, comps, q0 }, desc.name))
+    Ok((
+        Standing {
+            sim,
+            comps,
+            q0,
+            z0: z,
+        },
+        desc.name,
+    ))
 }
 
 fn run_mujoco(script: &Path) -> Result<serde_json::Value> {
@@ -158,6 +180,13 @@ fn main() -> Result<()> {
     });
     if st.comps.invalid[0] != 0 {
         bail!("standing world diverged");
+    }
+    let z_end = st.comps.root.pos_w[2];
+    if z_end < 0.8 * st.z0 {
+        bail!(
+            "the robot fell while timed (root z {z_end:.3} m from {:.3} m)",
+            st.z0
+        );
     }
     let sps = steps as f64 / elapsed;
     emit("steps_per_s", sps, "1/s", &robot);
