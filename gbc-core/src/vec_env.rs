@@ -208,4 +208,87 @@ pub trait VecEnv {
     fn reset(&mut self) -> Result<Observations>;
     /// Applies `actions` (`[N, A]` f32) and advances one control step.
     fn step(&mut self, actions: &Tensor) -> Result<StepResult>;
+    /// The left-right mirror of observations and actions (for the symmetry loss), when every
+    /// term of every group can be mirrored.
+    fn symmetry(&self) -> Option<SymmetrySpec> {
+        None
+    }
+}
+
+/// A column permutation with sign flips: `mirrored[i] = sign[i] * x[src[i]]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MirrorMap {
+    pub src: Vec<usize>,
+    pub sign: Vec<f32>,
+}
+
+impl MirrorMap {
+    pub fn identity(n: usize) -> Self {
+        Self {
+            src: (0..n).collect(),
+            sign: vec![1.0; n],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.src.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.src.is_empty()
+    }
+
+    /// `[B, W]` -> its mirror (same device and dtype).
+    pub fn apply(&self, x: &Tensor) -> Tensor {
+        let idx = Tensor::from_slice(&self.src.iter().map(|&i| i as i64).collect::<Vec<_>>())
+            .to_device(x.device());
+        let sign = Tensor::from_slice(&self.sign)
+            .to_device(x.device())
+            .to_kind(x.kind());
+        x.index_select(1, &idx) * sign
+    }
+}
+
+/// How an environment's observations and actions mirror left to right (the robot's symmetry
+/// map applied term by term).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SymmetrySpec {
+    /// One map per observation group (every group of [`ObservationSpec::groups`]).
+    pub groups: Vec<(String, MirrorMap)>,
+    /// The reference stream's map (its mask is unchanged by mirroring).
+    pub reference: Option<MirrorMap>,
+    pub actions: MirrorMap,
+}
+
+impl SymmetrySpec {
+    /// The mirrored batch: every group and the reference stream mapped, masks kept.
+    pub fn mirror_observations(&self, obs: &Observations) -> Result<Observations> {
+        let mut groups = Vec::with_capacity(obs.groups.len());
+        for (name, x) in &obs.groups {
+            let m = self
+                .groups
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, m)| m)
+                .ok_or_else(|| CoreError::Invalid {
+                    context: "symmetry".into(),
+                    message: format!("no mirror map for observation group `{name}`"),
+                })?;
+            groups.push((name.clone(), m.apply(x)));
+        }
+        let reference = match (&obs.reference, &self.reference) {
+            (Some(r), Some(m)) => Some(ReferenceObservation {
+                obs: m.apply(&r.obs),
+                mask: r.mask.shallow_clone(),
+            }),
+            (None, _) => None,
+            (Some(_), None) => {
+                return Err(CoreError::Invalid {
+                    context: "symmetry".into(),
+                    message: "the batch has a reference stream but no mirror map for it".into(),
+                });
+            }
+        };
+        Ok(Observations::new(groups, reference))
+    }
 }

@@ -192,6 +192,95 @@ pub trait ObservationTerm: Send {
     fn dim(&self) -> usize;
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]);
     fn reset(&mut self, _env_ids: &[usize]) {}
+    /// The term's left-right mirror, per output column `(source column, sign)` (see
+    /// [`Mirror`]); `None` when it has none (then the env offers no symmetry loss).
+    fn mirror(&self, _m: &Mirror) -> Option<Vec<(usize, f32)>> {
+        None
+    }
+}
+
+/// The robot's left-right symmetry in the index spaces the terms use: mirror partner and sign
+/// of each DoF, partner of each link and of each foot (index into `RobotInfo::feet`).
+#[derive(Clone, Debug)]
+pub struct Mirror {
+    pub dof_src: Vec<usize>,
+    pub dof_sign: Vec<f32>,
+    pub link_src: Vec<usize>,
+    pub foot_src: Vec<usize>,
+}
+
+impl Mirror {
+    /// From the robot's symmetry map; `None` when a foot's partner is not a foot.
+    pub fn new(sym: &gbc_core::reference::signals::Symmetry, feet: &[usize]) -> Option<Self> {
+        let foot_src = feet
+            .iter()
+            .map(|&l| feet.iter().position(|&k| k == sym.link_mirror[l]))
+            .collect::<Option<Vec<_>>>()?;
+        Some(Mirror {
+            dof_src: sym.dof_mirror.clone(),
+            dof_sign: sym.dof_sign.clone(),
+            link_src: sym.link_mirror.clone(),
+            foot_src,
+        })
+    }
+
+    /// The DoF map (joint positions, velocities, actions over all DoFs).
+    pub fn dofs(&self) -> Vec<(usize, f32)> {
+        self.dof_src
+            .iter()
+            .zip(&self.dof_sign)
+            .map(|(&i, &s)| (i, s))
+            .collect()
+    }
+
+    /// A body-frame vector: polar (velocities, positions, gravity: `y` flips) or axial
+    /// (angular velocities: `x` and `z` flip).
+    pub fn vector(axial: bool) -> Vec<(usize, f32)> {
+        if axial {
+            vec![(0, -1.0), (1, 1.0), (2, -1.0)]
+        } else {
+            vec![(0, 1.0), (1, -1.0), (2, 1.0)]
+        }
+    }
+
+    /// The mirror of a whole row of reference key `key`; `None` for world-frame keys (their
+    /// mirror depends on the heading) and quaternions.
+    pub fn key_row(&self, key: crate::reference::RefKey) -> Option<Vec<(usize, f32)>> {
+        use crate::reference::RefKey as K;
+        Some(match key {
+            K::RootLinVelB | K::ProjectedGravityB => Self::vector(false),
+            K::RootAngVelB => Self::vector(true),
+            K::RootHeight => vec![(0, 1.0)],
+            K::DofPos | K::DofVel => self.dofs(),
+            K::LinkPosB => self
+                .link_src
+                .iter()
+                .flat_map(|&l| {
+                    Self::vector(false)
+                        .into_iter()
+                        .map(move |(c, s)| (3 * l + c, s))
+                })
+                .collect(),
+            K::FeetContact => self.foot_src.iter().map(|&f| (f, 1.0)).collect(),
+            K::FeetPhase => self
+                .foot_src
+                .iter()
+                .flat_map(|&f| [(2 * f, 1.0), (2 * f + 1, 1.0)])
+                .collect(),
+            _ => return None,
+        })
+    }
+
+    /// `row` restricted to the selected `cols` (output column `i` is `cols[i]`); `None` when a
+    /// selected column's partner is not selected.
+    pub fn select(row: &[(usize, f32)], cols: &[usize]) -> Option<Vec<(usize, f32)>> {
+        cols.iter()
+            .map(|&c| {
+                let (src, s) = *row.get(c)?;
+                cols.iter().position(|&k| k == src).map(|j| (j, s))
+            })
+            .collect()
+    }
 }
 
 /// What an event term may change: the physical parameters and the root kicks.

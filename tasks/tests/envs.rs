@@ -199,3 +199,52 @@ fn missing_dataset_is_explained() {
         assert!(err.contains(part), "`{part}` not in: {err}");
     }
 }
+
+/// The imitation env mirrors every observation group, the reference stream and the actions
+/// through H1-2's symmetry map: each map is an involution of the right width, and the
+/// mirrored reset batch is finite.
+#[test]
+fn imitation_env_has_a_left_right_mirror() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot =
+        gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
+    common::write_dataset(&robot, dir.path(), 2, 2.0);
+    let cli = gbc_core::config::CliArgs::parse([
+        "task=h1_2_imitate".to_string(),
+        "env.num_envs=4".to_string(),
+        format!("dataset.path=\"{}\"", dir.path().display()),
+    ])
+    .unwrap();
+    let task = tasks::config::load_task(&cli, "h1_2_imitate").unwrap();
+    let mut env = tasks::build_env(&task, &robot).unwrap();
+    let sym = env
+        .symmetry()
+        .expect("every term of the imitation task mirrors");
+    let spec = env.observation_spec();
+    let involution = |m: &gbc_core::vec_env::MirrorMap, width: usize, what: &str| {
+        assert_eq!(m.len(), width, "{what}");
+        for i in 0..m.len() {
+            let j = m.src[i];
+            assert_eq!(m.src[j], i, "{what}: column {i}");
+            assert_eq!(m.sign[i] * m.sign[j], 1.0, "{what}: column {i}");
+        }
+    };
+    for g in &spec.groups {
+        let (_, m) = sym.groups.iter().find(|(n, _)| *n == g.name).unwrap();
+        involution(m, g.dim, &g.name);
+    }
+    involution(
+        sym.reference.as_ref().unwrap(),
+        spec.reference_dim.unwrap(),
+        "reference",
+    );
+    involution(&sym.actions, env.num_actions(), "actions");
+    // Left and right really swap: H1-2's first DoF is a left hip joint.
+    assert_ne!(sym.actions.src[0], 0);
+    let obs = env.reset().unwrap();
+    let m = sym.mirror_observations(&obs).unwrap();
+    let back = sym.mirror_observations(&m).unwrap();
+    for ((_, a), (_, b)) in obs.groups.iter().zip(&back.groups) {
+        assert!(a.allclose(b, 0.0, 0.0, false));
+    }
+}

@@ -111,6 +111,7 @@ fn imitation_task_trains_on_a_dataset() {
         "env.num_envs=4",
         "stage.dagger_stage1.max_iterations=2",
         "stage.dagger_stage2.max_iterations=2",
+        "algorithm.symmetry_loss_coef=0.1",
         "runner.num_steps_per_env=8",
         "algorithm.num_mini_batches=2",
         &ds,
@@ -148,6 +149,7 @@ fn imitation_task_trains_on_a_dataset() {
             "Curriculum/sigma_joint_pos",
             "Curriculum/toddler",
             "Metrics/joint_pos_index",
+            "Loss/symmetry/mirror_loss",
         ]
         .into_iter()
         .chain(extra)

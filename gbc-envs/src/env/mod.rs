@@ -95,6 +95,8 @@ pub struct ManagerBasedRlEnv {
     pool: Option<rayon::ThreadPool>,
     actions: Vec<f32>,
     timers: StepTimers,
+    /// The robot's left-right map in the terms' index spaces (`None`: the robot has none).
+    mirror: Option<gbc_managers::term::Mirror>,
 }
 
 impl ManagerBasedRlEnv {
@@ -203,7 +205,11 @@ impl ManagerBasedRlEnv {
             (None, false) => {}
         }
         let a = managers.action.dim();
+        let mirror = gbc_core::reference::signals::Symmetry::from_resolved(&robot.resolved)
+            .ok()
+            .and_then(|sym| gbc_managers::term::Mirror::new(&sym, &managers.robot.feet));
         Ok(ManagerBasedRlEnv {
+            mirror,
             physics,
             comps,
             managers,
@@ -328,6 +334,34 @@ impl VecEnv for ManagerBasedRlEnv {
 
     fn max_episode_length(&self) -> Option<usize> {
         Some(self.managers.state.episode.max_length as usize)
+    }
+
+    /// Every group's and the reference stream's map from their terms' mirrors; the actions
+    /// (joint-position targets over all DoFs) mirror like the DoFs.
+    fn symmetry(&self) -> Option<gbc_core::vec_env::SymmetrySpec> {
+        let m = self.mirror.as_ref()?;
+        let groups = self
+            .managers
+            .observation
+            .groups()
+            .iter()
+            .map(|g| Some((g.name.clone(), g.mirror_map(m)?)))
+            .collect::<Option<Vec<_>>>()?;
+        let reference = match &self.managers.reference {
+            Some(r) => Some(r.mirror_map(m)?),
+            None => None,
+        };
+        if self.managers.action.dim() != m.dof_src.len() {
+            return None;
+        }
+        Some(gbc_core::vec_env::SymmetrySpec {
+            groups,
+            reference,
+            actions: gbc_core::vec_env::MirrorMap {
+                src: m.dof_src.clone(),
+                sign: m.dof_sign.clone(),
+            },
+        })
     }
 
     fn reset(&mut self) -> Result<Observations> {

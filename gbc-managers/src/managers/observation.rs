@@ -49,6 +49,30 @@ impl ObsGroup {
         &self.buf
     }
 
+    /// The group's mirror map (`None` when a term has none): each term's map, repeated over
+    /// its history blocks.
+    pub fn mirror_map(&self, m: &crate::term::Mirror) -> Option<gbc_core::vec_env::MirrorMap> {
+        let mut map = gbc_core::vec_env::MirrorMap {
+            src: Vec::with_capacity(self.dim),
+            sign: Vec::with_capacity(self.dim),
+        };
+        let mut off = 0;
+        for s in &self.slots {
+            let t = s.term.mirror(m)?;
+            if t.len() != s.dim {
+                return None;
+            }
+            for h in 0..s.history {
+                for &(c, sign) in &t {
+                    map.src.push(off + h * s.dim + c);
+                    map.sign.push(sign);
+                }
+            }
+            off += s.dim * s.history;
+        }
+        Some(map)
+    }
+
     /// `(name, columns)` of each term in the group, in buffer order.
     pub fn layout(&self) -> impl Iterator<Item = (&str, usize)> {
         self.slots

@@ -403,6 +403,9 @@ pub struct ReferenceKey {
     cols: Vec<usize>,
 }
 impl ObservationTerm for ReferenceKey {
+    fn mirror(&self, m: &crate::term::Mirror) -> Option<Vec<(usize, f32)>> {
+        crate::term::Mirror::select(&m.key_row(self.key)?, &self.cols)
+    }
     fn dim(&self) -> usize {
         self.cols.len()
     }

@@ -3,7 +3,7 @@
 use super::{NoParams, row};
 use crate::reference::RefKey;
 use crate::registry::Registry;
-use crate::term::{ObservationTerm, TermCtx};
+use crate::term::{Mirror, ObservationTerm, TermCtx};
 
 pub fn register(r: &mut Registry<dyn ObservationTerm>) {
     r.register("base_lin_vel", |_: NoParams, _| {
@@ -49,6 +49,14 @@ impl ObservationTerm for Copy3 {
     fn dim(&self) -> usize {
         3
     }
+    fn mirror(&self, _m: &Mirror) -> Option<Vec<(usize, f32)>> {
+        Some(match self.0 {
+            Source::LinVelB | Source::Gravity => Mirror::vector(false),
+            Source::AngVelB => Mirror::vector(true),
+            // [v_x, v_y, yaw rate]: lateral speed and turning flip.
+            Source::Command => vec![(0, 1.0), (1, -1.0), (2, -1.0)],
+        })
+    }
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
         let (src, key) = match self.0 {
             Source::LinVelB => (&ctx.comps.root.lin_vel_b, Some(RefKey::RootLinVelB)),
@@ -81,6 +89,10 @@ impl ObservationTerm for JointPosRel {
     fn dim(&self) -> usize {
         self.dim
     }
+    /// Exact when the default pose is symmetric (it is for the robots here).
+    fn mirror(&self, m: &Mirror) -> Option<Vec<(usize, f32)>> {
+        (m.dof_src.len() == self.dim).then(|| m.dofs())
+    }
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
         for (e, o) in out.chunks_exact_mut(self.dim).enumerate() {
             let q = row(&ctx.comps.joints.pos, e, self.dim);
@@ -99,6 +111,9 @@ impl ObservationTerm for JointVel {
     fn dim(&self) -> usize {
         self.dim
     }
+    fn mirror(&self, m: &Mirror) -> Option<Vec<(usize, f32)>> {
+        (m.dof_src.len() == self.dim).then(|| m.dofs())
+    }
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
         out.copy_from_slice(&ctx.comps.joints.vel);
     }
@@ -111,6 +126,10 @@ pub struct LastAction {
 impl ObservationTerm for LastAction {
     fn dim(&self) -> usize {
         self.dim
+    }
+    /// The joint-position action covers every DoF in order, so it mirrors like them.
+    fn mirror(&self, m: &Mirror) -> Option<Vec<(usize, f32)>> {
+        (m.dof_src.len() == self.dim).then(|| m.dofs())
     }
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
         out.copy_from_slice(&ctx.env.actions.raw);

@@ -287,6 +287,28 @@ impl ReferenceObservationManager {
         }
     }
 
+    /// The reference stream's mirror map (`None` when a term's key has none): per observed
+    /// term, its selected columns' map repeated over the look-ahead offsets.
+    pub fn mirror_map(&self, m: &crate::term::Mirror) -> Option<gbc_core::vec_env::MirrorMap> {
+        let mut map = gbc_core::vec_env::MirrorMap {
+            src: Vec::with_capacity(self.dim),
+            sign: Vec::with_capacity(self.dim),
+        };
+        let mut off = 0;
+        for s in self.slots.iter().filter(|s| s.observe) {
+            let t = crate::term::Mirror::select(&m.key_row(s.key)?, &s.cols)?;
+            let nc = s.cols.len();
+            for k in 0..s.offsets.len() {
+                for &(c, sign) in &t {
+                    map.src.push(off + k * nc + c);
+                    map.sign.push(sign);
+                }
+            }
+            off += s.dim;
+        }
+        Some(map)
+    }
+
     /// Computes every term and writes the reference observation stream into `env.reference.obs`.
     pub fn compute(&mut self, env: &mut EnvState) {
         let n = self.num_envs;

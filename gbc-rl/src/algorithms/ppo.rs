@@ -62,6 +62,9 @@ pub struct PpoConfig {
     pub max_learning_rate: f64,
     /// Normalize advantages per mini-batch instead of once over the whole rollout. Default false.
     pub normalize_advantage_per_mini_batch: bool,
+    /// Weight of the symmetry (mirror) loss `mean ||pi(mirror(o)) - mirror(pi(o))||^2` with the
+    /// environment's left-right map (rsl_rl's `use_mirror_loss`); 0 = off. Default 0.
+    pub symmetry_loss_coef: f64,
 }
 
 impl Default for PpoConfig {
@@ -83,6 +86,7 @@ impl Default for PpoConfig {
             min_learning_rate: 1e-5,
             max_learning_rate: 1e-2,
             normalize_advantage_per_mini_batch: false,
+            symmetry_loss_coef: 0.0,
         }
     }
 }
@@ -128,6 +132,12 @@ impl PpoConfig {
         }
         if !(self.value_loss_coef >= 0.0 && self.entropy_coef.is_finite()) {
             return Err(RlError::config("value_loss_coef", "must be non-negative"));
+        }
+        if !(self.symmetry_loss_coef >= 0.0 && self.symmetry_loss_coef.is_finite()) {
+            return Err(RlError::config(
+                "symmetry_loss_coef",
+                "must be finite and non-negative",
+            ));
         }
         Ok(())
     }
@@ -197,9 +207,11 @@ pub struct UpdateStats {
 /// `end_update` returns the figures to log and closes the update.
 pub trait AuxiliaryLoss {
     fn name(&self) -> &str;
-    /// The term for this mini-batch (already weighted), or `None` to skip it.
+    /// The term for this mini-batch (already weighted), or `None` to skip it; `actor` is
+    /// `policy`'s distribution for `obs`.
     fn loss(
         &mut self,
+        policy: &dyn ActorCritic,
         obs: &gbc_core::vec_env::Observations,
         actor: &crate::modules::distribution::Gaussian,
     ) -> Result<Option<Tensor>>;
@@ -310,7 +322,7 @@ impl Ppo {
             );
             let mut loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
             for aux in auxiliary.iter_mut() {
-                if let Some(extra) = aux.loss(&batch.obs, &dist)? {
+                if let Some(extra) = aux.loss(&*policy, &batch.obs, &dist)? {
                     loss += extra;
                 }
             }

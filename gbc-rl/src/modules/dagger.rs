@@ -235,7 +235,12 @@ impl AuxiliaryLoss for DaggerImitation {
         "dagger"
     }
 
-    fn loss(&mut self, obs: &Observations, actor: &Gaussian) -> Result<Option<Tensor>> {
+    fn loss(
+        &mut self,
+        _policy: &dyn ActorCritic,
+        obs: &Observations,
+        actor: &Gaussian,
+    ) -> Result<Option<Tensor>> {
         let target = self.teacher.actions(obs)?;
         // The std is held fixed in this term: actor and teacher start identical, and a
         // learnable std would collapse towards their (near-zero) distance, killing PPO's

@@ -145,6 +145,20 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             ));
         }
         let spec = env.observation_spec();
+        let mut auxiliary: Vec<Box<dyn AuxiliaryLoss>> = Vec::new();
+        if ppo_config.symmetry_loss_coef > 0.0 {
+            let sym = env.symmetry().ok_or_else(|| {
+                RlError::config(
+                    "symmetry_loss_coef",
+                    "the environment offers no left-right mirror (a robot without a symmetry \
+                     map, or an observation term without one)",
+                )
+            })?;
+            auxiliary.push(Box::new(crate::algorithms::SymmetryLoss::new(
+                sym,
+                ppo_config.symmetry_loss_coef,
+            )));
+        }
         let storage = RolloutStorage::new(&spec, n, config.num_steps_per_env, env.num_actions());
         let ppo = Ppo::new(ppo_config, &policy)?;
         let obs = env.reset()?;
@@ -174,7 +188,7 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             csv,
             events,
             config,
-            auxiliary: Vec::new(),
+            auxiliary,
         })
     }
 
