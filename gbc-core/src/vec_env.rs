@@ -213,6 +213,20 @@ pub trait VecEnv {
     fn symmetry(&self) -> Option<SymmetrySpec> {
         None
     }
+    /// AMP: the width of one motion-prior state, when the environment provides them.
+    fn amp_dim(&self) -> Option<usize> {
+        None
+    }
+    /// AMP: `[N, amp_dim]` features of the current states (after [`VecEnv::step`]: of
+    /// `s_t+1`, or of the new episode's first state for the envs that reset in that step).
+    fn amp_states(&self) -> Option<Tensor> {
+        None
+    }
+    /// AMP: `[n, 2 amp_dim]` reference transitions `(s, s')` one control step apart.
+    fn amp_reference(&mut self, n: usize) -> Option<Tensor> {
+        let _ = n;
+        None
+    }
 }
 
 /// A column permutation with sign flips: `mirrored[i] = sign[i] * x[src[i]]`.

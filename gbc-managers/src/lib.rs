@@ -27,6 +27,7 @@
 //! draws come from seeded per-env streams ([`rng::EnvRngs`]), so results do not depend on which
 //! envs reset together or on the thread count.
 
+pub mod amp;
 pub mod components;
 pub mod config;
 pub mod managers;

@@ -112,6 +112,7 @@ fn imitation_task_trains_on_a_dataset() {
         "stage.dagger_stage1.max_iterations=2",
         "stage.dagger_stage2.max_iterations=2",
         "algorithm.symmetry_loss_coef=0.1",
+        "algorithm.amp.reward_scale=0.02",
         "runner.num_steps_per_env=8",
         "algorithm.num_mini_batches=2",
         &ds,
@@ -150,6 +151,8 @@ fn imitation_task_trains_on_a_dataset() {
             "Curriculum/toddler",
             "Metrics/joint_pos_index",
             "Loss/symmetry/mirror_loss",
+            "Loss/amp/loss",
+            "AMP/style_reward",
         ]
         .into_iter()
         .chain(extra)

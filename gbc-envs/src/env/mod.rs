@@ -97,6 +97,8 @@ pub struct ManagerBasedRlEnv {
     timers: StepTimers,
     /// The robot's left-right map in the terms' index spaces (`None`: the robot has none).
     mirror: Option<gbc_managers::term::Mirror>,
+    /// SplitMix64 state of the AMP reference draws.
+    amp_rng: u64,
 }
 
 impl ManagerBasedRlEnv {
@@ -210,6 +212,7 @@ impl ManagerBasedRlEnv {
             .and_then(|sym| gbc_managers::term::Mirror::new(&sym, &managers.robot.feet));
         Ok(ManagerBasedRlEnv {
             mirror,
+            amp_rng: seed ^ 0xa3b1_95c4_7f0d_2e61,
             physics,
             comps,
             managers,
@@ -334,6 +337,47 @@ impl VecEnv for ManagerBasedRlEnv {
 
     fn max_episode_length(&self) -> Option<usize> {
         Some(self.managers.state.episode.max_length as usize)
+    }
+
+    fn amp_dim(&self) -> Option<usize> {
+        Some(gbc_managers::amp::dim(self.managers.robot.num_dofs()))
+    }
+
+    fn amp_states(&self) -> Option<Tensor> {
+        let w = gbc_managers::amp::dim(self.managers.robot.num_dofs());
+        let mut out = vec![0.0; self.num_envs() * w];
+        gbc_managers::amp::agent_states(&self.comps, &self.managers.robot, &mut out);
+        Some(self.tensor(&out, w))
+    }
+
+    /// Needs the reference dataset (imitation tasks).
+    fn amp_reference(&mut self, n: usize) -> Option<Tensor> {
+        let buf = self.managers.reference.as_ref()?.buffer()?;
+        let w = gbc_managers::amp::dim(self.managers.robot.num_dofs());
+        let mut state = self.amp_rng;
+        let mut uniform = || {
+            // SplitMix64.
+            state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut out = Vec::new();
+        gbc_managers::amp::reference_pairs(
+            buf,
+            &self.managers.robot,
+            self.managers.dt,
+            n,
+            &mut uniform,
+            &mut out,
+        );
+        self.amp_rng = state;
+        Some(
+            Tensor::from_slice(&out)
+                .view([n as i64, 2 * w as i64])
+                .to_device(self.device),
+        )
     }
 
     /// Every group's and the reference stream's map from their terms' mirrors; the actions

@@ -109,7 +109,11 @@ impl ReferenceObservationManager {
         }
         let dim = slots.iter().filter(|s| s.observe).map(|s| s.dim).sum();
         // Built last: every other term has declared its keys by now.
-        let mut keys = b.reference_keys.union(RefKeySet::root());
+        // The AMP keys too: the discriminator's reference transitions come from this buffer.
+        let mut keys = b
+            .reference_keys
+            .union(RefKeySet::root())
+            .union(crate::amp::keys());
         if cfg.base_state_from_reference {
             keys.insert(RefKey::ProjectedGravityB);
         }

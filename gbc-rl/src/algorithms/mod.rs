@@ -1,7 +1,10 @@
-//! Learning algorithms: PPO and the auxiliary losses added to its update.
+//! Learning algorithms: PPO, the auxiliary losses added to its update (symmetry; DAgger's
+//! imitation term lives with its teacher in `modules::dagger`) and the AMP discriminator.
 
+pub mod amp;
 pub mod ppo;
 pub mod symmetry;
 
+pub use amp::{Amp, AmpConfig, AmpLoss};
 pub use ppo::{AuxiliaryLoss, Ppo, PpoConfig, Schedule, UpdateStats};
 pub use symmetry::SymmetryLoss;

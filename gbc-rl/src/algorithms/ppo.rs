@@ -65,6 +65,8 @@ pub struct PpoConfig {
     /// Weight of the symmetry (mirror) loss `mean ||pi(mirror(o)) - mirror(pi(o))||^2` with the
     /// environment's left-right map (rsl_rl's `use_mirror_loss`); 0 = off. Default 0.
     pub symmetry_loss_coef: f64,
+    /// Adversarial motion prior (off by default).
+    pub amp: super::amp::AmpConfig,
 }
 
 impl Default for PpoConfig {
@@ -87,6 +89,7 @@ impl Default for PpoConfig {
             max_learning_rate: 1e-2,
             normalize_advantage_per_mini_batch: false,
             symmetry_loss_coef: 0.0,
+            amp: super::amp::AmpConfig::default(),
         }
     }
 }
@@ -133,6 +136,7 @@ impl PpoConfig {
         if !(self.value_loss_coef >= 0.0 && self.entropy_coef.is_finite()) {
             return Err(RlError::config("value_loss_coef", "must be non-negative"));
         }
+        self.amp.validate()?;
         if !(self.symmetry_loss_coef >= 0.0 && self.symmetry_loss_coef.is_finite()) {
             return Err(RlError::config(
                 "symmetry_loss_coef",

@@ -130,6 +130,8 @@ pub struct OnPolicyRunner<E: VecEnv, P: ActorCritic> {
     csv: Option<CsvLogger>,
     events: Option<EventWriter>,
     auxiliary: Vec<Box<dyn AuxiliaryLoss>>,
+    /// AMP discriminator and the motion-prior state of the current observation.
+    amp: Option<(crate::algorithms::Amp, Tensor)>,
 }
 
 impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
@@ -160,8 +162,23 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             )));
         }
         let storage = RolloutStorage::new(&spec, n, config.num_steps_per_env, env.num_actions());
+        let amp_cfg = ppo_config.amp.clone();
         let ppo = Ppo::new(ppo_config, &policy)?;
         let obs = env.reset()?;
+        let amp = if amp_cfg.enabled() {
+            let no = || {
+                RlError::config(
+                    "amp.reward_scale",
+                    "the environment provides no motion-prior states (AMP needs an imitation \
+                     task)",
+                )
+            };
+            let dim = env.amp_dim().ok_or_else(no)?;
+            let s = env.amp_states().ok_or_else(no)?;
+            Some((crate::algorithms::Amp::new(amp_cfg, dim, config.seed)?, s))
+        } else {
+            None
+        };
         let (csv, events) = match &config.log_dir {
             Some(dir) => {
                 std::fs::create_dir_all(dir).map_err(|e| RlError::io(dir, e))?;
@@ -189,6 +206,7 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             events,
             config,
             auxiliary,
+            amp,
         })
     }
 
@@ -252,9 +270,30 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                 s.obs.check_finite(&format!("iteration {it}"))?;
                 check_finite(&s.rewards, &format!("iteration {it}: rewards"))?;
                 self.policy.update_normalization(&s.obs);
-                let rewards =
-                    bootstrap_time_outs(&s.rewards, &out.value, &s.terminated, &s.truncated, gamma);
                 let dones = s.terminated.logical_or(&s.truncated);
+                let mut task_rewards = s.rewards.shallow_clone();
+                if let Some((amp, prev)) = &mut self.amp {
+                    let next = self.env.amp_states().ok_or_else(|| {
+                        RlError::config("amp", "the environment stopped providing AMP states")
+                    })?;
+                    // Masked across resets and where the env has no reference this step.
+                    let mut valid = dones.logical_not();
+                    if let Some(r) = &s.obs.reference {
+                        valid = valid.logical_and(&r.mask.to_kind(Kind::Bool));
+                    }
+                    let style = amp.reward_and_record(prev, &next, &valid);
+                    *extras_sum.entry("AMP/style_reward".into()).or_insert(0.0) +=
+                        style.mean(Kind::Float).double_value(&[]);
+                    task_rewards = &task_rewards + style * amp.config.reward_scale;
+                    *prev = next;
+                }
+                let rewards = bootstrap_time_outs(
+                    &task_rewards,
+                    &out.value,
+                    &s.terminated,
+                    &s.truncated,
+                    gamma,
+                );
                 self.storage.add_transition(&Transition {
                     actions: &out.actions,
                     rewards: &rewards,
@@ -279,7 +318,7 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         })?;
         let collection_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
-        let update = self.ppo.update_with(
+        let mut update = self.ppo.update_with(
             &mut self.policy,
             &self.storage,
             &mut self.rng,
@@ -287,6 +326,13 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             &mut self.auxiliary,
         )?;
         self.storage.clear();
+        if let Some((amp, _)) = &mut self.amp {
+            let env = &mut self.env;
+            let figs = amp.update(&mut |n| env.amp_reference(n))?;
+            update
+                .auxiliary
+                .extend(figs.into_iter().map(|(k, v)| (format!("amp/{k}"), v)));
+        }
         let learn_s = t1.elapsed().as_secs_f64();
         self.iteration += 1;
 
