@@ -87,10 +87,10 @@ pub struct ManagersCfg {
     pub rewards: Vec<RewardTermCfg>,
     #[serde(default)]
     pub terminations: Vec<TermCfg>,
-    /// Evaluation metrics: reward terms computed every step and logged as `Metrics/{name}`
-    /// (mean over the envs with a reference), never added to the reward.
+    /// Evaluation metrics: reward terms computed every step and logged as `Metrics/{name}`,
+    /// never added to the reward.
     #[serde(default)]
-    pub metrics: Vec<TermCfg>,
+    pub metrics: Vec<MetricCfg>,
     /// Observation groups by name (`policy`, `critic`, ...).
     #[serde(default)]
     pub observations: BTreeMap<String, ObsGroupCfg>,
@@ -104,6 +104,31 @@ pub struct ManagersCfg {
     /// Physics modifiers (e.g. the toddler assist), applied before the physics step.
     #[serde(default)]
     pub physics_modifiers: Vec<TermCfg>,
+}
+
+/// One metric: a reward term and the envs it is averaged over.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricCfg {
+    pub term: String,
+    #[serde(default)]
+    pub name: Option<String>,
+    #[serde(default)]
+    pub params: toml::Table,
+    #[serde(default)]
+    pub envs: MetricEnvs,
+}
+
+/// Which envs a metric averages over each step.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum MetricEnvs {
+    /// Those with a reference this step (every env when the task has no reference stream).
+    #[default]
+    Reference,
+    /// Those without one (command following in an imitation task).
+    NoReference,
+    All,
 }
 
 /// A term without extra settings (terminations, curriculum).

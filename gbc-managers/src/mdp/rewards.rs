@@ -56,6 +56,12 @@ pub fn register(r: &mut Registry<dyn RewardTerm>) {
         check_std(p.std, b)?;
         Ok(Box::new(TrackLinVelXyExp { std: p.std }))
     });
+    r.register("lin_vel_xy_command_error", |_: NoParams, _| {
+        Ok(Box::new(CommandError { angular: false }))
+    });
+    r.register("ang_vel_z_command_error", |_: NoParams, _| {
+        Ok(Box::new(CommandError { angular: true }))
+    });
     r.register("track_ang_vel_z_exp", |p: StdParams, b| {
         check_std(p.std, b)?;
         Ok(Box::new(TrackAngVelZExp { std: p.std }))
@@ -231,6 +237,25 @@ impl RewardTerm for TrackLinVelXyExp {
             let v = row(&ctx.comps.root.lin_vel_b, e, 3);
             let err = (c[0] - v[0]).powi(2) + (c[1] - v[1]).powi(2);
             *o = (-err / (self.std * self.std)).exp();
+        }
+    }
+}
+
+/// Command-following error (for metrics): `||c_xy - v_xy||` (m/s, body frame) or
+/// `|c_yaw - w_z|` (rad/s).
+pub struct CommandError {
+    angular: bool,
+}
+impl RewardTerm for CommandError {
+    fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
+        for (e, o) in out.iter_mut().enumerate() {
+            let c = row(&ctx.env.commands.vel, e, 3);
+            if self.angular {
+                *o = (c[2] - ctx.comps.root.ang_vel_b[3 * e + 2]).abs();
+            } else {
+                let v = row(&ctx.comps.root.lin_vel_b, e, 3);
+                *o = ((c[0] - v[0]).powi(2) + (c[1] - v[1]).powi(2)).sqrt();
+            }
         }
     }
 }
