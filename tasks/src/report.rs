@@ -4,6 +4,22 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
+/// The y range of the finite `ys` padded by 5 % (+-1 around a constant, `[0, 1]` for none).
+fn padded_range(ys: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = ys
+        .filter(|y| y.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+            (a.min(y), b.max(y))
+        });
+    if lo.is_finite() && hi > lo {
+        (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+    } else if lo.is_finite() {
+        (lo - 1.0, lo + 1.0)
+    } else {
+        (0.0, 1.0)
+    }
+}
+
 /// Plots `series` (name, per-iteration values; NaN = no value yet) against the iteration into
 /// `path`, one panel per series. Written to a temporary file and renamed.
 pub fn plot_curves(path: &Path, title: &str, series: &[(&str, Vec<f64>)]) -> anyhow::Result<()> {
@@ -21,18 +37,7 @@ pub fn plot_curves(path: &Path, title: &str, series: &[(&str, Vec<f64>)]) -> any
                 .filter(|(_, y)| y.is_finite())
                 .map(|(i, &y)| (i as f64, y))
                 .collect();
-            let (lo, hi) = pts
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
-                    (a.min(p.1), b.max(p.1))
-                });
-            let (lo, hi) = if lo.is_finite() && hi > lo {
-                (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
-            } else if lo.is_finite() {
-                (lo - 1.0, lo + 1.0)
-            } else {
-                (0.0, 1.0)
-            };
+            let (lo, hi) = padded_range(pts.iter().map(|p| p.1));
             let mut chart = ChartBuilder::on(area)
                 .caption(*name, ("sans-serif", 16))
                 .margin(8)
@@ -55,21 +60,8 @@ pub fn plot_lines(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> an
     {
         let root = BitMapBackend::new(&tmp, (1000, 600)).into_drawing_area();
         root.fill(&WHITE)?;
-        let (mut lo, mut hi, mut n) = (f64::INFINITY, f64::NEG_INFINITY, 2usize);
-        for (_, ys) in series {
-            n = n.max(ys.len());
-            for &y in ys.iter().filter(|y| y.is_finite()) {
-                lo = lo.min(y);
-                hi = hi.max(y);
-            }
-        }
-        let (lo, hi) = if lo.is_finite() && hi > lo {
-            (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
-        } else if lo.is_finite() {
-            (lo - 1.0, lo + 1.0)
-        } else {
-            (0.0, 1.0)
-        };
+        let n = series.iter().map(|(_, ys)| ys.len()).fold(2, usize::max);
+        let (lo, hi) = padded_range(series.iter().flat_map(|(_, ys)| ys.iter().copied()));
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 20))
             .margin(10)

@@ -26,7 +26,7 @@ use gbc_rl::runners::{IterationStats, OnPolicyRunner, RunnerConfig};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use tasks::config::{LoadedTask, check_stages, load_task, robot_toml, stage_task};
+use tasks::config::{check_stages, load_task, robot_toml, stage_task};
 use tch::Tensor;
 
 fn main() -> ExitCode {
@@ -116,7 +116,9 @@ fn run() -> anyhow::Result<()> {
     };
     let stages = cfg.train.stages.clone();
     let mut summary = Vec::new();
-    let mut final_policy: Option<(StateDict, LoadedTask)> = None;
+    // The last stage's observation spec, action count and seed: what the export rebuilds the
+    // policy for (its weights are `prior` after the loop).
+    let mut last_stage: Option<(gbc_core::vec_env::ObservationSpec, usize, u64)> = None;
     for (k, stage) in stages.iter().enumerate() {
         let st = stage_task(&task, stage)?;
         let scfg = &st.config;
@@ -210,22 +212,15 @@ fn run() -> anyhow::Result<()> {
             &stage_dir,
         ));
         prior = Some(copy_state(&runner.policy));
-        final_policy = Some((copy_state(&runner.policy), st));
+        last_stage = Some((spec, na, scfg.train.seed));
     }
 
     let mut exported = None;
-    if let Some((state, st)) = final_policy {
-        let env = tasks::build_env_with(&st, &robot, reference.clone())?;
-        let spec = env.observation_spec();
-        let mut p = gbc_rl::modules::factory::build_policy(
-            &policy_cfg,
-            &spec,
-            env.num_actions(),
-            st.config.train.seed,
-        )?;
-        p.load_state_dict(&state)?;
+    if let (Some((spec, na, seed)), Some(state)) = (last_stage, &prior) {
+        let mut p = gbc_rl::modules::factory::build_policy(&policy_cfg, &spec, na, seed)?;
+        p.load_state_dict(state)?;
         p.set_training(false);
-        let espec = gbc_rl::export::ExportSpec::new(&spec, &p.actor_groups(), env.num_actions())?;
+        let espec = gbc_rl::export::ExportSpec::new(&spec, &p.actor_groups(), na)?;
         let pt = run_dir.join("policy.pt");
         gbc_rl::export::export_torchscript(p.as_ref(), &espec, &pt)
             .context("exporting the policy to TorchScript")?;
