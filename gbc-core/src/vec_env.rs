@@ -227,6 +227,27 @@ pub trait VecEnv {
         let _ = n;
         None
     }
+    /// The training state of the environment that outlives an episode and that a checkpoint
+    /// carries so a resumed run goes on where it stopped: curriculum levels (which also drive
+    /// the physics modifiers, e.g. the toddler assist), the curriculum terms' counters and the
+    /// global step. Not the worlds themselves: a resumed run starts fresh episodes.
+    fn state_dict(&self) -> Vec<(String, Vec<f64>)> {
+        Vec::new()
+    }
+    /// Restores [`VecEnv::state_dict`]; an entry it does not know, or a missing one, is an
+    /// error naming it (nothing is changed then).
+    fn load_state_dict(
+        &mut self,
+        state: &std::collections::BTreeMap<String, Vec<f64>>,
+    ) -> Result<()> {
+        match state.keys().next() {
+            None => Ok(()),
+            Some(k) => Err(CoreError::Invalid {
+                context: format!("env.{k}"),
+                message: "this environment keeps no such state".into(),
+            }),
+        }
+    }
 }
 
 /// A column permutation with sign flips: `mirrored[i] = sign[i] * x[src[i]]`.

@@ -144,6 +144,8 @@ impl Managers {
             source: source.to_path_buf(),
             field: String::new(),
             reference_keys: Default::default(),
+            action_scale: action.scale(),
+            action_offset: action.offset().to_vec(),
         };
         let curriculum = CurriculumManager::build(&cfg.curriculum, &registry.curriculum, &mut b)?;
         let command = match &cfg.commands.base_velocity {
@@ -275,6 +277,79 @@ impl Managers {
     }
 
     /// Envs reset during the last [`Managers::step`].
+    /// What a checkpoint keeps of the managers (see `VecEnv::state_dict`): `common_step`,
+    /// `curriculum.level.<name>` and `curriculum.term.<name>`.
+    pub fn state_dict(&self) -> Vec<(String, Vec<f64>)> {
+        let mut v = vec![(
+            "common_step".to_string(),
+            vec![self.state.episode.common_step as f64],
+        )];
+        v.extend(
+            self.state
+                .curriculum
+                .iter()
+                .map(|(n, x)| (format!("curriculum.level.{n}"), vec![x as f64])),
+        );
+        v.extend(
+            self.curriculum
+                .term_states()
+                .into_iter()
+                .map(|(n, s)| (format!("curriculum.term.{n}"), s)),
+        );
+        v
+    }
+
+    /// Restores [`Managers::state_dict`]. Every entry of this config must be there and every
+    /// entry must be known (a checkpoint of another config is an error naming the entry);
+    /// nothing is changed unless all fit.
+    pub fn load_state_dict(
+        &mut self,
+        state: &std::collections::BTreeMap<String, Vec<f64>>,
+    ) -> Result<()> {
+        let bad = |k: &str, m: String| CoreError::Invalid {
+            context: format!("env.{k}"),
+            message: m,
+        };
+        let mine = self.state_dict();
+        for (k, v) in &mine {
+            match state.get(k) {
+                None => return Err(bad(k, "missing from the checkpoint".into())),
+                Some(s) if s.len() != v.len() => {
+                    return Err(bad(k, format!("{} values, expected {}", s.len(), v.len())));
+                }
+                Some(s) if s.iter().any(|x| !x.is_finite()) => {
+                    return Err(bad(k, format!("non-finite value in {s:?}")));
+                }
+                _ => {}
+            }
+        }
+        if let Some(k) = state.keys().find(|k| !mine.iter().any(|(m, _)| m == *k)) {
+            return Err(bad(k, "not kept by this environment's config".into()));
+        }
+        // The terms check their own counters; a refusal rolls back the ones already loaded.
+        let backup = self.curriculum.term_states();
+        for (k, s) in state {
+            if let Some(name) = k.strip_prefix("curriculum.term.")
+                && let Err(m) = self.curriculum.load_term_state(name, s)
+            {
+                for (n, b) in &backup {
+                    let _ = self.curriculum.load_term_state(n, b);
+                }
+                return Err(bad(k, m));
+            }
+        }
+        for (k, s) in state {
+            if let Some(name) = k.strip_prefix("curriculum.level.")
+                && let Some(id) = self.state.curriculum.id(name)
+            {
+                self.state.curriculum.set(id, s[0] as f32);
+            } else if k == "common_step" {
+                self.state.episode.common_step = s[0].max(0.0) as u64;
+            }
+        }
+        Ok(())
+    }
+
     pub fn reset_ids(&self) -> &[usize] {
         &self.reset_ids
     }

@@ -45,6 +45,10 @@ pub struct BuildCtx<'a> {
     pub field: String,
     /// Reference keys the terms built so far read (the buffer fills only these and the root).
     pub reference_keys: crate::reference::RefKeySet,
+    /// The action map `target = offset + scale * a` (terms that express joint targets as
+    /// actions, e.g. `reference_action`).
+    pub action_scale: f32,
+    pub action_offset: Vec<f32>,
 }
 
 impl BuildCtx<'_> {
@@ -311,6 +315,18 @@ pub struct CurriculumCtx<'a> {
 /// A curriculum term: updates the levels in [`CurriculumState`] it declared when built.
 pub trait CurriculumTerm: Send {
     fn update(&mut self, ctx: &CurriculumCtx, levels: &mut CurriculumState);
+    /// Counters that outlive an episode (checkpointed; the level itself is saved apart).
+    fn state(&self) -> Vec<f64> {
+        Vec::new()
+    }
+    /// Restores [`CurriculumTerm::state`]; an error message when `s` does not fit.
+    fn load_state(&mut self, s: &[f64]) -> std::result::Result<(), String> {
+        if s.is_empty() {
+            Ok(())
+        } else {
+            Err(format!("{} values, this term keeps none", s.len()))
+        }
+    }
 }
 
 /// A physics modifier (e.g. the toddler assist): adds world-frame forces and torques per link

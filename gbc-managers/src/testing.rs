@@ -76,6 +76,8 @@ impl Fixture {
             source: "test.toml".into(),
             field: "term".into(),
             reference_keys: Default::default(),
+            action_scale: 0.5,
+            action_offset: self.robot.q0.clone(),
         }
     }
 }

@@ -3,7 +3,9 @@
 //! random-stream state, so a resumed run continues exactly where it stopped.
 //!
 //! Keys: `policy.<name>`, `optimizer.<name>`, `meta.iteration`, `meta.learning_rate`,
-//! `meta.rng_state` (4 x u64 stored as i64), `meta.seed`, `meta.format_version`.
+//! `meta.rng_state` (4 x u64 stored as i64), `meta.seed`, `meta.format_version`; optional
+//! `env.<name>` (f64: the environment's training state, curriculum levels and counters) and
+//! `amp.<name>` (the AMP discriminator and its optimizer).
 //! Written atomically: to a temporary file in the same directory, synced, then renamed.
 
 use std::collections::BTreeMap;
@@ -25,6 +27,10 @@ pub struct Checkpoint {
     pub learning_rate: f64,
     pub rng_state: [u64; 4],
     pub seed: u64,
+    /// `VecEnv::state_dict` at save time (empty in files written before it was kept).
+    pub env: BTreeMap<String, Vec<f64>>,
+    /// The AMP discriminator's tensors and optimizer state (empty without AMP).
+    pub amp: BTreeMap<String, Tensor>,
 }
 
 /// What to write.
@@ -35,6 +41,8 @@ pub struct CheckpointData<'a> {
     pub learning_rate: f64,
     pub rng_state: [u64; 4],
     pub seed: u64,
+    pub env: &'a [(String, Vec<f64>)],
+    pub amp: &'a [(String, Tensor)],
 }
 
 /// Writes `path` atomically (temp file + fsync + rename).
@@ -46,6 +54,12 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
     }
     for (n, t) in data.optimizer {
         tensors.push((format!("optimizer.{n}"), t.detach().contiguous()));
+    }
+    for (n, v) in data.env {
+        tensors.push((format!("env.{n}"), Tensor::from_slice(v)));
+    }
+    for (n, t) in data.amp {
+        tensors.push((format!("amp.{n}"), t.detach().contiguous()));
     }
     let rng: Vec<i64> = data.rng_state.iter().map(|&w| w as i64).collect();
     tensors.push((
@@ -104,6 +118,8 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
     let mut policy = BTreeMap::new();
     let mut optimizer = BTreeMap::new();
     let mut meta = BTreeMap::new();
+    let mut env = BTreeMap::new();
+    let mut amp = BTreeMap::new();
     for (k, t) in all {
         if let Some(n) = k.strip_prefix("policy.") {
             policy.insert(n.to_string(), t);
@@ -111,6 +127,12 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
             optimizer.insert(n.to_string(), t);
         } else if let Some(n) = k.strip_prefix("meta.") {
             meta.insert(n.to_string(), t);
+        } else if let Some(n) = k.strip_prefix("env.") {
+            let v = Vec::<f64>::try_from(t.to_kind(Kind::Double).view([-1]))
+                .map_err(|e| bad(&k, e.to_string()))?;
+            env.insert(n.to_string(), v);
+        } else if let Some(n) = k.strip_prefix("amp.") {
+            amp.insert(n.to_string(), t);
         } else {
             return Err(bad(&k, "unknown key".into()));
         }
@@ -159,5 +181,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
         learning_rate,
         rng_state,
         seed,
+        env,
+        amp,
     })
 }

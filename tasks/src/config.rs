@@ -84,6 +84,10 @@ pub struct StageSection {
     /// DAgger-MMPPO stage 2: the teacher's LoRA and the imitation loss.
     #[serde(default)]
     pub dagger: DaggerConfig,
+    /// Cloning towards the expert action of an observation group (stage 1: the reference
+    /// replayed through the PD drives); off unless its weight is set.
+    #[serde(default)]
+    pub reference_bc: gbc_rl::algorithms::ReferenceBcConfig,
 }
 
 impl TaskConfig {

@@ -248,3 +248,86 @@ fn imitation_env_has_a_left_right_mirror() {
         assert!(a.allclose(b, 0.0, 0.0, false));
     }
 }
+
+/// The training state a checkpoint carries (curriculum levels, their terms' counters, the
+/// global step) goes out of one env and into a fresh one; a state of another config is refused
+/// with the entry named and leaves the env unchanged.
+#[test]
+fn env_training_state_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot =
+        gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
+    common::write_dataset(&robot, dir.path(), 2, 2.0);
+    let ds = format!("dataset.path=\"{}\"", dir.path().display());
+    let (t, robot) = task(&["task=h1_2_imitate", "env.num_envs=4", &ds]);
+    let mut a = tasks::build_env(&t, &robot).unwrap();
+    a.reset().unwrap();
+    for _ in 0..5 {
+        a.step(&Tensor::zeros(
+            [4, a.num_actions() as i64],
+            (Kind::Float, tch::Device::Cpu),
+        ))
+        .unwrap();
+    }
+    let m = a.managers_mut();
+    let id = m.state.curriculum.id("toddler").unwrap();
+    m.state.curriculum.set(id, 0.35);
+    let state: std::collections::BTreeMap<String, Vec<f64>> = a.state_dict().into_iter().collect();
+    assert_eq!(state["common_step"], vec![5.0]);
+    assert!((state["curriculum.level.toddler"][0] - 0.35).abs() < 1e-6);
+    assert_eq!(state["curriculum.term.sigma_joint_pos"].len(), 2);
+    assert_eq!(state["curriculum.term.fall_rate_anneal"].len(), 2);
+
+    let mut b = tasks::build_env(&t, &robot).unwrap();
+    b.load_state_dict(&state).unwrap();
+    let back: std::collections::BTreeMap<String, Vec<f64>> = b.state_dict().into_iter().collect();
+    assert_eq!(back, state);
+
+    let mut bad = state.clone();
+    bad.insert("curriculum.level.nonexistent".into(), vec![1.0]);
+    let e = b.load_state_dict(&bad).unwrap_err().to_string();
+    assert!(e.contains("curriculum.level.nonexistent"), "{e}");
+    let mut bad = state.clone();
+    bad.insert("curriculum.term.sigma_joint_pos".into(), vec![99.0, -1.0]);
+    let fresh = tasks::build_env(&t, &robot).unwrap().state_dict();
+    let mut c = tasks::build_env(&t, &robot).unwrap();
+    let e = c.load_state_dict(&bad).unwrap_err().to_string();
+    assert!(e.contains("sigma_joint_pos"), "{e}");
+    assert_eq!(c.state_dict(), fresh, "a refused state changes nothing");
+}
+
+/// DAgger stage 1's expert group holds the action whose PD target is the reference pose:
+/// mapped through the action manager it lands on the reference joint positions.
+#[test]
+fn stage1_expert_action_hits_the_reference_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot =
+        gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
+    common::write_dataset(&robot, dir.path(), 2, 2.0);
+    let ds = format!("dataset.path=\"{}\"", dir.path().display());
+    let (t, robot) = task(&[
+        "task=h1_2_imitate",
+        "env.num_envs=3",
+        &ds,
+        "stage.dagger_stage1.overrides.\"managers.observations.expert\".terms=[{term=\"reference_action\"}]",
+    ]);
+    let t = tasks::config::stage_task(&t, "dagger_stage1").unwrap();
+    let mut env = tasks::build_env(&t, &robot).unwrap();
+    let obs = env.reset().unwrap();
+    let expert = obs.require("expert").unwrap();
+    let m = env.managers();
+    let (n, d) = (3, env.num_actions());
+    let a = Vec::<f32>::try_from(expert.view([-1])).unwrap();
+    let q = m
+        .state
+        .reference
+        .frames
+        .get(gbc_managers::reference::RefKey::DofPos);
+    for e in 0..n {
+        assert!(m.state.reference.mask[e]);
+        for j in 0..d {
+            let target = m.action.offset()[j] + m.action.scale() * a[e * d + j];
+            assert!((target - q[e * d + j]).abs() < 1e-5, "env {e} dof {j}");
+        }
+    }
+}

@@ -138,7 +138,10 @@ fn imitation_task_trains_on_a_dataset() {
         .unwrap()
         .path();
     for (stage, extra) in [
-        ("1_dagger_stage1", None),
+        (
+            "1_dagger_stage1",
+            Some("Loss/reference_bc/reference_bc_mse"),
+        ),
         ("2_dagger_stage2", Some("Loss/dagger/imitation_nll")),
     ] {
         let d = run.join(stage);

@@ -339,6 +339,17 @@ impl VecEnv for ManagerBasedRlEnv {
         Some(self.managers.state.episode.max_length as usize)
     }
 
+    fn state_dict(&self) -> Vec<(String, Vec<f64>)> {
+        self.managers.state_dict()
+    }
+
+    fn load_state_dict(
+        &mut self,
+        state: &std::collections::BTreeMap<String, Vec<f64>>,
+    ) -> Result<()> {
+        self.managers.load_state_dict(state)
+    }
+
     fn amp_dim(&self) -> Option<usize> {
         Some(gbc_managers::amp::dim(self.managers.robot.num_dofs()))
     }

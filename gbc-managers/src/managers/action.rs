@@ -48,6 +48,16 @@ impl ActionManager {
         self.dim
     }
 
+    /// `scale` of `processed = offset + scale * a`.
+    pub fn scale(&self) -> f32 {
+        self.scale
+    }
+
+    /// `[D]` offset of `processed = offset + scale * a` (the default pose or zeros).
+    pub fn offset(&self) -> &[f32] {
+        &self.offset
+    }
+
     /// Takes the policy's `[N, A]` actions: shifts the current raw action to `prev`, stores the
     /// new one and computes the processed targets. A non-finite action is an error naming the
     /// env and the component (nothing is written then).
@@ -92,6 +102,25 @@ impl ActionManager {
             }
         }
         Ok(())
+    }
+
+    /// The raw action whose processed target is `targets` (`[N, D]` joint positions): the
+    /// inverse of [`process`](Self::process) where the clip is not active. Replaying a
+    /// reference through the PD drives (`play policy=reference`) goes through it.
+    pub fn actions_for_targets(&self, targets: &[f32], out: &mut [f32]) {
+        let inv = if self.scale != 0.0 {
+            1.0 / self.scale
+        } else {
+            0.0
+        };
+        for (t, o) in targets
+            .chunks_exact(self.dim)
+            .zip(out.chunks_exact_mut(self.dim))
+        {
+            for ((o, &q), &off) in o.iter_mut().zip(t).zip(&self.offset) {
+                *o = (q - off) * inv;
+            }
+        }
     }
 
     /// Writes the processed actions into the physics inputs (Isaac Lab's `apply_action`).

@@ -38,6 +38,26 @@ impl CurriculumManager {
         &self.names
     }
 
+    /// `(term name, counters)` of the terms that keep any.
+    pub fn term_states(&self) -> Vec<(String, Vec<f64>)> {
+        self.names
+            .iter()
+            .zip(&self.terms)
+            .map(|(n, t)| (n.clone(), t.state()))
+            .filter(|(_, s)| !s.is_empty())
+            .collect()
+    }
+
+    /// Restores the counters of term `name`.
+    pub fn load_term_state(&mut self, name: &str, s: &[f64]) -> std::result::Result<(), String> {
+        let i = self
+            .names
+            .iter()
+            .position(|n| n == name)
+            .ok_or_else(|| format!("no curriculum term `{name}`"))?;
+        self.terms[i].load_state(s)
+    }
+
     /// Updates the levels from the episodes that just ended (`env_ids`).
     pub fn update(
         &mut self,

@@ -106,6 +106,22 @@ impl CurriculumTerm for StdLevels {
             self.since = None;
         }
     }
+    fn state(&self) -> Vec<f64> {
+        vec![self.index as f64, self.since.map_or(-1.0, |s| s as f64)]
+    }
+    fn load_state(&mut self, s: &[f64]) -> std::result::Result<(), String> {
+        match *s {
+            [i, since] if i >= 0.0 && (i as usize) < self.p.levels.len() && since >= -1.0 => {
+                self.index = i as usize;
+                self.since = (since >= 0.0).then_some(since as u64);
+                Ok(())
+            }
+            _ => Err(format!(
+                "expected [level index < {}, since step or -1], got {s:?}",
+                self.p.levels.len()
+            )),
+        }
+    }
 }
 
 #[derive(Deserialize)]
@@ -152,6 +168,19 @@ impl CurriculumTerm for FallRateAnneal {
                 self.episodes = 0;
                 self.falls = 0;
             }
+        }
+    }
+    fn state(&self) -> Vec<f64> {
+        vec![self.episodes as f64, self.falls as f64]
+    }
+    fn load_state(&mut self, s: &[f64]) -> std::result::Result<(), String> {
+        match *s {
+            [e, f] if e >= 0.0 && f >= 0.0 && f <= e && e <= u32::MAX as f64 => {
+                self.episodes = e as u32;
+                self.falls = f as u32;
+                Ok(())
+            }
+            _ => Err(format!("expected [episodes, falls <= episodes], got {s:?}")),
         }
     }
 }

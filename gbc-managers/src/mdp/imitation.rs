@@ -122,6 +122,23 @@ pub fn register_terminations(r: &mut Registry<dyn TerminationTerm>) {
 }
 
 pub fn register_observations(r: &mut Registry<dyn ObservationTerm>) {
+    r.register("reference_action", |p: ReferenceActionParams, b| {
+        if !p.lead_s.is_finite() {
+            return Err(b.error("params.lead_s", format!("{} is not finite", p.lead_s)));
+        }
+        if b.action_scale == 0.0 || !b.action_scale.is_finite() {
+            return Err(b.error("params", "needs a finite, non-zero actions.joint_pos.scale"));
+        }
+        b.use_reference_key(RefKey::DofPos);
+        if p.lead_s != 0.0 {
+            b.use_reference_key(RefKey::DofVel);
+        }
+        Ok(Box::new(ReferenceAction {
+            lead_s: p.lead_s,
+            inv_scale: 1.0 / b.action_scale,
+            offset: b.action_offset.clone(),
+        }))
+    });
     r.register("reference_key", |p: KeyParams, b| {
         let key = parse_key(b, "params.key", &p.key)?;
         Ok(Box::new(ReferenceKey {
@@ -398,6 +415,55 @@ struct KeyParams {
 
 /// The reference's `key` (selected columns) in an observation group, zero where the mask is
 /// false; the same assignment the reference stream and the rewards use.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ReferenceActionParams {
+    /// Look-ahead (s): the target is the reference joint position this far ahead, extrapolated
+    /// with the reference joint velocity (it offsets part of the PD drives' lag).
+    #[serde(default)]
+    lead_s: f32,
+}
+
+/// The action whose joint target is the reference's joint position (`lead_s` ahead): the
+/// "kinematic expert" of a fixed-base world, where replaying the reference through the PD drives
+/// already tracks it (`play policy=reference`). Zero rows where there is no reference. Read by
+/// the trainer's `reference_bc` loss, never by the policy.
+pub struct ReferenceAction {
+    lead_s: f32,
+    inv_scale: f32,
+    offset: Vec<f32>,
+}
+impl ObservationTerm for ReferenceAction {
+    fn mirror(&self, m: &crate::term::Mirror) -> Option<Vec<(usize, f32)>> {
+        // The default pose is left-right symmetric, so the offset mirrors onto itself.
+        m.key_row(RefKey::DofPos)
+    }
+    fn dim(&self) -> usize {
+        self.offset.len()
+    }
+    fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
+        let r = &ctx.env.reference;
+        let d = self.offset.len();
+        for (e, o) in out.chunks_exact_mut(d.max(1)).enumerate() {
+            if !r.mask[e] {
+                o.fill(0.0);
+                continue;
+            }
+            let q = r.frames.row(RefKey::DofPos, e);
+            if self.lead_s != 0.0 {
+                let v = r.frames.row(RefKey::DofVel, e);
+                for j in 0..d {
+                    o[j] = (q[j] + self.lead_s * v[j] - self.offset[j]) * self.inv_scale;
+                }
+            } else {
+                for j in 0..d {
+                    o[j] = (q[j] - self.offset[j]) * self.inv_scale;
+                }
+            }
+        }
+    }
+}
+
 pub struct ReferenceKey {
     key: RefKey,
     cols: Vec<usize>,
@@ -585,5 +651,35 @@ mod tests {
         let mut out = [f32::NAN; 4];
         obs.compute(&fx.ctx(), &mut out);
         assert_eq!(out, [0.5, 1.5, 2.5, 0.0]);
+    }
+
+    #[test]
+    fn reference_action_inverts_the_action_map() {
+        let mut fx = fixture();
+        fx.robot.q0 = vec![0.1, -0.2];
+        let f = &mut fx.env.reference.frames;
+        f.row_mut(RefKey::DofPos, 0).copy_from_slice(&[0.6, 0.3]);
+        f.row_mut(RefKey::DofVel, 0).copy_from_slice(&[1.0, -2.0]);
+        let mut reg = Registry::new("observation");
+        register_observations(&mut reg);
+        // Fixture action map: target = q0 + 0.5 a.
+        let mut t = reg
+            .build("reference_action", &table(""), &mut fx.build())
+            .unwrap();
+        let mut out = [f32::NAN; 4];
+        t.compute(&fx.ctx(), &mut out);
+        assert_eq!(out, [1.0, 1.0, 0.0, 0.0]); // env 1 has no reference
+        let mut t = reg
+            .build("reference_action", &table("lead_s = 0.1"), &mut fx.build())
+            .unwrap();
+        t.compute(&fx.ctx(), &mut out);
+        assert_relative_eq!(out[0], 1.2, epsilon = 1e-6);
+        assert_relative_eq!(out[1], 0.6, epsilon = 1e-6);
+        let e = reg
+            .build("reference_action", &table("lead = 0.1"), &mut fx.build())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("lead_s"), "{e}");
     }
 }

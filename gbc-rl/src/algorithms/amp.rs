@@ -13,6 +13,8 @@
 //!   mean style reward, 1 for transitions it takes for the reference (the paper's Table V
 //!   "action similarity score").
 
+use std::collections::BTreeMap;
+
 use tch::{Device, Kind, Tensor};
 
 use crate::modules::transformer::{Linear, ParamStore};
@@ -278,5 +280,54 @@ impl Amp {
             .iter()
             .map(|(n, t)| (n.clone(), t.shallow_clone()))
             .collect()
+    }
+
+    /// What a checkpoint keeps: the discriminator (`param.<name>`) and its optimizer
+    /// (`optimizer.<name>`).
+    pub fn checkpoint_state(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self
+            .state_dict()
+            .into_iter()
+            .map(|(n, t)| (format!("param.{n}"), t))
+            .collect();
+        v.extend(
+            self.optimizer
+                .state_dict()
+                .into_iter()
+                .map(|(n, t)| (format!("optimizer.{n}"), t)),
+        );
+        v
+    }
+
+    /// Restores [`Amp::checkpoint_state`]; checks every shape before changing anything.
+    pub fn load_checkpoint_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
+        let mut params = Vec::new();
+        for (n, p) in self.ps.all() {
+            let key = format!("param.{n}");
+            let t = state
+                .get(&key)
+                .ok_or_else(|| RlError::config(&format!("amp.{key}"), "missing"))?;
+            if t.size() != p.size() {
+                return Err(RlError::config(
+                    &format!("amp.{key}"),
+                    format!("shape {:?}, the discriminator has {:?}", t.size(), p.size()),
+                ));
+            }
+            params.push((t.to_kind(p.kind()), p.shallow_clone()));
+        }
+        let opt: BTreeMap<String, Tensor> = state
+            .iter()
+            .filter_map(|(k, t)| {
+                k.strip_prefix("optimizer.")
+                    .map(|n| (n.to_string(), t.shallow_clone()))
+            })
+            .collect();
+        self.optimizer.load_state_dict(&opt)?;
+        tch::no_grad(|| {
+            for (src, mut dst) in params {
+                dst.copy_(&src);
+            }
+        });
+        Ok(())
     }
 }

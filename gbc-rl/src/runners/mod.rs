@@ -418,8 +418,14 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         Ok(())
     }
 
-    /// Writes a checkpoint (atomically).
+    /// Writes a checkpoint (atomically): the trainer's state, the environment's training state
+    /// (curriculum levels and counters) and the AMP discriminator.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        let amp = self
+            .amp
+            .as_ref()
+            .map(|(a, _)| a.checkpoint_state())
+            .unwrap_or_default();
         checkpoint::save(
             path,
             &CheckpointData {
@@ -429,12 +435,16 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                 learning_rate: self.ppo.learning_rate,
                 rng_state: self.rng.state(),
                 seed: self.config.seed,
+                env: &self.env.state_dict(),
+                amp: &amp,
             },
         )
     }
 
-    /// Restores policy, normalizers, optimizer, learning rate, iteration and random stream.
-    /// The environment is not part of a checkpoint: it keeps its own state.
+    /// Restores policy, normalizers, optimizer, learning rate, iteration, random stream, the
+    /// environment's training state (curriculum levels and counters; the worlds start fresh
+    /// episodes) and the AMP discriminator. A checkpoint written before the environment state
+    /// was kept loads with a warning.
     pub fn load(&mut self, path: impl AsRef<Path>) -> Result<()> {
         let ck = checkpoint::load(path.as_ref())?;
         let wrap = |e: RlError| match e {
@@ -450,6 +460,36 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             field: "meta.rng_state".into(),
             message: "all-zero random state".into(),
         })?;
+        match (&mut self.amp, ck.amp.is_empty()) {
+            (Some((amp, _)), false) => amp.load_checkpoint_state(&ck.amp).map_err(wrap)?,
+            (Some(_), true) => tracing::warn!(
+                "{}: no AMP discriminator in the checkpoint; it starts untrained",
+                ck.path.display()
+            ),
+            (None, false) => {
+                return Err(RlError::Checkpoint {
+                    path: ck.path.clone(),
+                    field: "amp".into(),
+                    message: "the checkpoint has an AMP discriminator, this run has AMP off".into(),
+                });
+            }
+            (None, true) => {}
+        }
+        if ck.env.is_empty() && !self.env.state_dict().is_empty() {
+            tracing::warn!(
+                "{}: no environment state in the checkpoint; curricula start from their \
+                 initial levels",
+                ck.path.display()
+            );
+        } else {
+            self.env
+                .load_state_dict(&ck.env)
+                .map_err(|e| RlError::Checkpoint {
+                    path: ck.path.clone(),
+                    field: "env".into(),
+                    message: e.to_string(),
+                })?;
+        }
         self.policy.load_state_dict(&ck.policy).map_err(wrap)?;
         self.ppo
             .optimizer

@@ -1,6 +1,13 @@
 //! `cargo run --release --bin play -- task=h1_2_velocity checkpoint=PATH [backend=rapier|mujoco|both]
 //! [episodes=N] [noise=false] [key.path=value ...]`
 //!
+//! `play task=h1_2_imitate policy=reference [stage=dagger_stage1] [lead_s=0.02]` replays the
+//! reference dataset through the PD drives instead (no checkpoint): the action is the one whose
+//! joint target is the reference's joint position `lead_s` ahead (extrapolated with the
+//! reference joint velocity). Its metrics are the ceiling a policy that only copies the
+//! reference reaches under this physics (the PD lag, gravity, contacts), and with a floating base
+//! it shows how far the retargeted motion is from being dynamically executable.
+//!
 //! Evaluates a trained policy: loads the run's `config.toml` beside the checkpoint when there is
 //! one (else the task config), builds the environment (`env.num_envs` = min(episodes, 16)
 //! unless overridden), builds the actor-critic of `[policy]` (the factory `train` uses) with the
@@ -73,9 +80,31 @@ fn take_str(cli: &mut CliArgs, key: &str) -> Result<Option<String>> {
 
 fn run() -> Result<()> {
     let mut cli = CliArgs::parse(std::env::args().skip(1))?;
-    let checkpoint = take_str(&mut cli, "checkpoint")?
-        .map(PathBuf::from)
-        .context("checkpoint=PATH is required (a model_<it>.safetensors of a run)")?;
+    let replay = match take_str(&mut cli, "policy")?.as_deref() {
+        None | Some("checkpoint") => false,
+        Some("reference") => true,
+        Some(other) => bail!("policy=`{other}`: expected reference (or checkpoint=PATH alone)"),
+    };
+    let checkpoint = take_str(&mut cli, "checkpoint")?.map(PathBuf::from);
+    let stage = take_str(&mut cli, "stage")?;
+    let lead_s = match cli.take("lead_s") {
+        None => 0.0,
+        Some(toml::Value::Float(x)) if x.is_finite() => x,
+        Some(toml::Value::Integer(x)) => x as f64,
+        Some(v) => bail!("lead_s={v}: expected a number of seconds"),
+    };
+    let checkpoint = match (replay, checkpoint) {
+        (true, Some(c)) => bail!(
+            "policy=reference replays the dataset and takes no checkpoint (got {})",
+            c.display()
+        ),
+        (true, None) => None,
+        (false, Some(c)) => Some(c),
+        (false, None) => bail!(
+            "checkpoint=PATH is required (a model_<it>.safetensors of a run), or \
+             policy=reference to replay the dataset through the PD drives"
+        ),
+    };
     let backends = match take_str(&mut cli, "backend")?.as_deref() {
         None => None,
         Some("rapier") => Some(vec![BackendKind::Rapier]),
@@ -99,21 +128,43 @@ fn run() -> Result<()> {
              backend=..., episodes=N, noise=BOOL and key.path=value"
         );
     }
-    if !checkpoint.is_file() {
-        bail!("{}: no such checkpoint file", checkpoint.display());
+    if let Some(c) = &checkpoint
+        && !c.is_file()
+    {
+        bail!("{}: no such checkpoint file", c.display());
     }
-    let task = load_config(&cli, &checkpoint, episodes, noise)?;
+    let task = match &checkpoint {
+        Some(c) => load_config(&cli, c, episodes, noise)?,
+        None => {
+            let t = task_config(&cli, episodes, noise)?;
+            match &stage {
+                Some(s) => tasks::config::stage_task(&t, s)?,
+                None => t,
+            }
+        }
+    };
+    if checkpoint.is_some() && stage.is_some() {
+        bail!(
+            "stage=NAME is for policy=reference: a stage's checkpoint plays in its stage's world"
+        );
+    }
     let cfg = &task.config;
     let backends = backends.unwrap_or_else(|| vec![cfg.env.backend]);
     let robot = load_robot(&robot_toml(&cfg.task.robot))?;
     gbc_rl::runners::seed_torch(cfg.train.seed, cfg.train.torch_threads);
     let policy_cfg = cfg.policy.policy_config(&task.source)?;
-    let ck = gbc_rl::checkpoint::load(&checkpoint)?;
-    tracing::info!(
-        iteration = ck.iteration,
-        "checkpoint {} loaded",
-        checkpoint.display()
-    );
+    let ck = match &checkpoint {
+        Some(c) => {
+            let ck = gbc_rl::checkpoint::load(c)?;
+            tracing::info!(
+                iteration = ck.iteration,
+                "checkpoint {} loaded",
+                c.display()
+            );
+            Some(ck)
+        }
+        None => None,
+    };
     let reference = tasks::load_reference(&task)?;
     let mut results: Vec<(BackendKind, Metrics)> = Vec::new();
     for &backend in &backends {
@@ -125,29 +176,37 @@ fn run() -> Result<()> {
         t.config.env.backend = backend;
         let mut env = tasks::build_env_with(&t, &robot, reference.clone())
             .with_context(|| format!("building the {backend:?} environment"))?;
-        let mut policy = gbc_rl::modules::factory::build_policy(
-            &policy_cfg,
-            &env.observation_spec(),
-            env.num_actions(),
-            cfg.train.seed,
-        )?;
-        policy.load_state_dict(&ck.policy).with_context(|| {
-            format!(
-                "{}: the checkpoint does not fit the policy of {}",
-                checkpoint.display(),
-                task.source.display()
-            )
-        })?;
-        policy.set_training(false);
-        let m = evaluate(&mut env, policy.as_ref(), &t.config, &t.source, episodes)
+        let mut policy = match &ck {
+            Some(ck) => {
+                let mut p = gbc_rl::modules::factory::build_policy(
+                    &policy_cfg,
+                    &env.observation_spec(),
+                    env.num_actions(),
+                    cfg.train.seed,
+                )?;
+                p.load_state_dict(&ck.policy).with_context(|| {
+                    format!(
+                        "{}: the checkpoint does not fit the policy of {}",
+                        checkpoint.as_deref().unwrap_or(Path::new("?")).display(),
+                        task.source.display()
+                    )
+                })?;
+                p.set_training(false);
+                Player::Policy(p)
+            }
+            None => Player::Reference { lead_s },
+        };
+        let m = evaluate(&mut env, &mut policy, &t.config, &t.source, episodes)
             .with_context(|| format!("playing on {backend:?}"))?;
         results.push((backend, m));
     }
     print_table(&results);
     let json = serde_json::json!({
         "play": cfg.task.name,
-        "checkpoint": checkpoint.display().to_string(),
-        "iteration": ck.iteration,
+        "checkpoint": checkpoint.as_ref().map(|c| c.display().to_string()),
+        "policy": if ck.is_some() { "checkpoint".to_string() } else { format!("reference (lead_s {lead_s})") },
+        "stage": stage,
+        "iteration": ck.as_ref().map(|c| c.iteration),
         "episodes": episodes,
         "backends": results
             .iter()
@@ -233,22 +292,8 @@ fn load_config(
             );
         }
     }
-    let mut defaults = vec![format!("env.num_envs={}", episodes.min(16))];
-    if !noise {
-        let groups: Vec<String> = table
-            .get("managers")
-            .and_then(|m| m.get("observations"))
-            .and_then(|o| o.as_table())
-            .map(|o| o.keys().cloned().collect())
-            .unwrap_or_default();
-        defaults.extend(
-            groups
-                .iter()
-                .map(|g| format!("managers.observations.{g}.enable_noise=false")),
-        );
-    }
-    for d in &defaults {
-        Override::parse(d)?.apply(&mut table)?;
+    for d in play_defaults(&table, episodes, noise) {
+        Override::parse(&d)?.apply(&mut table)?;
     }
     config::apply_overrides(&mut table, &cli.overrides)?;
     let config: TaskConfig = config::from_table(table.clone(), &source)?;
@@ -266,10 +311,100 @@ fn load_config(
     }
 }
 
+/// The task config (no run): `task=NAME` (default `h1_2_imitate`), play's defaults, then the
+/// user's overrides.
+fn task_config(cli: &CliArgs, episodes: usize, noise: bool) -> Result<LoadedTask> {
+    let name = cli.task.as_deref().unwrap_or("h1_2_imitate");
+    let bare = CliArgs {
+        task: Some(name.to_string()),
+        ..Default::default()
+    };
+    let t = load_task(&bare, name)?;
+    let mut table = t.table;
+    for d in play_defaults(&table, episodes, noise) {
+        Override::parse(&d)?.apply(&mut table)?;
+    }
+    config::apply_overrides(&mut table, &cli.overrides)?;
+    let config: TaskConfig = config::from_table(table.clone(), &t.source)?;
+    Ok(LoadedTask {
+        config,
+        table,
+        source: t.source,
+    })
+}
+
+/// `env.num_envs` = min(episodes, 16) and, unless `noise=true`, no observation noise.
+fn play_defaults(table: &toml::Table, episodes: usize, noise: bool) -> Vec<String> {
+    let mut defaults = vec![format!("env.num_envs={}", episodes.min(16))];
+    if !noise {
+        let groups: Vec<String> = table
+            .get("managers")
+            .and_then(|m| m.get("observations"))
+            .and_then(|o| o.as_table())
+            .map(|o| o.keys().cloned().collect())
+            .unwrap_or_default();
+        defaults.extend(
+            groups
+                .iter()
+                .map(|g| format!("managers.observations.{g}.enable_noise=false")),
+        );
+    }
+    defaults
+}
+
+/// What acts: a trained policy (its deterministic mean) or the reference replayed through the
+/// PD drives.
+enum Player {
+    Policy(Box<dyn ActorCritic>),
+    Reference { lead_s: f64 },
+}
+
+impl Player {
+    fn act(
+        &mut self,
+        env: &gbc_envs::env::ManagerBasedRlEnv,
+        obs: &gbc_core::vec_env::Observations,
+    ) -> Result<tch::Tensor> {
+        match self {
+            Player::Policy(p) => Ok(tch::no_grad(|| p.act_inference(obs))?),
+            Player::Reference { lead_s } => {
+                use gbc_managers::reference::RefKey;
+                let m = env.managers();
+                let r = &m.state.reference;
+                if r.frames.is_empty() || !r.frames.filled().contains(RefKey::DofPos) {
+                    bail!("policy=reference: the task follows no reference with joint positions");
+                }
+                let (n, d) = (env.num_envs(), env.num_actions());
+                let mut q = r.frames.get(RefKey::DofPos).to_vec();
+                if *lead_s != 0.0 {
+                    if !r.frames.filled().contains(RefKey::DofVel) {
+                        bail!(
+                            "lead_s needs the reference joint velocity, which no term of the task reads"
+                        );
+                    }
+                    let v = r.frames.get(RefKey::DofVel);
+                    q.iter_mut()
+                        .zip(v)
+                        .for_each(|(q, v)| *q += *lead_s as f32 * v);
+                }
+                // Envs without a reference hold the default pose.
+                for e in 0..n {
+                    if !r.mask[e] {
+                        q[e * d..(e + 1) * d].copy_from_slice(&m.robot.q0);
+                    }
+                }
+                let mut a = vec![0.0f32; n * d];
+                m.action.actions_for_targets(&q, &mut a);
+                Ok(tch::Tensor::from_slice(&a).view([n as i64, d as i64]))
+            }
+        }
+    }
+}
+
 /// Runs the deterministic policy until every env has finished its quota of episodes.
 fn evaluate(
     env: &mut gbc_envs::env::ManagerBasedRlEnv,
-    policy: &dyn ActorCritic,
+    policy: &mut Player,
     cfg: &TaskConfig,
     source: &Path,
     episodes: usize,
@@ -305,7 +440,7 @@ fn evaluate(
                 "{counted} of {episodes} episodes ended after {steps} steps (time-out {max_len})"
             );
         }
-        let actions = tch::no_grad(|| policy.act_inference(&obs))?;
+        let actions = policy.act(env, &obs)?;
         obs = env.step(&actions)?.obs;
         steps += 1;
         let m = env.managers();

@@ -20,6 +20,7 @@ use anyhow::Context;
 use gbc_core::config::CliArgs;
 use gbc_core::robot::description::load_robot;
 use gbc_core::vec_env::VecEnv;
+use gbc_rl::algorithms::ReferenceBc;
 use gbc_rl::modules::ActorCritic;
 use gbc_rl::modules::dagger::{DaggerImitation, LoraTeacher};
 use gbc_rl::runners::{IterationStats, OnPolicyRunner, RunnerConfig};
@@ -184,6 +185,22 @@ fn run() -> anyhow::Result<()> {
         let mut runner = OnPolicyRunner::new(env, policy, scfg.algorithm.clone(), runner_cfg)?;
         if let Some(t) = teacher {
             runner.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
+        }
+        let bc = scfg
+            .stage
+            .get(stage)
+            .map(|s| s.reference_bc.clone())
+            .filter(|b| b.enabled());
+        let resumed_at = match (k, &resume) {
+            (0, Some(r)) => Some(gbc_rl::checkpoint::load(r)?.iteration),
+            _ => None,
+        };
+        if let Some(b) = bc {
+            let mut term =
+                ReferenceBc::new(b).with_context(|| format!("stage.{stage}.reference_bc"))?;
+            // The annealing continues where a resumed run stopped.
+            term.updates = resumed_at.unwrap_or(0);
+            runner.add_auxiliary_loss(Box::new(term));
         }
         if k == 0
             && let Some(r) = &resume
