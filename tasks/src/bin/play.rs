@@ -1,7 +1,8 @@
 //! `cargo run --release --bin play -- task=h1_2_velocity checkpoint=PATH [backend=rapier|mujoco|both]
 //! [episodes=N] [noise=false] [key.path=value ...]`
 //!
-//! `play task=h1_2_imitate policy=reference [stage=dagger_stage1] [lead_s=0.02]` replays the
+//! `stage=NAME` plays in the world of that stage of the task (a stage's own checkpoints do
+//! anyway). `play task=h1_2_imitate policy=reference [stage=dagger_stage1] [lead_s=0.04]` replays the
 //! reference dataset through the PD drives instead (no checkpoint): the action is the one whose
 //! joint target is the reference's joint position `lead_s` ahead (extrapolated with the
 //! reference joint velocity). Its metrics are the ceiling a policy that only copies the
@@ -134,7 +135,7 @@ fn run() -> Result<()> {
         bail!("{}: no such checkpoint file", c.display());
     }
     let task = match &checkpoint {
-        Some(c) => load_config(&cli, c, episodes, noise)?,
+        Some(c) => load_config(&cli, c, episodes, noise, stage.as_deref())?,
         None => {
             let t = task_config(&cli, episodes, noise)?;
             match &stage {
@@ -143,11 +144,6 @@ fn run() -> Result<()> {
             }
         }
     };
-    if checkpoint.is_some() && stage.is_some() {
-        bail!(
-            "stage=NAME is for policy=reference: a stage's checkpoint plays in its stage's world"
-        );
-    }
     let cfg = &task.config;
     let backends = backends.unwrap_or_else(|| vec![cfg.env.backend]);
     let robot = load_robot(&robot_toml(&cfg.task.robot))?;
@@ -231,6 +227,7 @@ fn load_config(
     checkpoint: &Path,
     episodes: usize,
     noise: bool,
+    stage: Option<&str>,
 ) -> Result<LoadedTask> {
     // A multi-stage run keeps its config at the run root and each stage's checkpoints in
     // `<k>_<stage>/`: such a checkpoint plays in its stage's world.
@@ -302,12 +299,18 @@ fn load_config(
         table,
         source,
     };
-    match stage_dir {
-        Some(stage) if run_cfg.is_some() => {
-            tracing::info!(stage = %stage, "playing in the world of the checkpoint's stage");
-            Ok(tasks::config::stage_task(&task, &stage)?)
+    // `stage=NAME` picks the world of a checkpoint outside a stage folder (a one-stage run).
+    let stage_dir = stage_dir.filter(|_| run_cfg.is_some());
+    match (stage_dir.as_deref(), stage) {
+        (Some(d), Some(s)) if d != s => bail!(
+            "stage={s}, but {} belongs to stage `{d}`",
+            checkpoint.display()
+        ),
+        (Some(s), _) | (None, Some(s)) => {
+            tracing::info!(stage = %s, "playing in the world of stage `{s}`");
+            Ok(tasks::config::stage_task(&task, s)?)
         }
-        _ => Ok(task),
+        (None, None) => Ok(task),
     }
 }
 
