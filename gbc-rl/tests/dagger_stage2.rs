@@ -1,7 +1,8 @@
 //! DAgger-MMPPO stage 2 inside PPO, with the MLP policy the imitation tasks use by default:
 //! the MLP's LoRA teacher moves only its adapters; the auxiliary imitation loss pulls the PPO
 //! actor to the teacher; and the TorchScript export of the actor reproduces the Rust forward
-//! pass (MLP and MMTransformer, rows with and without a reference).
+//! pass (MLP and MMTransformer, rows with and without a reference), in libtorch and in Python's
+//! `torch.jit.load` (the torch wheel that provisions libtorch, `tests/torchscript_in_python.py`).
 
 use std::collections::BTreeMap;
 
@@ -177,6 +178,61 @@ fn check_round_trip(policy: &dyn ActorCritic, spec: &ObservationSpec, dir: &std:
         err < 1e-5,
         "TorchScript vs Rust forward: max abs error {err}"
     );
+    python_round_trip(&path, &inputs, &want, dir);
+}
+
+fn tensor_json(t: &Tensor) -> serde_json::Value {
+    let (dtype, data): (&str, serde_json::Value) = if t.kind() == Kind::Bool {
+        ("bool", Vec::<bool>::try_from(t.view([-1])).unwrap().into())
+    } else {
+        let v = Vec::<f32>::try_from(t.to_kind(Kind::Float).view([-1])).unwrap();
+        // Masked rows hold 1e9 on purpose: JSON keeps f32 values exactly.
+        ("float32", v.into())
+    };
+    serde_json::json!({ "shape": t.size(), "dtype": dtype, "data": data })
+}
+
+/// The exported file in Python's torch (the provisioned wheel's `torch` package): the same
+/// inputs give the Rust actions.
+fn python_round_trip(
+    policy: &std::path::Path,
+    inputs: &[Tensor],
+    want: &Tensor,
+    dir: &std::path::Path,
+) {
+    let ws = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let torch_dir = std::env::var_os("LIBTORCH")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| ws.join(".libtorch/torch"));
+    let site = torch_dir.parent().unwrap().to_path_buf();
+    assert!(
+        site.join("torch/__init__.py").is_file(),
+        "{}: no torch Python package (run `cargo gbc setup`)",
+        site.display()
+    );
+    let io = serde_json::json!({
+        "inputs": inputs.iter().map(tensor_json).collect::<Vec<_>>(),
+        "output_shape": want.size(),
+        "output": Vec::<f32>::try_from(want.view([-1])).unwrap(),
+    });
+    let io_path = dir.join("io.json");
+    std::fs::write(&io_path, io.to_string()).unwrap();
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/torchscript_in_python.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(policy)
+        .arg(&io_path)
+        .env("PYTHONPATH", &site)
+        .output()
+        .expect("python3 runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "torch.jit.load in Python: {stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("max_abs_error"), "{stdout}");
 }
 
 #[test]
