@@ -11,9 +11,10 @@
 //!
 //! Evaluates a trained policy: loads the run's `config.toml` beside the checkpoint when there is
 //! one (else the task config), builds the environment (`env.num_envs` = min(episodes, 16)
-//! unless overridden), builds the actor-critic of `[policy]` (the factory `train` uses) with the
-//! checkpoint's weights and normalizer statistics, and runs the deterministic policy (the action
-//! mean) until `episodes` episodes have ended on each backend.
+//! unless overridden) at the checkpoint's curriculum levels (reward kernels, toddler assist;
+//! `managers.physics_modifiers=[]` plays unassisted), builds the actor-critic of `[policy]` (the
+//! factory `train` uses) with the checkpoint's weights and normalizer statistics, and runs the
+//! deterministic policy (the action mean) until `episodes` episodes have ended on each backend.
 //! With `backend=both` (sim-to-sim) the same policy runs in rapier and in MuJoCo (MuJoCo needs
 //! the `mujoco` feature) and the metrics are printed side by side, as a table and as one JSON
 //! line:
@@ -172,6 +173,28 @@ fn run() -> Result<()> {
         t.config.env.backend = backend;
         let mut env = tasks::build_env_with(&t, &robot, reference.clone())
             .with_context(|| format!("building the {backend:?} environment"))?;
+        // The curriculum levels the policy was trained at (reward kernels, the toddler assist's
+        // level); `managers.physics_modifiers=[]` plays without the assist.
+        if let Some(ck) = &ck
+            && !ck.env.is_empty()
+        {
+            match env.load_state_dict(&ck.env) {
+                Ok(()) => {
+                    let levels: Vec<String> = env
+                        .managers()
+                        .state
+                        .curriculum
+                        .iter()
+                        .map(|(n, v)| format!("{n}={v:.3}"))
+                        .collect();
+                    tracing::info!("curriculum levels of the checkpoint: {}", levels.join(", "));
+                }
+                Err(e) => tracing::warn!(
+                    "the checkpoint's curriculum state does not fit this config ({e}); \
+                     playing at the initial levels"
+                ),
+            }
+        }
         let mut policy = match &ck {
             Some(ck) => {
                 let mut p = gbc_rl::modules::factory::build_policy(
