@@ -157,3 +157,44 @@ fn plays_a_trained_run_and_explains_bad_checkpoints() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("h1_2_velocity"), "{err}");
 }
+
+mod common;
+
+/// `policy=reference` replays a dataset through the PD drives: in the welded stage-1 world it
+/// tracks the reference joints closely (the ceiling of stage 1), and a checkpoint with it is
+/// refused.
+#[test]
+fn replays_the_reference_through_the_pd_drives() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot =
+        gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
+    common::write_dataset(&robot, dir.path(), 2, 2.0);
+    let ds = format!("dataset.path=\"{}\"", dir.path().display());
+    let args = [
+        "task=h1_2_imitate",
+        "policy=reference",
+        "stage=dagger_stage1",
+        "lead_s=0.04",
+        "episodes=2",
+        "managers.episode_length_s=1.0",
+        &ds,
+    ];
+    let j = json_line(&ok(&bin("play", &args)));
+    assert_eq!(j["stage"], "dagger_stage1", "{j}");
+    let m = &j["backends"]["rapier"];
+    // Welded: nothing falls, every episode reaches the time-out.
+    assert_eq!(m["success_rate"].as_f64(), Some(1.0), "{m}");
+    let idx = m["metrics"]["joint_pos_index_per_joint"].as_f64().unwrap();
+    assert!(idx > 0.9, "PD replay per-joint index {idx}: {m}");
+    let out = bin(
+        "play",
+        &[
+            "policy=reference",
+            "checkpoint=/nonexistent.safetensors",
+            &ds,
+        ],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("takes no checkpoint"), "{err}");
+}
