@@ -44,6 +44,24 @@ fn run(loss: AmpLoss) {
         "{loss:?}: similarity reference {sr} vs policy {sf}"
     );
     assert!(amp.logits(&real).mean(Kind::Float).double_value(&[]) > 0.0);
+
+    // What a checkpoint keeps: a fresh discriminator loaded from it scores the same, and
+    // continues with the same optimizer moments.
+    let state: std::collections::BTreeMap<String, Tensor> =
+        amp.checkpoint_state().into_iter().collect();
+    assert!(
+        state.keys().any(|k| k.starts_with("optimizer.exp_avg.")),
+        "{:?}",
+        state.keys()
+    );
+    let mut fresh = Amp::new(amp.config.clone(), dim, 99).unwrap();
+    assert!(fresh.similarity_score(&real) != sr);
+    fresh.load_checkpoint_state(&state).unwrap();
+    assert_eq!(fresh.similarity_score(&real), sr);
+    assert_eq!(fresh.similarity_score(&fake), sf);
+    let mut wrong = Amp::new(amp.config.clone(), dim + 1, 0).unwrap();
+    let e = wrong.load_checkpoint_state(&state).unwrap_err().to_string();
+    assert!(e.contains("amp.param."), "{e}");
 }
 
 #[test]
