@@ -124,6 +124,10 @@ const OFF: SignalOptions = SignalOptions {
     contact_height: 0.05,
     ground: GroundAlign::Off,
     contact_min_duration_s: 0.0,
+    foot_lock: false,
+    foot_lock_height: 0.02,
+    foot_lock_band: 0.03,
+    foot_lock_speed_band: 0.2,
     source: String::new(),
 };
 
@@ -394,6 +398,76 @@ fn ground_alignment_touches_with_the_lowest_corner() {
         clip.get("root_height").unwrap(),
         clip2.get("root_height").unwrap()
     );
+}
+
+/// Stance-foot locking: the root walks at 1.0 m/s while the planted left foot's slider pulls it
+/// back at only 0.6 m/s (it slides forward at 0.4 m/s, too fast to be a contact), the right foot
+/// is in the air. Locked, the left foot stands still, the root moves at the 0.6 m/s the planted
+/// foot implies, the foot counts as a contact, and the slide is reported before and after.
+#[test]
+fn stance_foot_locking_stops_a_sliding_planted_foot() {
+    let m = biped();
+    let (fps, n) = (50.0f32, 60);
+    let nd = m.num_dofs();
+    let mut q = vec![0.0; n * nd];
+    for t in 0..n {
+        let time = t as f32 / fps;
+        q[t * nd + dof(&m, "left_x_joint")] = -0.6 * time;
+        q[t * nd + dof(&m, "right_z_joint")] = 0.2;
+    }
+    let tr = Traj {
+        fps,
+        // Lowest point of the left foot box exactly on the ground (0.5 leg + 0.02 half height).
+        pos: (0..n).map(|t| [1.0 * t as f32 / fps, 0.0, 0.52]).collect(),
+        quat: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        q,
+    };
+    let lf = link(&m, "left_foot");
+    let nl = m.links.len();
+    let foot_x = |clip: &ReferenceClip, t: usize| clip.frame("link_pos_w", t).unwrap()[lf * 3];
+    let (plain, info) =
+        clip_from_trajectory_with_info(&m, &feet(&m), "slide", &tr.view(), &OFF).unwrap();
+    assert!(close(
+        foot_x(&plain, n - 1) - foot_x(&plain, 0),
+        0.4 * (n - 1) as f32 / fps,
+        1e-4
+    ));
+    assert!(close(info.stance_slide[0], 0.4, 1e-3) && info.stance_slide[1] == info.stance_slide[0]);
+    assert_eq!(info.contact_frames[0], 0, "a sliding foot is no contact");
+
+    let lock = SignalOptions {
+        foot_lock: true,
+        ..OFF
+    };
+    let (clip, info) =
+        clip_from_trajectory_with_info(&m, &feet(&m), "slide", &tr.view(), &lock).unwrap();
+    for t in 0..n {
+        assert!(close(foot_x(&clip, t), foot_x(&clip, 0), 1e-5), "frame {t}");
+    }
+    assert_rows(&clip, "root_lin_vel_w", 1e-3, |_| vec![0.6, 0.0, 0.0]);
+    assert!(
+        close(info.stance_slide[0], 0.4, 1e-3),
+        "{:?}",
+        info.stance_slide
+    );
+    assert!(info.stance_slide[1] < 1e-4, "{:?}", info.stance_slide);
+    assert_eq!(
+        info.contact_frames[0], n,
+        "the locked foot is a contact every frame"
+    );
+    assert_eq!(info.contact_frames[1], 0, "the lifted foot is not");
+    // Joints and heights are untouched; every link moved by the same horizontal offset.
+    assert_eq!(clip.get("dof_pos").unwrap(), plain.get("dof_pos").unwrap());
+    for t in [0, n / 2, n - 1] {
+        let (a, b) = (
+            clip.frame("link_pos_w", t).unwrap(),
+            plain.frame("link_pos_w", t).unwrap(),
+        );
+        let dx = a[0] - b[0];
+        for l in 0..nl {
+            assert!(close(a[l * 3] - b[l * 3], dx, 1e-5) && a[l * 3 + 2] == b[l * 3 + 2]);
+        }
+    }
 }
 
 #[test]

@@ -46,8 +46,11 @@ impl Default for ConvertConfig {
         ConvertConfig {
             postprocess: PostprocessConfig::default(),
             // Debounced contacts: the IK's frame-to-frame jitter crosses the speed threshold.
+            // Planted feet locked: measured on the library's walk clip, the lower foot slid at
+            // 0.26 m/s (median) and was never slow enough to count as a contact.
             signals: SignalOptions {
                 contact_min_duration_s: 0.06,
+                foot_lock: true,
                 ..SignalOptions::default()
             },
             mirror: true,
@@ -72,6 +75,9 @@ pub struct ClipReport {
     pub touchdowns: Vec<usize>,
     pub cycle: Option<[usize; 2]>,
     pub ground_shift_m: f32,
+    /// Mean horizontal speed of the planted feet before and after stance-foot locking (m/s).
+    #[serde(default)]
+    pub stance_slide_m_s: [f32; 2],
     pub clamped_values: usize,
     pub warnings: Vec<String>,
 }
@@ -329,6 +335,7 @@ pub fn finish_clip(fin: &Finisher, raw: RawClip, cfg: &ConvertConfig) -> Result<
         touchdowns: info.touchdowns,
         cycle: out.cycle,
         ground_shift_m: info.ground_shift,
+        stance_slide_m_s: info.stance_slide,
         clamped_values: clamped,
         warnings,
     };

@@ -45,6 +45,19 @@ pub struct SignalOptions {
     /// Debounce (s): contact runs and air gaps shorter than this are removed (gaps filled
     /// first), so IK jitter around the thresholds does not make spurious touch-downs. 0: off.
     pub contact_min_duration_s: f32,
+    /// Stance-foot locking: the horizontal root translation is corrected, frame by frame, so
+    /// that a planted foot stays where it landed. Retargeting errors (IK, the root scaled by the
+    /// calibrated alpha) otherwise make planted feet slide. Off by default here; the retargeting
+    /// pipeline turns it on.
+    pub foot_lock: bool,
+    /// Locking weight of a foot: 1 while its lowest point is below this height (m) ...
+    pub foot_lock_height: f32,
+    /// ... falling linearly to 0 over this band above it (m); times a second ramp of the same
+    /// band over its height above the lowest foot's.
+    pub foot_lock_band: f32,
+    /// And times a ramp over its horizontal speed above the slowest foot's, to 0 at this much
+    /// faster (m/s): a retargeted swing foot often skims the ground as low as the planted one.
+    pub foot_lock_speed_band: f32,
     /// Free-form provenance stored in the clip.
     pub source: String,
 }
@@ -56,6 +69,10 @@ impl Default for SignalOptions {
             contact_height: 0.05,
             ground: GroundAlign::Feet,
             contact_min_duration_s: 0.0,
+            foot_lock: false,
+            foot_lock_height: 0.02,
+            foot_lock_band: 0.03,
+            foot_lock_speed_band: 0.2,
             source: String::new(),
         }
     }
@@ -82,6 +99,9 @@ pub struct SignalInfo {
     pub contact_frames: Vec<usize>,
     /// Number of touch-downs (0 -> 1 transitions), per foot.
     pub touchdowns: Vec<usize>,
+    /// Mean horizontal speed of the planted feet (m/s, weighted by their locking weight)
+    /// before and after stance-foot locking (equal when it is off).
+    pub stance_slide: [f32; 2],
 }
 
 fn invalid(name: &str, field: &str, message: impl Into<String>) -> CoreError {
@@ -280,6 +300,8 @@ pub fn clip_from_trajectory_with_info(
         }
     }
 
+    let stance_slide = lock_stance_feet(&mut pos, &mut poses, &foot_low, feet, nl, dt, opts);
+
     // Root signals.
     let lin_w = diff_vec3(&pos, dt);
     let ang_w = angular_velocity(&quat, dt);
@@ -393,8 +415,107 @@ pub fn clip_from_trajectory_with_info(
             ground_shift,
             contact_frames,
             touchdowns,
+            stance_slide,
         },
     ))
+}
+
+/// Stance-foot locking (see [`SignalOptions::foot_lock`]). Between frames `t` and `t + 1` each
+/// foot has a weight `w = min(w_t, w_t+1)` from the height of its lowest point, absolute and
+/// above the lowest foot's (both ramps over `foot_lock_band`), times a ramp over its speed above
+/// the slowest foot's (`foot_lock_speed_band`); the root's
+/// horizontal step is reduced by the weighted mean horizontal step of the feet, scaled by
+/// `min(1, sum w)`, so one fully planted foot ends with no horizontal motion and a foot in the
+/// air changes nothing. A translation moves every link alike, so this is exact in one pass.
+/// Returns the weighted mean slide speed before and after.
+fn lock_stance_feet(
+    pos: &mut [[f32; 3]],
+    poses: &mut [f32],
+    foot_low: &[f32],
+    feet: &[usize],
+    nl: usize,
+    dt: f32,
+    opts: &SignalOptions,
+) -> [f32; 2] {
+    let (n, nf) = (pos.len(), feet.len());
+    let band = opts.foot_lock_band.max(1e-6);
+    // Low, and not higher than the lowest foot: a swing foot skimming the ground (or a foot
+    // lifting off) moves fast, and must not be averaged with the planted one.
+    let weight = |t: usize, k: usize| {
+        let h = foot_low[t * nf + k];
+        let lowest = (0..nf)
+            .map(|j| foot_low[t * nf + j])
+            .fold(f32::INFINITY, f32::min);
+        let abs = ((opts.foot_lock_height + band - h) / band).clamp(0.0, 1.0);
+        let rel = (1.0 - (h - lowest) / band).clamp(0.0, 1.0);
+        abs * rel
+    };
+    let foot_xy = |poses: &[f32], t: usize, f: usize| {
+        let o = (t * nl + f) * POSE_DIM;
+        [poses[o], poses[o + 1]]
+    };
+    let speed = |poses: &[f32], t: usize, f: usize| {
+        let (a, b) = (foot_xy(poses, t, f), foot_xy(poses, t + 1, f));
+        (b[0] - a[0]).hypot(b[1] - a[1]) / dt
+    };
+    // Step weights from the uncorrected motion (a translation changes every foot's speed alike
+    // only when it is zero, so they are fixed before the correction).
+    let speed_band = opts.foot_lock_speed_band.max(1e-6);
+    let step_w: Vec<f32> = (0..n.saturating_sub(1))
+        .flat_map(|t| {
+            let v: Vec<f32> = feet.iter().map(|&f| speed(poses, t, f)).collect();
+            let slowest = v.iter().copied().fold(f32::INFINITY, f32::min);
+            (0..nf)
+                .map(|k| {
+                    let fast = (1.0 - (v[k] - slowest) / speed_band).clamp(0.0, 1.0);
+                    weight(t, k).min(weight(t + 1, k)) * fast
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let slide = |poses: &[f32]| {
+        let (mut s, mut w_sum) = (0.0f64, 0.0f64);
+        for t in 0..n.saturating_sub(1) {
+            for (k, &f) in feet.iter().enumerate() {
+                let w = step_w[t * nf + k] as f64;
+                s += w * speed(poses, t, f) as f64;
+                w_sum += w;
+            }
+        }
+        if w_sum > 0.0 { (s / w_sum) as f32 } else { 0.0 }
+    };
+    let before = slide(poses);
+    if !opts.foot_lock || nf == 0 {
+        return [before, before];
+    }
+    // Offsets are accumulated from the uncorrected steps, then applied to all frames.
+    let mut offset = vec![[0.0f32; 2]; n];
+    for t in 0..n - 1 {
+        let (mut step, mut w_sum) = ([0.0f32; 2], 0.0f32);
+        for (k, &f) in feet.iter().enumerate() {
+            let w = step_w[t * nf + k];
+            let (a, b) = (foot_xy(poses, t, f), foot_xy(poses, t + 1, f));
+            step[0] += w * (b[0] - a[0]);
+            step[1] += w * (b[1] - a[1]);
+            w_sum += w;
+        }
+        offset[t + 1] = offset[t];
+        if w_sum > 0.0 {
+            let s = w_sum.min(1.0) / w_sum;
+            offset[t + 1][0] -= s * step[0];
+            offset[t + 1][1] -= s * step[1];
+        }
+    }
+    for t in 0..n {
+        pos[t][0] += offset[t][0];
+        pos[t][1] += offset[t][1];
+        for l in 0..nl {
+            let o = (t * nl + l) * POSE_DIM;
+            poses[o] += offset[t][0];
+            poses[o + 1] += offset[t][1];
+        }
+    }
+    [before, slide(poses)]
 }
 
 /// Root positions, root quaternions and flat joint positions of a clip.

@@ -118,7 +118,10 @@ fn run() -> Result<i32> {
         .map(PathBuf::from);
     let ckpt = take_str(&mut args, "checkpoint").map(PathBuf::from);
     let input = take_str(&mut args, "input");
-    let mut table = toml::Table::new();
+    // Overrides go onto the full default config, so overriding one field of a section keeps
+    // the section's other (pipeline) defaults rather than the field type's own.
+    let mut table = toml::Table::try_from(RetargetConfig::default())
+        .context("serializing the default retarget config")?;
     apply_overrides(&mut table, &args.overrides)?;
     let cfg: RetargetConfig = from_table(table, Path::new("<command line>"))?;
     match stage.as_str() {
