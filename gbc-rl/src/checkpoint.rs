@@ -5,7 +5,8 @@
 //! Keys: `policy.<name>`, `optimizer.<name>`, `meta.iteration`, `meta.learning_rate`,
 //! `meta.rng_state` (4 x u64 stored as i64), `meta.seed`, `meta.format_version`; optional
 //! `env.<name>` (f64: the environment's training state, curriculum levels and counters) and
-//! `amp.<name>` (the AMP discriminator and its optimizer).
+//! `amp.<name>` (the AMP discriminator and its optimizer), `aux.<loss>.<name>` (the auxiliary
+//! losses' state: DAgger's LoRA teacher and its optimizer, schedule counters).
 //! Written atomically: to a temporary file in the same directory, synced, then renamed.
 
 use std::collections::BTreeMap;
@@ -31,6 +32,8 @@ pub struct Checkpoint {
     pub env: BTreeMap<String, Vec<f64>>,
     /// The AMP discriminator's tensors and optimizer state (empty without AMP).
     pub amp: BTreeMap<String, Tensor>,
+    /// `<loss>.<name>` state of the auxiliary losses.
+    pub aux: BTreeMap<String, Tensor>,
 }
 
 /// What to write.
@@ -43,6 +46,7 @@ pub struct CheckpointData<'a> {
     pub seed: u64,
     pub env: &'a [(String, Vec<f64>)],
     pub amp: &'a [(String, Tensor)],
+    pub aux: &'a [(String, Tensor)],
 }
 
 /// Writes `path` atomically (temp file + fsync + rename).
@@ -60,6 +64,9 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
     }
     for (n, t) in data.amp {
         tensors.push((format!("amp.{n}"), t.detach().contiguous()));
+    }
+    for (n, t) in data.aux {
+        tensors.push((format!("aux.{n}"), t.detach().contiguous()));
     }
     let rng: Vec<i64> = data.rng_state.iter().map(|&w| w as i64).collect();
     tensors.push((
@@ -120,6 +127,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
     let mut meta = BTreeMap::new();
     let mut env = BTreeMap::new();
     let mut amp = BTreeMap::new();
+    let mut aux = BTreeMap::new();
     for (k, t) in all {
         if let Some(n) = k.strip_prefix("policy.") {
             policy.insert(n.to_string(), t);
@@ -133,6 +141,8 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
             env.insert(n.to_string(), v);
         } else if let Some(n) = k.strip_prefix("amp.") {
             amp.insert(n.to_string(), t);
+        } else if let Some(n) = k.strip_prefix("aux.") {
+            aux.insert(n.to_string(), t);
         } else {
             return Err(bad(&k, "unknown key".into()));
         }
@@ -183,5 +193,6 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
         seed,
         env,
         amp,
+        aux,
     })
 }

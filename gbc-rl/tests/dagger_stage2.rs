@@ -271,3 +271,73 @@ fn torchscript_export_matches_the_rust_forward_pass() {
     std::fs::create_dir_all(&sub).unwrap();
     check_round_trip(&t, &spec, &sub);
 }
+
+/// A checkpoint carries the DAgger term (the teacher's trained adapters, their optimizer, the
+/// `rho` schedule's position): a fresh runner with a fresh teacher resumes with the same teacher.
+#[test]
+fn the_teacher_and_its_schedule_resume_from_a_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = tracking_env(3).observation_spec();
+    let dagger = DaggerConfig {
+        rho_anneal_iterations: 10,
+        teacher_learning_rate: 3e-3,
+        ..Default::default()
+    };
+    let runner = |dir: Option<std::path::PathBuf>| {
+        let cfg = RunnerConfig {
+            progress: false,
+            save_interval: 0,
+            num_steps_per_env: 8,
+            log_dir: dir,
+            ..Default::default()
+        };
+        let mut r =
+            OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+        let t = LoraTeacher::new(Box::new(mlp(&spec, 4)), dagger.clone(), 0).unwrap();
+        r.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
+        r
+    };
+    let mut a = runner(Some(dir.path().to_path_buf()));
+    let rho_a = a.learn(3).unwrap()[2]
+        .update
+        .auxiliary
+        .iter()
+        .find(|(n, _)| n == "dagger/rho")
+        .unwrap()
+        .1;
+    let ck = dir.path().join("model_3.safetensors");
+    let saved = gbc_rl::checkpoint::load(&ck).unwrap();
+    assert!(
+        saved
+            .aux
+            .keys()
+            .any(|k| k.starts_with("dagger.teacher.adapter.")),
+        "{:?}",
+        saved.aux.keys()
+    );
+    let mut b = runner(None);
+    b.load(&ck).unwrap();
+    // The resumed teacher is the saved one, tensor for tensor ...
+    let again = dir.path().join("resumed.safetensors");
+    b.save(&again).unwrap();
+    let resumed = gbc_rl::checkpoint::load(&again).unwrap();
+    assert_eq!(resumed.aux.len(), saved.aux.len());
+    for (k, t) in &saved.aux {
+        assert!(t.equal(&resumed.aux[k]), "{k} differs after resume");
+    }
+    // ... and the rho schedule goes on from where it stopped.
+    let next = |r: &mut OnPolicyRunner<PointMassTracking, MlpActorCritic>| {
+        r.learn(1).unwrap()[0]
+            .update
+            .auxiliary
+            .iter()
+            .find(|(n, _)| n == "dagger/rho")
+            .unwrap()
+            .1
+    };
+    let (ra, rb) = (next(&mut a), next(&mut b));
+    assert!(
+        ra > rho_a && (ra - rb).abs() < 1e-12,
+        "rho {rho_a} -> {ra} vs resumed {rb}"
+    );
+}

@@ -231,6 +231,19 @@ pub trait AuxiliaryLoss {
     fn end_update(&mut self) -> Vec<(String, f64)> {
         Vec::new()
     }
+    /// What a checkpoint keeps of the term (adapters, their optimizer, schedule counters), so a
+    /// resumed run continues it.
+    fn state_dict(&self) -> Vec<(String, Tensor)> {
+        Vec::new()
+    }
+    /// Restores [`AuxiliaryLoss::state_dict`]; checks everything before changing anything.
+    fn load_state_dict(
+        &mut self,
+        state: &std::collections::BTreeMap<String, Tensor>,
+    ) -> Result<()> {
+        let _ = state;
+        Ok(())
+    }
 }
 
 /// The PPO learner: configuration, optimizer and the current learning rate.

@@ -145,6 +145,28 @@ impl AuxiliaryLoss for ReferenceBc {
         Ok(Some(l * w))
     }
 
+    fn state_dict(&self) -> Vec<(String, Tensor)> {
+        vec![("updates".into(), Tensor::from_slice(&[self.updates as i64]))]
+    }
+
+    fn load_state_dict(
+        &mut self,
+        state: &std::collections::BTreeMap<String, Tensor>,
+    ) -> Result<()> {
+        let t = state
+            .get("updates")
+            .ok_or_else(|| RlError::config("reference_bc.updates", "missing"))?;
+        let u = t.int64_value(&[0]);
+        if u < 0 {
+            return Err(RlError::config(
+                "reference_bc.updates",
+                format!("negative ({u})"),
+            ));
+        }
+        self.updates = u as usize;
+        Ok(())
+    }
+
     fn end_update(&mut self) -> Vec<(String, f64)> {
         let k = self.count.max(1) as f64;
         let out = vec![

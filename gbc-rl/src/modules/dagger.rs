@@ -189,6 +189,58 @@ impl LoraTeacher {
 }
 
 impl LoraTeacher {
+    /// The adapters (`adapter.<name>`) and their optimizer (`optimizer.<name>`).
+    pub fn state_dict(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self
+            .adapters
+            .iter()
+            .map(|(n, t)| (format!("adapter.{n}"), t.shallow_clone()))
+            .collect();
+        v.extend(
+            self.optimizer
+                .state_dict()
+                .into_iter()
+                .map(|(n, t)| (format!("optimizer.{n}"), t)),
+        );
+        v
+    }
+
+    /// Restores [`LoraTeacher::state_dict`]; shapes are checked before anything changes.
+    pub fn load_state_dict(
+        &mut self,
+        state: &std::collections::BTreeMap<String, Tensor>,
+    ) -> Result<()> {
+        let mut src = Vec::new();
+        for (n, p) in &self.adapters {
+            let key = format!("adapter.{n}");
+            let t = state
+                .get(&key)
+                .ok_or_else(|| RlError::config(&format!("dagger.{key}"), "missing"))?;
+            if t.size() != p.size() {
+                return Err(RlError::config(
+                    &format!("dagger.{key}"),
+                    format!("shape {:?}, the adapter has {:?}", t.size(), p.size()),
+                ));
+            }
+            src.push(t.to_kind(p.kind()));
+        }
+        let opt: std::collections::BTreeMap<String, Tensor> = state
+            .iter()
+            .filter_map(|(k, t)| {
+                k.strip_prefix("optimizer.")
+                    .map(|n| (n.to_string(), t.shallow_clone()))
+            })
+            .collect();
+        self.optimizer.load_state_dict(&opt)?;
+        tch::no_grad(|| {
+            for (s, (_, p)) in src.iter().zip(&self.adapters) {
+                let mut p = p.shallow_clone();
+                p.copy_(s);
+            }
+        });
+        Ok(())
+    }
+
     /// `sum_layers ||B A||_F^2` over the adapters (pairs `*.a`/`*.b` or `*.lora_a`/`*.lora_b`
     /// in parameter order), the weight change they make up to the scale.
     fn adapter_norm(&self) -> Tensor {
@@ -268,6 +320,46 @@ impl AuxiliaryLoss for DaggerImitation {
             })
         })?;
         self.count += 1;
+        Ok(())
+    }
+
+    fn state_dict(&self) -> Vec<(String, Tensor)> {
+        let mut v = vec![(
+            "stage_iteration".to_string(),
+            Tensor::from_slice(&[self.stage_iteration as i64]),
+        )];
+        v.extend(
+            self.teacher
+                .state_dict()
+                .into_iter()
+                .map(|(n, t)| (format!("teacher.{n}"), t)),
+        );
+        v
+    }
+
+    fn load_state_dict(
+        &mut self,
+        state: &std::collections::BTreeMap<String, Tensor>,
+    ) -> Result<()> {
+        let it = state
+            .get("stage_iteration")
+            .ok_or_else(|| RlError::config("dagger.stage_iteration", "missing"))?
+            .int64_value(&[0]);
+        if it < 0 {
+            return Err(RlError::config(
+                "dagger.stage_iteration",
+                format!("negative ({it})"),
+            ));
+        }
+        let teacher: std::collections::BTreeMap<String, Tensor> = state
+            .iter()
+            .filter_map(|(k, t)| {
+                k.strip_prefix("teacher.")
+                    .map(|n| (n.to_string(), t.shallow_clone()))
+            })
+            .collect();
+        self.teacher.load_state_dict(&teacher)?;
+        self.stage_iteration = it as usize;
         Ok(())
     }
 

@@ -437,6 +437,16 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                 seed: self.config.seed,
                 env: &self.env.state_dict(),
                 amp: &amp,
+                aux: &self
+                    .auxiliary
+                    .iter()
+                    .flat_map(|a| {
+                        let name = a.name().to_string();
+                        a.state_dict()
+                            .into_iter()
+                            .map(move |(k, t)| (format!("{name}.{k}"), t))
+                    })
+                    .collect::<Vec<_>>(),
             },
         )
     }
@@ -474,6 +484,30 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                 });
             }
             (None, true) => {}
+        }
+        for a in &mut self.auxiliary {
+            let prefix = format!("{}.", a.name());
+            let state: BTreeMap<String, Tensor> = ck
+                .aux
+                .iter()
+                .filter_map(|(k, t)| {
+                    k.strip_prefix(&prefix)
+                        .map(|n| (n.to_string(), t.shallow_clone()))
+                })
+                .collect();
+            if state.is_empty() && !a.state_dict().is_empty() {
+                tracing::warn!(
+                    "{}: no state of `{}` in the checkpoint; it starts afresh",
+                    ck.path.display(),
+                    a.name()
+                );
+                continue;
+            }
+            a.load_state_dict(&state).map_err(|e| RlError::Checkpoint {
+                path: ck.path.clone(),
+                field: format!("aux.{}", a.name()),
+                message: e.to_string(),
+            })?;
         }
         if ck.env.is_empty() && !self.env.state_dict().is_empty() {
             tracing::warn!(

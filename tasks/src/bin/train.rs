@@ -191,15 +191,10 @@ fn run() -> anyhow::Result<()> {
             .get(stage)
             .map(|s| s.reference_bc.clone())
             .filter(|b| b.enabled());
-        let resumed_at = match (k, &resume) {
-            (0, Some(r)) => Some(gbc_rl::checkpoint::load(r)?.iteration),
-            _ => None,
-        };
         if let Some(b) = bc {
-            let mut term =
+            // Its schedule, like DAgger's teacher, continues from a resumed checkpoint.
+            let term =
                 ReferenceBc::new(b).with_context(|| format!("stage.{stage}.reference_bc"))?;
-            // The annealing continues where a resumed run stopped.
-            term.updates = resumed_at.unwrap_or(0);
             runner.add_auxiliary_loss(Box::new(term));
         }
         if k == 0
