@@ -183,4 +183,27 @@ fn imitation_task_trains_on_a_dataset() {
         ])
         .unwrap();
     assert_eq!(out.size(), [b, spec["num_actions"].as_i64().unwrap()]);
+
+    // The stage-2 checkpoint carries the AMP discriminator: play scores the played motion.
+    let ck = run.join("2_dagger_stage2/model_2.safetensors");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_play"))
+        .args([
+            format!("checkpoint={}", ck.display()),
+            "episodes=2".into(),
+            "managers.episode_length_s=0.5".into(),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap();
+    let j: serde_json::Value = serde_json::from_str(line).unwrap();
+    let sim = j["backends"]["rapier"]["metrics"]["amp_similarity"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no amp_similarity in {j}"));
+    assert!((0.0..=1.0).contains(&sim), "{sim}");
 }

@@ -24,7 +24,10 @@
 //!   episodes of the term's episode sum per second of the episode limit (the quantity of the
 //!   training log's extras, here over exactly the counted episodes);
 //! - for the tracking terms (`track*`), the tracking index: that value divided by the term's
-//!   |weight| (1 = perfect tracking over a full-length episode for an exp-kernel term).
+//!   |weight| (1 = perfect tracking over a full-length episode for an exp-kernel term);
+//! - with an AMP-trained checkpoint, `Metrics/amp_similarity`: the trained discriminator's mean
+//!   style reward over the played transitions of envs following a reference (1 = the
+//!   discriminator cannot tell them from the reference).
 //!
 //! Episodes are counted without a bias towards short ones: env `i` contributes its first
 //! `quota_i` episodes, the quotas summing to `episodes`. Observation noise is off by default
@@ -215,8 +218,25 @@ fn run() -> Result<()> {
             }
             None => Player::Reference { lead_s },
         };
-        let m = evaluate(&mut env, &mut policy, &t.config, &t.source, episodes)
-            .with_context(|| format!("playing on {backend:?}"))?;
+        // The trained AMP discriminator scores the played motion (the similarity score).
+        let amp = match (&ck, env.amp_dim()) {
+            (Some(ck), Some(dim)) if !ck.amp.is_empty() => {
+                let mut a = gbc_rl::algorithms::Amp::new(cfg.algorithm.amp.clone(), dim, 0)?;
+                a.load_checkpoint_state(&ck.amp)
+                    .context("the checkpoint's AMP discriminator")?;
+                Some(a)
+            }
+            _ => None,
+        };
+        let m = evaluate(
+            &mut env,
+            &mut policy,
+            &t.config,
+            &t.source,
+            episodes,
+            amp.as_ref(),
+        )
+        .with_context(|| format!("playing on {backend:?}"))?;
         results.push((backend, m));
     }
     print_table(&results);
@@ -434,6 +454,7 @@ fn evaluate(
     cfg: &TaskConfig,
     source: &Path,
     episodes: usize,
+    amp: Option<&gbc_rl::algorithms::Amp>,
 ) -> Result<Metrics> {
     let n = env.num_envs();
     let quota: Vec<usize> = (0..n)
@@ -460,6 +481,8 @@ fn evaluate(
     let mut obs = env.reset()?;
     let mut steps = 0usize;
     let mut metric_sums: BTreeMap<String, (f64, usize)> = BTreeMap::new();
+    let mut amp_prev = env.amp_states();
+    let mut amp_transitions: Vec<tch::Tensor> = Vec::new();
     while counted < episodes {
         if steps >= cap {
             bail!(
@@ -467,8 +490,23 @@ fn evaluate(
             );
         }
         let actions = policy.act(env, &obs)?;
-        obs = env.step(&actions)?.obs;
+        let out = env.step(&actions)?;
+        obs = out.obs;
         steps += 1;
+        if amp.is_some()
+            && let (Some(prev), Some(next)) = (&amp_prev, env.amp_states())
+        {
+            // Transitions within an episode, where the env follows a reference.
+            let mut valid = out.terminated.logical_or(&out.truncated).logical_not();
+            if let Some(r) = &obs.reference {
+                valid = valid.logical_and(&r.mask.to_kind(tch::Kind::Bool));
+            }
+            let idx = valid.nonzero().squeeze_dim(1);
+            if idx.numel() > 0 {
+                amp_transitions.push(tch::Tensor::cat(&[prev, &next], 1).index_select(0, &idx));
+            }
+            amp_prev = Some(next);
+        }
         let m = env.managers();
         for (name, v) in m.metrics.values() {
             if v.is_finite() {
@@ -531,10 +569,21 @@ fn evaluate(
         mean_episode_return: tot_ret / k,
         episode_reward,
         tracking_index,
-        metrics: metric_sums
-            .into_iter()
-            .map(|(k, (s, c))| (k, s / c.max(1) as f64))
-            .collect(),
+        metrics: {
+            let mut m: BTreeMap<String, f64> = metric_sums
+                .into_iter()
+                .map(|(k, (s, c))| (k, s / c.max(1) as f64))
+                .collect();
+            if let Some(a) = amp
+                && !amp_transitions.is_empty()
+            {
+                m.insert(
+                    "amp_similarity".into(),
+                    a.similarity_score(&tch::Tensor::cat(&amp_transitions, 0)),
+                );
+            }
+            m
+        },
     })
 }
 
