@@ -128,6 +128,7 @@ const OFF: SignalOptions = SignalOptions {
     foot_lock_height: 0.02,
     foot_lock_band: 0.03,
     foot_lock_speed_band: 0.2,
+    foot_ground: false,
     source: String::new(),
 };
 
@@ -290,40 +291,39 @@ fn contacts_and_phase_of_a_synthetic_foot_path() {
     let opts = SignalOptions::default();
     let (clip, info) =
         clip_from_trajectory_with_info(&m, &feet(&m), "gait", &tr.view(), &opts).unwrap();
-    // Hand-derived: a stance frame is in contact unless a neighbour used by the central
-    // difference is a swing frame, i.e. stance frames 1..=24 of each cycle (0..=24 in the first,
-    // whose frame 0 differences forward).
-    let left = |t: usize| t % 50 <= 24 && !(t.is_multiple_of(50) && t > 0);
-    let right = |t: usize| {
-        let u = t + 25;
-        u % 50 <= 24 && !u.is_multiple_of(50)
-    };
+    // Hand-derived from the horizontal speed (central differences, forward at frame 0): the
+    // stance frames 0..=24 of each cycle, plus the lift-off frame 25, whose differences span a
+    // first swing step of 0.25 (1 - cos(pi / 25)) = 1.97 mm: 0.049 m/s, still below 0.05 (its
+    // height is 0). The right foot's frame 0 is its lift-off frame differenced forward:
+    // 0.098 m/s, no contact.
+    let left = |t: usize| t % 50 <= 25;
+    let right = |t: usize| (t + 25) % 50 <= 25 && t != 0;
     for t in 0..n {
         let c = clip.frame("feet_contact", t).unwrap();
         assert_eq!(c[0], f32::from(u8::from(left(t))), "left foot, frame {t}");
         assert_eq!(c[1], f32::from(u8::from(right(t))), "right foot, frame {t}");
     }
-    assert_eq!(info.contact_frames, vec![25 + 3 * 24, 4 * 24]);
-    // Left touch-downs at 51, 101, 151; right at 26, 76, 126, 176.
+    assert_eq!(info.contact_frames, vec![4 * 26, 3 * 26 + 25]);
+    // Left touch-downs at 50, 100, 150; right at 25, 75, 125, 175.
     assert_eq!(info.touchdowns, vec![3, 4]);
     let ph = |t: usize| clip.frame("feet_phase", t).unwrap().to_vec();
     let tol = 1e-5;
-    assert!(close(ph(51)[0], 0.0, tol) && close(ph(51)[1], 1.0, tol));
+    assert!(close(ph(50)[0], 0.0, tol) && close(ph(50)[1], 1.0, tol));
     assert!(
-        close(ph(76)[0], 0.0, tol) && close(ph(76)[1], -1.0, tol),
+        close(ph(75)[0], 0.0, tol) && close(ph(75)[1], -1.0, tol),
         "{:?}",
-        ph(76)
+        ph(75)
     );
     // A quarter period after a touch-down: phase pi/2.
     assert!(close(
-        ph(101 + 12)[0],
+        ph(100 + 12)[0],
         (std::f32::consts::TAU * 12.0 / 50.0).sin(),
         tol
     ));
-    // The right foot's touch-downs at 26 and 76: phase 0 there.
-    assert!(close(ph(76)[2], 0.0, tol) && close(ph(76)[3], 1.0, tol));
-    // Extrapolated before the first touch-down with the first period: frame 1 = 51 - 50.
-    assert!(close(ph(1)[0], 0.0, 1e-4) && close(ph(1)[1], 1.0, 1e-4));
+    // The right foot's touch-downs at 25 and 75: phase 0 there.
+    assert!(close(ph(75)[2], 0.0, tol) && close(ph(75)[3], 1.0, tol));
+    // Extrapolated before the first touch-down with the first period: frame 0 = 50 - 50.
+    assert!(close(ph(0)[0], 0.0, 1e-4) && close(ph(0)[1], 1.0, 1e-4));
     // Ground alignment: feet at z 0.5 - 0.02 (box half height) in stance -> shift -0.48.
     assert!(
         close(info.ground_shift, -0.48, 1e-5),
@@ -468,6 +468,100 @@ fn stance_foot_locking_stops_a_sliding_planted_foot() {
             assert!(close(a[l * 3] - b[l * 3], dx, 1e-5) && a[l * 3 + 2] == b[l * 3 + 2]);
         }
     }
+}
+
+/// Stance-foot grounding: the root bobs 4 mm (a retargeted idle stance), both feet planted, the
+/// right foot 5 mm higher than the left. One alignment shift leaves the feet hovering up to
+/// 13 mm; grounded, the root shift puts the left foot on the ground and leg planting the right
+/// one, in every frame, and nothing sinks. A foot lifted 10 cm keeps its height.
+#[test]
+fn stance_foot_grounding_puts_the_planted_foot_on_the_ground() {
+    let m = biped();
+    let (fps, n) = (50.0f32, 100);
+    let nd = m.num_dofs();
+    // The foot boxes' bottom: 0.02 below each foot link origin (level feet).
+    let sole = |clip: &ReferenceClip, t: usize, f: usize| {
+        clip.frame("link_pos_w", t).unwrap()[f * 3 + 2] - 0.02
+    };
+    let lowest = |clip: &ReferenceClip, t: usize| {
+        feet(&m)
+            .iter()
+            .map(|&f| sole(clip, t, f))
+            .fold(f32::INFINITY, f32::min)
+    };
+    let bob = |t: usize| 0.004 * (1.0 + (t as f32 / fps * 3.0).sin());
+    let mut q = vec![0.0; n * nd];
+    for t in 0..n {
+        q[t * nd + dof(&m, "right_z_joint")] = 0.005;
+    }
+    let tr = Traj {
+        fps,
+        pos: (0..n).map(|t| [0.0, 0.0, 0.52 + bob(t)]).collect(),
+        quat: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        q,
+    };
+    let aligned = SignalOptions {
+        ground: GroundAlign::Feet,
+        ..OFF
+    };
+    let plain = clip_from_trajectory(&m, &feet(&m), "bob", &tr.view(), &aligned).unwrap();
+    let hover = (0..n).map(|t| lowest(&plain, t)).fold(0.0f32, f32::max);
+    assert!(
+        hover > 0.007,
+        "one shift leaves the feet hovering ({hover})"
+    );
+    assert!(sole(&plain, 0, link(&m, "right_foot")) > 0.004);
+    let grounded = SignalOptions {
+        foot_ground: true,
+        ..aligned.clone()
+    };
+    let clip = clip_from_trajectory(&m, &feet(&m), "bob", &tr.view(), &grounded).unwrap();
+    let right = link(&m, "right_foot");
+    for t in 0..n {
+        assert!(
+            lowest(&clip, t).abs() < 1e-5,
+            "frame {t}: {}",
+            lowest(&clip, t)
+        );
+        let r = sole(&clip, t, right);
+        assert!(r.abs() < 1e-4, "frame {t}: right sole at {r}");
+        let dz = clip.frame("dof_pos", t).unwrap()[dof(&m, "right_z_joint")];
+        assert!(
+            close(dz, 0.0, 1e-4),
+            "frame {t}: the leg took the 5 mm ({dz})"
+        );
+    }
+    for (t, h) in clip.get("root_height").unwrap().iter().enumerate() {
+        assert!(
+            close(*h, 0.52, 1e-5),
+            "frame {t}: root at {h}, the bob is gone"
+        );
+    }
+    assert_rows(&clip, "root_lin_vel_w", 1e-4, |_| vec![0.0, 0.0, 0.0]);
+
+    // A foot 10 cm up (both legs shortened by lifting the root; no alignment shift needed):
+    // beyond the ramp, nothing moves.
+    let up = Traj {
+        pos: (0..n).map(|t| [0.0, 0.0, 0.62 + bob(t)]).collect(),
+        ..tr
+    };
+    let off_ground = SignalOptions {
+        ground: GroundAlign::Off,
+        ..OFF
+    };
+    let a = clip_from_trajectory(&m, &feet(&m), "up", &up.view(), &off_ground).unwrap();
+    let b = clip_from_trajectory(
+        &m,
+        &feet(&m),
+        "up",
+        &up.view(),
+        &SignalOptions {
+            foot_ground: true,
+            ..off_ground
+        },
+    )
+    .unwrap();
+    assert_eq!(a, b, "grounding needs ground alignment on the feet");
 }
 
 #[test]

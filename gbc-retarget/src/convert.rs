@@ -47,10 +47,13 @@ impl Default for ConvertConfig {
             postprocess: PostprocessConfig::default(),
             // Debounced contacts: the IK's frame-to-frame jitter crosses the speed threshold.
             // Planted feet locked: measured on the library's walk clip, the lower foot slid at
-            // 0.26 m/s (median) and was never slow enough to count as a contact.
+            // 0.26 m/s (median) and was never slow enough to count as a contact. Planted feet
+            // grounded: with one alignment shift per clip, kinematic replay in rapier found the
+            // planted feet of `idle` hovering 1-3 mm (no contact) in 98 % of its frames.
             signals: SignalOptions {
                 contact_min_duration_s: 0.06,
                 foot_lock: true,
+                foot_ground: true,
                 ..SignalOptions::default()
             },
             mirror: true,
@@ -79,6 +82,10 @@ pub struct ClipReport {
     #[serde(default)]
     pub stance_slide_m_s: [f32; 2],
     pub clamped_values: usize,
+    /// Kinematic replay in the simulator: agreement of the contact labels with its ground
+    /// contacts (`None` until the replay ran).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact_replay: Option<gbc_envs::replay::ContactConsistency>,
     pub warnings: Vec<String>,
 }
 
@@ -337,6 +344,7 @@ pub fn finish_clip(fin: &Finisher, raw: RawClip, cfg: &ConvertConfig) -> Result<
         ground_shift_m: info.ground_shift,
         stance_slide_m_s: info.stance_slide,
         clamped_values: clamped,
+        contact_replay: None,
         warnings,
     };
     Ok(Converted {

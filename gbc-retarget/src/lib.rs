@@ -16,6 +16,7 @@ pub mod human;
 pub mod ik;
 pub mod motion;
 pub mod postprocess;
+pub mod stream;
 
 pub use error::{Result, RetargetError};
 pub use motion::MotionClip;

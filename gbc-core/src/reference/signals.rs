@@ -37,7 +37,7 @@ pub enum GroundAlign {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SignalOptions {
-    /// A foot is in contact when its origin moves slower than this (m/s) ...
+    /// A foot is in contact when its origin moves horizontally slower than this (m/s) ...
     pub contact_speed: f32,
     /// ... and its lowest collision point is below this height (m) above the ground.
     pub contact_height: f32,
@@ -58,6 +58,13 @@ pub struct SignalOptions {
     /// And times a ramp over its horizontal speed above the slowest foot's, to 0 at this much
     /// faster (m/s): a retargeted swing foot often skims the ground as low as the planted one.
     pub foot_lock_speed_band: f32,
+    /// Stance-foot grounding (with `ground = "feet"` only): the root height is lowered, frame by
+    /// frame, so that the lowest foot touches the ground while it is planted (weight: the
+    /// height ramp of `foot_lock_height` / `foot_lock_band`). One shift for the whole clip
+    /// leaves the planted feet hovering a few millimetres wherever the retargeted root bobs,
+    /// which a simulator sees as no contact. Lowering never exceeds the lowest foot's height,
+    /// so no foot sinks. Off by default here; the retargeting pipeline turns it on.
+    pub foot_ground: bool,
     /// Free-form provenance stored in the clip.
     pub source: String,
 }
@@ -73,6 +80,7 @@ impl Default for SignalOptions {
             foot_lock_height: 0.02,
             foot_lock_band: 0.03,
             foot_lock_speed_band: 0.2,
+            foot_ground: false,
             source: String::new(),
         }
     }
@@ -234,7 +242,8 @@ pub fn clip_from_trajectory_with_info(
             [p[0], p[1], p[2], q[0], q[1], q[2], q[3]]
         })
         .collect();
-    tree.forward_batch(Some(&roots), traj.dof_pos, &mut poses)?;
+    let mut dof_pos = traj.dof_pos.to_vec();
+    tree.forward_batch(Some(&roots), &dof_pos, &mut poses)?;
 
     // Lowest collision point per foot per frame (before the shift).
     // A foot without collision geometry is its link origin.
@@ -300,7 +309,21 @@ pub fn clip_from_trajectory_with_info(
         }
     }
 
+    if opts.foot_ground && opts.ground == GroundAlign::Feet {
+        ground_stance_feet(&mut pos, &mut poses, &mut foot_low, feet.len(), nl, opts);
+    }
     let stance_slide = lock_stance_feet(&mut pos, &mut poses, &foot_low, feet, nl, dt, opts);
+    if opts.foot_ground && opts.ground == GroundAlign::Feet {
+        let planted = Planting {
+            model,
+            tree: &tree,
+            feet,
+            foot_points: &foot_points,
+            dt,
+            opts,
+        };
+        planted.plant(&pos, &quat, &mut dof_pos, &mut poses, &mut foot_low)?;
+    }
 
     // Root signals.
     let lin_w = diff_vec3(&pos, dt);
@@ -314,7 +337,7 @@ pub fn clip_from_trajectory_with_info(
         root_ang_vel_b.extend(quat_rotate(inv, ang_w[t]));
         gravity_b.extend(quat_rotate(inv, [0.0, 0.0, -1.0]));
     }
-    let dof_vel = diff_flat(traj.dof_pos, nd, dt);
+    let dof_vel = diff_flat(&dof_pos, nd, dt);
 
     // Links.
     let mut link_pos_w = Vec::with_capacity(n * nl * 3);
@@ -333,13 +356,17 @@ pub fn clip_from_trajectory_with_info(
     }
     let link_lin_vel_w = diff_flat(&link_pos_w, nl * 3, dt);
 
-    // Contacts: slow and low. The speed is the foot link origin's full 3-D speed.
+    // Contacts: slow and low. The speed is the foot link origin's horizontal speed: a planted
+    // foot's origin also moves vertically as the retargeted sole rolls heel to toe, and at
+    // 50 fps 1 mm of height change per frame is already 0.05 m/s (measured on the library by
+    // kinematic replay in rapier: contact consistency 0.69 with the 3-D speed, 0.89 without
+    // its vertical part); a lifting foot leaves through the height test.
     let nf = feet.len();
     let mut contact = vec![0.0f32; n * nf];
     for t in 0..n {
         for (k, &f) in feet.iter().enumerate() {
             let v = &link_lin_vel_w[(t * nl + f) * 3..(t * nl + f) * 3 + 3];
-            let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
             if speed < opts.contact_speed && foot_low[t * nf + k] < opts.contact_height {
                 contact[t * nf + k] = 1.0;
             }
@@ -388,7 +415,7 @@ pub fn clip_from_trajectory_with_info(
     data.insert("root_ang_vel_b".into(), root_ang_vel_b);
     data.insert("projected_gravity_b".into(), gravity_b);
     data.insert("root_height".into(), pos.iter().map(|p| p[2]).collect());
-    data.insert("dof_pos".into(), traj.dof_pos.to_vec());
+    data.insert("dof_pos".into(), dof_pos);
     data.insert("dof_vel".into(), dof_vel);
     data.insert("link_pos_w".into(), link_pos_w);
     data.insert("link_quat_w".into(), link_quat_w);
@@ -418,6 +445,239 @@ pub fn clip_from_trajectory_with_info(
             stance_slide,
         },
     ))
+}
+
+/// Stance-foot grounding (see [`SignalOptions::foot_ground`]): frame `t` is lowered by
+/// `w h`, `h` the lowest foot's height (>= 0 after the alignment) and `w` its height ramp, 1
+/// up to `foot_lock_height` and 0 from `foot_lock_height + foot_lock_band`: a planted foot
+/// ends at the ground, a lifted one keeps a continuous, increasing height.
+fn ground_stance_feet(
+    pos: &mut [[f32; 3]],
+    poses: &mut [f32],
+    foot_low: &mut [f32],
+    nf: usize,
+    nl: usize,
+    opts: &SignalOptions,
+) {
+    let band = opts.foot_lock_band.max(1e-6);
+    for (t, p) in pos.iter_mut().enumerate() {
+        let h = foot_low[t * nf..(t + 1) * nf]
+            .iter()
+            .copied()
+            .fold(f32::INFINITY, f32::min);
+        if !h.is_finite() || h <= 0.0 {
+            continue;
+        }
+        let w = ((opts.foot_lock_height + band - h) / band).clamp(0.0, 1.0);
+        let dz = -w * h;
+        p[2] += dz;
+        for l in 0..nl {
+            poses[(t * nl + l) * POSE_DIM + 2] += dz;
+        }
+        for v in &mut foot_low[t * nf..(t + 1) * nf] {
+            *v += dz;
+        }
+    }
+}
+
+/// Leg planting, the second half of stance-foot grounding: the root shift grounds only the
+/// lowest foot, so in double support the other planted foot still hovers (by the IK's error,
+/// millimetres to centimetres), and the root's horizontal locking leaves a planted foot sliding
+/// whenever the two feet disagree. Each slow foot below the ramp (weight `w`: height ramp times
+/// horizontal speed, 1 up to `contact_speed`, 0 from twice that) is lowered by `w h` and pinned
+/// horizontally where it stood the frame before (blended by `w`) through its leg's joints:
+/// damped least squares on the 6-D task (that position, orientation unchanged) with a
+/// finite-difference Jacobian, two iterations, joint limits respected.
+struct Planting<'a> {
+    model: &'a RobotModel,
+    tree: &'a FkTree,
+    feet: &'a [usize],
+    foot_points: &'a [Vec<([f32; 3], f32)>],
+    dt: f32,
+    opts: &'a SignalOptions,
+}
+
+impl Planting<'_> {
+    fn plant(
+        &self,
+        pos: &[[f32; 3]],
+        quat: &[[f32; 4]],
+        dof_pos: &mut [f32],
+        poses: &mut [f32],
+        foot_low: &mut [f32],
+    ) -> Result<()> {
+        let m = self.model;
+        let (n, nd, nl, nf) = (pos.len(), m.num_dofs(), m.links.len(), self.feet.len());
+        let dof_of_joint: std::collections::HashMap<usize, usize> =
+            m.dofs.iter().enumerate().map(|(d, &j)| (j, d)).collect();
+        let chains: Vec<Vec<usize>> = self
+            .feet
+            .iter()
+            .map(|&f| {
+                let mut chain = vec![];
+                let mut link = f;
+                while let Some(j) = m.links[link].parent_joint {
+                    if let Some(&d) = dof_of_joint.get(&j) {
+                        chain.push(d);
+                    }
+                    link = m.joints[j].parent;
+                }
+                chain
+            })
+            .collect();
+        let band = self.opts.foot_lock_band.max(1e-6);
+        let v_slow = self.opts.contact_speed.max(1e-6);
+        let frame_pose = |poses: &[f32], t: usize, l: usize| {
+            let o = (t * nl + l) * POSE_DIM;
+            let p = [poses[o], poses[o + 1], poses[o + 2]];
+            let q = [poses[o + 3], poses[o + 4], poses[o + 5], poses[o + 6]];
+            (p, q)
+        };
+        let low = |p: [f32; 3], q: [f32; 4], pts: &[([f32; 3], f32)]| {
+            pts.iter()
+                .map(|(c, r)| p[2] + quat_rotate(q, *c)[2] - r)
+                .fold(f32::INFINITY, f32::min)
+        };
+        // Horizontal speeds from the poses before planting (planting moves feet vertically).
+        let speed_xy = |t: usize, f: usize| {
+            let (a, b) = if t + 1 < n {
+                (t, t + 1)
+            } else {
+                (t.saturating_sub(1), t)
+            };
+            if a == b {
+                return 0.0;
+            }
+            let (pa, _) = frame_pose(poses, a, f);
+            let (pb, _) = frame_pose(poses, b, f);
+            (pb[0] - pa[0]).hypot(pb[1] - pa[1]) / self.dt
+        };
+        let weights: Vec<f32> = (0..n)
+            .flat_map(|t| {
+                (0..nf)
+                    .map(|k| {
+                        let h = foot_low[t * nf + k];
+                        let abs = ((self.opts.foot_lock_height + band - h) / band).clamp(0.0, 1.0);
+                        let slow = (2.0 - speed_xy(t, self.feet[k]) / v_slow).clamp(0.0, 1.0);
+                        abs * slow
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let mut frame = vec![0.0f32; nl * POSE_DIM];
+        let mut root = [0.0f32; 7];
+        // Where each planted foot is pinned (xy), carried from frame to frame while planted.
+        let mut pin: Vec<Option<[f32; 2]>> = vec![None; nf];
+        for t in 0..n {
+            root[..3].copy_from_slice(&pos[t]);
+            root[3..].copy_from_slice(&quat[t]);
+            for (k, &f) in self.feet.iter().enumerate() {
+                let h = foot_low[t * nf + k].max(0.0);
+                let w = weights[t * nf + k];
+                if w <= 0.0 || chains[k].is_empty() {
+                    pin[k] = None;
+                    continue;
+                }
+                let q = &mut dof_pos[t * nd..(t + 1) * nd];
+                let (p0, r0) = frame_pose(poses, t, f);
+                let xy = pin[k].map_or([p0[0], p0[1]], |a| {
+                    [w * a[0] + (1.0 - w) * p0[0], w * a[1] + (1.0 - w) * p0[1]]
+                });
+                let goal = [xy[0], xy[1], p0[2] - w * h];
+                let moved = (goal[0] - p0[0])
+                    .hypot(goal[1] - p0[1])
+                    .hypot(goal[2] - p0[2]);
+                if moved < 1e-5 {
+                    pin[k] = Some([p0[0], p0[1]]);
+                    continue;
+                }
+                for _ in 0..2 {
+                    self.tree.forward_batch(Some(&root), q, &mut frame)?;
+                    let (p, r) = frame_pose(&frame, 0, f);
+                    let dr = quat_to_rotvec(quat_mul(r0, quat_conj(r)));
+                    let e = [
+                        goal[0] - p[0],
+                        goal[1] - p[1],
+                        goal[2] - p[2],
+                        dr[0],
+                        dr[1],
+                        dr[2],
+                    ];
+                    let c = &chains[k];
+                    let eps = 1e-3f32;
+                    let mut jac = vec![[0.0f32; 6]; c.len()];
+                    for (i, &d) in c.iter().enumerate() {
+                        let keep = q[d];
+                        q[d] = keep + eps;
+                        self.tree.forward_batch(Some(&root), q, &mut frame)?;
+                        q[d] = keep;
+                        let (pe, re) = frame_pose(&frame, 0, f);
+                        let de = quat_to_rotvec(quat_mul(re, quat_conj(r)));
+                        jac[i] = [
+                            (pe[0] - p[0]) / eps,
+                            (pe[1] - p[1]) / eps,
+                            (pe[2] - p[2]) / eps,
+                            de[0] / eps,
+                            de[1] / eps,
+                            de[2] / eps,
+                        ];
+                    }
+                    for (i, dq) in damped_least_squares(&jac, &e, 1e-4).iter().enumerate() {
+                        let d = c[i];
+                        let lim = &m.joints[m.dofs[d]].limits;
+                        q[d] = (q[d] + dq).clamp(lim.lower as f32, lim.upper as f32);
+                    }
+                }
+                self.tree.forward_batch(Some(&root), q, &mut frame)?;
+                let o = t * nl * POSE_DIM;
+                poses[o..o + nl * POSE_DIM].copy_from_slice(&frame);
+                for (j, &g) in self.feet.iter().enumerate() {
+                    let (p, r) = frame_pose(poses, t, g);
+                    foot_low[t * nf + j] = low(p, r, &self.foot_points[j]);
+                }
+                let (p, _) = frame_pose(poses, t, f);
+                pin[k] = Some([p[0], p[1]]);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `dq = J^T (J J^T + lambda I)^-1 e` for a task of 6 rows and `jac.len()` columns (given as
+/// columns), by Gaussian elimination on the 6 x 6 system.
+fn damped_least_squares(jac: &[[f32; 6]], e: &[f32; 6], lambda: f32) -> Vec<f32> {
+    let mut a = [[0.0f64; 7]; 6];
+    for r in 0..6 {
+        for c in 0..6 {
+            a[r][c] = jac
+                .iter()
+                .map(|col| col[r] as f64 * col[c] as f64)
+                .sum::<f64>();
+        }
+        a[r][r] += lambda as f64;
+        a[r][6] = e[r] as f64;
+    }
+    for i in 0..6 {
+        let p = (i..6)
+            .max_by(|&x, &y| a[x][i].abs().total_cmp(&a[y][i].abs()))
+            .unwrap_or(i);
+        a.swap(i, p);
+        if a[i][i].abs() < 1e-12 {
+            return vec![0.0; jac.len()];
+        }
+        for r in 0..6 {
+            if r != i {
+                let f = a[r][i] / a[i][i];
+                for c in i..7 {
+                    a[r][c] -= f * a[i][c];
+                }
+            }
+        }
+    }
+    let y: Vec<f64> = (0..6).map(|i| a[i][6] / a[i][i]).collect();
+    jac.iter()
+        .map(|col| (0..6).map(|r| col[r] as f64 * y[r]).sum::<f64>() as f32)
+        .collect()
 }
 
 /// Stance-foot locking (see [`SignalOptions::foot_lock`]). Between frames `t` and `t + 1` each

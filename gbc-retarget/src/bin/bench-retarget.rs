@@ -4,6 +4,11 @@
 //!   signals + mirror) per minute of 60 fps motion, over the whole built-in library at 60 fps;
 //!   the IK network is the cached checkpoint when `checkpoint=PATH` is given, else an untrained
 //!   one of the default architecture (the cost does not depend on the weights);
+//! - `stream_latency_p50_ms`, `stream_latency_p99_ms`: per-frame latency of streaming
+//!   retargeting (JSON line in -> JSON line out, in process) over every library frame at 60 fps;
+//! - `contact_consistency`: agreement of the converted clips' foot-contact labels with the
+//!   rapier world's ground contacts during kinematic replay (`gbc_envs::replay`; meaningful
+//!   with a trained `checkpoint=`), with the two kinds of mismatch;
 //! - `dataset_load_s_1000_clips`: `ReferenceDataset::load` of 1,000 clips (`frames=` per clip,
 //!   default 250 = 5 s at 50 fps) written to a temporary folder.
 //!
@@ -63,6 +68,10 @@ fn main() -> Result<()> {
     let model = match arg(&mut args, "checkpoint") {
         Some(p) => IkModel::load(Path::new(&p), &robot)?,
         None => {
+            tracing::warn!(
+                "no checkpoint=: an untrained IK network (the timings hold; contact_consistency \
+                 and the poses do not mean much)"
+            );
             let cal = calibrate_cached(
                 &robot,
                 &CalibrationConfig::default(),
@@ -115,6 +124,72 @@ fn main() -> Result<()> {
         "s/min",
     );
     emit("convert_output_frames", out_frames as f64, "frames");
+
+    // Kinematic replay of every converted clip in the rapier world: the contact labels vs the
+    // simulator's ground contacts, over all (frame, foot) samples.
+    let replays = done
+        .par_iter()
+        .map(|c| gbc_envs::replay::contact_consistency(&robot, &c.clip))
+        .collect::<gbc_core::Result<Vec<_>>>()?;
+    let samples: f64 = replays
+        .iter()
+        .map(|r| (r.frames * r.per_foot.len()) as f64)
+        .sum();
+    let agree: f64 = replays
+        .iter()
+        .map(|r| r.consistency * (r.frames * r.per_foot.len()) as f64)
+        .sum();
+    emit("contact_consistency", agree / samples.max(1.0), "fraction");
+    let (lo, so): (usize, usize) = replays
+        .iter()
+        .fold((0, 0), |a, r| (a.0 + r.label_only, a.1 + r.sim_only));
+    emit(
+        "contact_label_only_fraction",
+        lo as f64 / samples.max(1.0),
+        "fraction",
+    );
+    emit(
+        "contact_sim_only_fraction",
+        so as f64 / samples.max(1.0),
+        "fraction",
+    );
+
+    // Streaming: every library frame at 60 fps as a JSON line through `Streamer::push_json`
+    // (parse, IK network on one frame, causal filter, limits) and back to a JSON line; the
+    // latency per frame, after 60 warm-up frames.
+    let mut s = gbc_retarget::stream::Streamer::new(&robot, &model);
+    let mut lat = Vec::new();
+    let lines: Vec<String> = clips
+        .iter()
+        .flat_map(|c| {
+            (0..c.num_frames()).map(move |f| {
+                let frame = gbc_retarget::stream::PoseFrame {
+                    poses: c.rotations[f][..22]
+                        .iter()
+                        .flat_map(|r| r.to_array())
+                        .collect(),
+                    trans: c.root_translation[f].to_array(),
+                    t: None,
+                };
+                serde_json::to_string(&frame).unwrap_or_default()
+            })
+        })
+        .collect();
+    for (i, line) in lines.iter().enumerate() {
+        let t = Instant::now();
+        let out = s.push_json(line)?;
+        let text = serde_json::to_string(&out)?;
+        std::hint::black_box(text);
+        if i >= 60 {
+            lat.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    for (figure, p) in [
+        ("stream_latency_p50_ms", 50.0),
+        ("stream_latency_p99_ms", 99.0),
+    ] {
+        emit(figure, gbc_retarget::stream::percentile(&lat, p), "ms");
+    }
 
     // Dataset load: 1,000 clips of a synthetic (in-place swaying) trajectory.
     let nd = robot.model.num_dofs();

@@ -16,6 +16,13 @@
 //!   redone on a second run; the exit code is 1 when any clip failed. Overrides of the
 //!   conversion go under `convert.` (e.g. `convert.postprocess.fps=30`).
 //!
+//! - `stream [checkpoint=PATH] [udp=127.0.0.1:9870]`: streaming retargeting, one JSON pose frame
+//!   (`{"poses": [66 or 156 axis-angle values], "trans": [x, y, z], "t": optional}`, one AMASS
+//!   row) per line on stdin, or per datagram on the UDP socket, answered with one JSON robot frame
+//!   (`frame`, `root_pos`, `root_quat` wxyz, `dof_pos`, `t`) per line on stdout or per reply
+//!   datagram; the IK network is `checkpoint=` or the cached one of `run`. The per-frame latency
+//!   percentiles go to stderr at the end (stdin closed, or an empty datagram).
+//!
 //! `robot=` is a robot name under `robots=DIR` (default `assets/robots`) or a robot.toml path.
 
 use std::path::{Path, PathBuf};
@@ -118,6 +125,7 @@ fn run() -> Result<i32> {
         .map(PathBuf::from);
     let ckpt = take_str(&mut args, "checkpoint").map(PathBuf::from);
     let input = take_str(&mut args, "input");
+    let udp = take_str(&mut args, "udp");
     // Overrides go onto the full default config, so overriding one field of a section keeps
     // the section's other (pipeline) defaults rather than the field type's own.
     let mut table = toml::Table::try_from(RetargetConfig::default())
@@ -199,9 +207,93 @@ fn run() -> Result<i32> {
                     "train": row(&tr)?, "val": row(&va)?, "test": row(&te)?})
             );
         }
-        other => bail!("unknown stage `{other}`; use fit, train, eval or run"),
+        "stream" => {
+            let ik = IkConfig {
+                network: cfg.network,
+                loss: cfg.loss,
+                train: cfg.train,
+            };
+            let input = String::new();
+            let output = PathBuf::new();
+            let (model, path) = gbc_retarget::convert::pipeline::ik_model(&RunSpec {
+                robot: &robot,
+                calibration: &cfg.calibration,
+                ik: &ik,
+                convert: &cfg.convert,
+                cache: &cache,
+                checkpoint: ckpt.as_deref(),
+                input: &input,
+                output: &output,
+            })?;
+            tracing::info!("streaming with the IK network {}", path.display());
+            stream(&robot, &model, udp.as_deref())?;
+        }
+        other => bail!("unknown stage `{other}`; use fit, train, eval, stream or run"),
     }
     Ok(0)
 }
 
 type PoseSetRef = gbc_retarget::ik::dataset::PoseSet;
+
+/// `retarget stream`: one JSON pose frame per line on stdin (or per datagram on the UDP socket
+/// `udp=ADDR`, answered to its sender), one JSON robot frame per line on stdout (or per reply
+/// datagram). A bad frame gets `{"error": ...}` and the stream goes on. At the end (stdin
+/// closed; for UDP, an empty datagram) the per-frame latency, from the frame read to its answer
+/// written, is printed to stderr as benchmark JSON lines (`stream_latency_p50_ms`,
+/// `stream_latency_p99_ms`).
+fn stream(robot: &Robot, model: &IkModel, udp: Option<&str>) -> Result<()> {
+    use std::io::{BufRead, Write};
+    use std::time::Instant;
+    let mut s = gbc_retarget::stream::Streamer::new(robot, model);
+    let mut latency_ms = Vec::new();
+    let answer = |s: &mut gbc_retarget::stream::Streamer, line: &str| -> String {
+        match s.push_json(line.trim()) {
+            Ok(f) => serde_json::to_string(&f).unwrap_or_default(),
+            Err(e) => serde_json::json!({ "error": e.to_string() }).to_string(),
+        }
+    };
+    match udp {
+        None => {
+            let stdin = std::io::stdin();
+            let mut out = std::io::stdout().lock();
+            for line in stdin.lock().lines() {
+                let line = line?;
+                let t0 = Instant::now();
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let reply = answer(&mut s, &line);
+                writeln!(out, "{reply}")?;
+                out.flush()?;
+                latency_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Some(addr) => {
+            let sock = std::net::UdpSocket::bind(addr)
+                .with_context(|| format!("udp={addr}: cannot bind"))?;
+            tracing::info!("listening on udp {}", sock.local_addr()?);
+            let mut buf = vec![0u8; 65536];
+            loop {
+                let (n, from) = sock.recv_from(&mut buf)?;
+                let t0 = Instant::now();
+                if n == 0 {
+                    break;
+                }
+                let reply = answer(&mut s, &String::from_utf8_lossy(&buf[..n]));
+                sock.send_to(reply.as_bytes(), from)?;
+                latency_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+    }
+    for (figure, p) in [
+        ("stream_latency_p50_ms", 50.0),
+        ("stream_latency_p99_ms", 99.0),
+    ] {
+        eprintln!(
+            r#"{{"bench": "retarget", "figure": "{figure}", "value": {:.4}, "unit": "ms", "frames": {}}}"#,
+            gbc_retarget::stream::percentile(&latency_ms, p),
+            latency_ms.len()
+        );
+    }
+    Ok(())
+}

@@ -99,6 +99,11 @@ pub struct Summary {
     pub ik_model_s: f64,
     pub ik_s: f64,
     pub postprocess_s: f64,
+    /// Kinematic replay of the clips converted now (contact consistency).
+    pub replay_s: f64,
+    /// Agreement of the contact labels with the simulator's ground contacts during kinematic
+    /// replay, over every (frame, foot) of the clips with a replay (paper: 94.8%).
+    pub contact_consistency: Option<f64>,
     pub total_s: f64,
     /// Seconds of compute (IK + post-processing + writing) per minute of motion converted now.
     pub convert_s_per_motion_min: Option<f64>,
@@ -429,10 +434,10 @@ pub fn run(spec: &RunSpec) -> Result<RunReport> {
     let t_pp = Instant::now();
     let fin = conv.finisher();
     let bar = gbc_core::logging::progress_bar(raws.len() as u64, "post-process");
-    let done_now: Vec<ClipOutcome> = raws
+    let done_now: Vec<(ClipOutcome, Option<ReferenceClip>)> = raws
         .into_par_iter()
         .map(|(job, raw)| {
-            let r = (|| -> Result<ClipOutcome> {
+            let r = (|| -> Result<(ClipOutcome, Option<ReferenceClip>)> {
                 let c = finish_clip(&fin, raw, spec.convert)?;
                 let mut clips: Vec<&ReferenceClip> = vec![&c.clip];
                 clips.extend(c.mirror.as_ref());
@@ -462,7 +467,7 @@ pub fn run(spec: &RunSpec) -> Result<RunReport> {
                 }
                 m.clips.sort_by(|a, b| a.name.cmp(&b.name));
                 m.save(out)?;
-                Ok(ClipOutcome {
+                let outcome = ClipOutcome {
                     name: job.name.clone(),
                     source: source_name(&job.source),
                     status: Status::Converted,
@@ -470,17 +475,40 @@ pub fn run(spec: &RunSpec) -> Result<RunReport> {
                     error: None,
                     files: clips.iter().map(|c| file_of(&c.name)).collect(),
                     plot,
-                })
+                };
+                Ok((outcome, Some(c.clip)))
             })();
             bar.inc(1);
             r.unwrap_or_else(|e| {
                 tracing::warn!("{}: {e:#}", job.name);
-                failed(&job, format!("{e:#}"))
+                (failed(&job, format!("{e:#}")), None)
             })
         })
         .collect();
     bar.finish_and_clear();
     let postprocess_s = t_pp.elapsed().as_secs_f64();
+
+    // Stage 3, in parallel: kinematic replay in the simulator (contact consistency). A replay
+    // that fails is a warning: the clip itself is fine.
+    let t_replay = Instant::now();
+    let bar = gbc_core::logging::progress_bar(done_now.len() as u64, "replay");
+    let done_now: Vec<ClipOutcome> = done_now
+        .into_par_iter()
+        .map(|(mut o, clip)| {
+            if let (Some(clip), Some(report)) = (clip, o.report.as_mut()) {
+                match gbc_envs::replay::contact_consistency(robot, &clip) {
+                    Ok(c) => report.contact_replay = Some(c),
+                    Err(e) => report
+                        .warnings
+                        .push(format!("kinematic replay failed: {e}")),
+                }
+            }
+            bar.inc(1);
+            o
+        })
+        .collect();
+    bar.finish_and_clear();
+    let replay_s = t_replay.elapsed().as_secs_f64();
     outcomes.extend(done_now);
     outcomes.sort_by(|a, b| a.name.cmp(&b.name));
 
@@ -506,6 +534,18 @@ pub fn run(spec: &RunSpec) -> Result<RunReport> {
         ik_model_s,
         ik_s,
         postprocess_s,
+        replay_s,
+        contact_consistency: {
+            let (agree, samples) = reports
+                .iter()
+                .filter_map(|r| r.contact_replay.as_ref())
+                .map(|c| {
+                    let s = (c.frames * c.per_foot.len()) as f64;
+                    (c.consistency * s, s)
+                })
+                .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+            (samples > 0.0).then(|| agree / samples)
+        },
         total_s: 0.0,
         convert_s_per_motion_min: {
             let fresh: f64 = outcomes
