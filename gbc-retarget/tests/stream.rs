@@ -1,7 +1,7 @@
 //! Streaming retargeting: a library clip pushed frame by frame gives the offline conversion's
 //! IK joints through the causal 2:6:2 filter (and the scaled root), bad frames are refused with
 //! the field named and leave the filters untouched, and the `retarget stream` CLI answers JSON
-//! lines on stdin with one JSON line per frame.
+//! lines on stdin with one JSON line per frame, and UDP datagrams with one datagram each.
 
 use std::io::Write;
 use std::path::Path;
@@ -189,5 +189,76 @@ fn the_stream_command_answers_json_lines() {
         lines[20]
     );
     // The latency summary on stderr.
+    assert!(stderr.contains("stream_latency_p99_ms"), "{stderr}");
+}
+
+#[test]
+fn the_stream_command_answers_udp_datagrams() {
+    let robot = robot();
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ik.safetensors");
+    model(&robot).save(&ckpt).unwrap();
+    let clip = library::generate("wave").unwrap();
+    // A free loopback port (released just before the server binds it).
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let child = Command::new(env!("CARGO_BIN_EXE_retarget"))
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .args([
+            "stream",
+            "robot=h1_2",
+            &format!("checkpoint={}", ckpt.display()),
+            &format!("udp=127.0.0.1:{port}"),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(std::time::Duration::from_millis(200)))
+        .unwrap();
+    let server = format!("127.0.0.1:{port}");
+    let mut buf = vec![0u8; 65536];
+    let ask = |f: usize, buf: &mut [u8]| -> Option<serde_json::Value> {
+        let msg = serde_json::to_string(&frame(&clip, f)).unwrap();
+        sock.send_to(msg.as_bytes(), &server).unwrap();
+        let (n, _) = sock.recv_from(buf).ok()?;
+        Some(serde_json::from_slice(&buf[..n]).unwrap())
+    };
+    // Until the server listens (it loads the robot and the network first), datagrams are lost.
+    let mut first = None;
+    for _ in 0..300 {
+        if let Some(v) = ask(0, &mut buf) {
+            first = Some(v);
+            break;
+        }
+    }
+    let mut first = first.expect("no answer from the UDP server within 60 s");
+    // A datagram of a timed-out try may have been answered late: take the last answer queued.
+    while let Ok((n, _)) = sock.recv_from(&mut buf) {
+        first = serde_json::from_slice(&buf[..n]).unwrap();
+    }
+    assert_eq!(
+        first["dof_pos"].as_array().unwrap().len(),
+        robot.model.num_dofs()
+    );
+    let start = first["frame"].as_u64().unwrap();
+    for f in 1..10 {
+        let v = ask(f, &mut buf).expect("an answer per datagram");
+        assert_eq!(v["frame"].as_u64().unwrap(), start + f as u64);
+    }
+    sock.send_to(br#"{"poses": [1.0], "trans": [0, 0, 0]}"#, &server)
+        .unwrap();
+    let (n, _) = sock.recv_from(&mut buf).unwrap();
+    let err: serde_json::Value = serde_json::from_slice(&buf[..n]).unwrap();
+    assert!(err["error"].as_str().unwrap().contains("poses"), "{err}");
+    // An empty datagram ends the stream; the latency summary goes to stderr.
+    sock.send_to(b"", &server).unwrap();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("stream_latency_p99_ms"), "{stderr}");
 }

@@ -665,11 +665,12 @@ fn damped_least_squares(jac: &[[f32; 6]], e: &[f32; 6], lambda: f32) -> Vec<f32>
         if a[i][i].abs() < 1e-12 {
             return vec![0.0; jac.len()];
         }
-        for r in 0..6 {
+        let pivot = a[i];
+        for (r, row) in a.iter_mut().enumerate() {
             if r != i {
-                let f = a[r][i] / a[i][i];
-                for c in i..7 {
-                    a[r][c] -= f * a[i][c];
+                let f = row[i] / pivot[i];
+                for (x, p) in row[i..].iter_mut().zip(&pivot[i..]) {
+                    *x -= f * p;
                 }
             }
         }
