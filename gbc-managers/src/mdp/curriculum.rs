@@ -42,9 +42,15 @@ pub fn register(r: &mut Registry<dyn CurriculumTerm>) {
         }))
     });
     r.register("fall_rate_anneal", |p: FallRateParams, b| {
-        let ok = p.min <= p.initial && p.window > 0 && p.step >= 0.0;
+        let ok = p.min <= p.initial
+            && p.window > 0
+            && p.step >= 0.0
+            && p.raise_above.is_none_or(|r| r >= p.fall_rate_threshold);
         if !ok {
-            return Err(b.error("params", "needs min <= initial, window >= 1, step >= 0"));
+            return Err(b.error(
+                "params",
+                "needs min <= initial, window >= 1, step >= 0, raise_above >= fall_rate_threshold",
+            ));
         }
         let level = b.curriculum.declare(&p.level, p.initial);
         Ok(Box::new(FallRateAnneal {
@@ -139,6 +145,12 @@ struct FallRateParams {
     fall_rate_threshold: f32,
     /// Finished episodes per evaluation.
     window: u32,
+    /// Back-off: a window whose fall rate is above this raises the level by `step` again (up to
+    /// `initial`). Without it one step too far is final: measured on H1-2 stage 2, the assist
+    /// going 0.8 -> 0.7 took the mean episode length from 920 to 100 steps for the rest of the
+    /// run. Off when absent.
+    #[serde(default)]
+    raise_above: Option<f32>,
 }
 
 fn one() -> f32 {
@@ -147,7 +159,8 @@ fn one() -> f32 {
 
 /// Anneals the toddler assist as falls decrease: over every `window` finished episodes, if the
 /// fraction that were terminated (fell) is below `fall_rate_threshold`, `level -= step`
-/// (clamped at `min`).
+/// (clamped at `min`); with `raise_above`, a fall rate above it steps back up (clamped at
+/// `initial`).
 pub struct FallRateAnneal {
     level: LevelId,
     episodes: u32,
@@ -163,6 +176,9 @@ impl CurriculumTerm for FallRateAnneal {
                 let rate = self.falls as f32 / self.episodes as f32;
                 if rate < self.p.fall_rate_threshold {
                     let v = (levels.get(self.level) - self.p.step).max(self.p.min);
+                    levels.set(self.level, v);
+                } else if self.p.raise_above.is_some_and(|r| rate > r) {
+                    let v = (levels.get(self.level) + self.p.step).min(self.p.initial);
                     levels.set(self.level, v);
                 }
                 self.episodes = 0;
@@ -330,6 +346,52 @@ mod tests {
             run([false; 4], &mut levels);
         }
         assert_eq!(levels.get(id), 0.0); // clamped at min
+    }
+
+    #[test]
+    fn fall_rate_anneal_backs_off_when_falls_return() {
+        let mut fx = Fixture::new(4, 2, 3);
+        let mut reg = Registry::new("curriculum");
+        register(&mut reg);
+        let p = "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 4\nraise_above = 0.6";
+        let mut term = reg
+            .build("fall_rate_anneal", &table(p), &mut fx.build())
+            .unwrap();
+        let id = fx.curriculum.id("assist").unwrap();
+        let mut levels = fx.curriculum.clone();
+        let ids = [0usize, 1, 2, 3];
+        let mut run = |terminated: [bool; 4], levels: &mut CurriculumState| {
+            fx.env.episode.terminated = terminated.to_vec();
+            term.update(
+                &CurriculumCtx {
+                    env: &fx.env,
+                    env_ids: &ids,
+                    episode_rewards: &[],
+                    episode_rewards_normalized: &[],
+                },
+                levels,
+            );
+        };
+        run([false; 4], &mut levels);
+        run([false; 4], &mut levels);
+        assert_eq!(levels.get(id), 0.5);
+        run([true, true, false, false], &mut levels); // 0.5: between the thresholds
+        assert_eq!(levels.get(id), 0.5);
+        run([true, true, true, false], &mut levels); // 0.75 > 0.6: back up
+        assert_eq!(levels.get(id), 0.75);
+        for _ in 0..3 {
+            run([true; 4], &mut levels);
+        }
+        assert_eq!(levels.get(id), 1.0); // clamped at initial
+        // A back-off below the lowering threshold is refused.
+        let bad =
+            "level = \"a\"\nstep = 0.1\nfall_rate_threshold = 0.3\nwindow = 4\nraise_above = 0.2";
+        let e = reg
+            .build("fall_rate_anneal", &table(bad), &mut fx.build())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("raise_above"), "{e}");
     }
 
     #[test]
