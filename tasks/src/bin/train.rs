@@ -274,13 +274,17 @@ fn stage_summary(stage: &str, stats: &[IterationStats], secs: f64, dir: &Path) -
         .map(|s| s.mean_step_reward)
         .unwrap_or(f64::NAN);
     let last = stats.last().map(|s| s.mean_step_reward).unwrap_or(f64::NAN);
-    let len = stats
+    let len = match stats
         .last()
         .and_then(|s| s.mean_episode_length)
-        .unwrap_or(f64::NAN);
+        .filter(|l| l.is_finite())
+    {
+        Some(l) => format!("{l:.0} steps"),
+        None => "- (no episode has ended yet)".to_string(),
+    };
     format!(
         "{stage}: {} iterations in {secs:.0} s; mean step reward {first:.4} -> {last:.4}, \
-         mean episode length {len:.0} steps ({})",
+         mean episode length {len} ({})",
         stats.len(),
         dir.display()
     )
