@@ -27,11 +27,18 @@ fn random_rollout(name: &str) {
     const N: usize = 8;
     const STEPS: usize = 1250; // x 8 envs = 10,000 env steps
     let data = tempfile::tempdir().unwrap();
-    let (t, robot) = task(&[
-        &format!("task={name}"),
-        &format!("env.num_envs={N}"),
-        &format!("dataset.path=\"{}\"", data.path().display()),
-    ]);
+    let mut args = vec![
+        format!("task={name}"),
+        format!("env.num_envs={N}"),
+        format!("dataset.path=\"{}\"", data.path().display()),
+    ];
+    if name.ends_with("_imitate") {
+        // Unassisted: the toddler assist (up to 1 kN) holds a humanoid up even under random
+        // targets, and this rollout is about falls, terminations and resets.
+        args.push("managers.physics_modifiers=[]".into());
+    }
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (t, robot) = task(&args);
     let imitation = t.config.task.kind == "imitation";
     if imitation {
         common::write_dataset(&robot, data.path(), 3, 4.0);
