@@ -134,20 +134,27 @@ fn core(name: &str, field: &str, e: gbc_core::CoreError) -> RetargetError {
     }
 }
 
+/// Lower and upper position limits per DoF, in the robot's DoF order.
+pub(crate) fn dof_limits(robot: &Robot) -> (Vec<f32>, Vec<f32>) {
+    let m = &robot.model;
+    m.dofs
+        .iter()
+        .map(|&j| {
+            (
+                m.joints[j].limits.lower as f32,
+                m.joints[j].limits.upper as f32,
+            )
+        })
+        .unzip()
+}
+
 impl<'a> Converter<'a> {
     pub fn new(robot: &'a Robot, model: &'a IkModel) -> Result<Self> {
         let losses = IkLosses::new(robot, tch::Device::Cpu)?;
         let map = MappingIndex::new(robot)?;
         let symmetry = Symmetry::from_resolved(&robot.resolved)
             .map_err(|e| core(&robot.desc.name, "symmetry", e))?;
-        let limit = |f: fn(&gbc_core::robot::JointLimits) -> f64| {
-            robot
-                .model
-                .dofs
-                .iter()
-                .map(|&j| f(&robot.model.joints[j].limits) as f32)
-                .collect::<Vec<_>>()
-        };
+        let (lower, upper) = dof_limits(robot);
         let ee: Vec<i64> = end_effector_pairs(robot, &losses.map)
             .into_iter()
             .map(|p| p as i64)
@@ -166,8 +173,8 @@ impl<'a> Converter<'a> {
             losses,
             map,
             symmetry,
-            lower: limit(|l| l.lower),
-            upper: limit(|l| l.upper),
+            lower,
+            upper,
         })
     }
 

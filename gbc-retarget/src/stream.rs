@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use crate::calibration::canonical_root;
+use crate::convert::dof_limits;
 use crate::error::{Result, RetargetError};
 use crate::human::frames::{SMPL_TO_WORLD, axis_angle_to_quat};
 use crate::human::skeleton::NUM_BODY_JOINTS;
@@ -62,18 +63,11 @@ pub struct Streamer<'a> {
 
 impl<'a> Streamer<'a> {
     pub fn new(robot: &Robot, model: &'a IkModel) -> Self {
-        let limit = |f: fn(&gbc_core::robot::JointLimits) -> f64| {
-            robot
-                .model
-                .dofs
-                .iter()
-                .map(|&j| f(&robot.model.joints[j].limits) as f32)
-                .collect::<Vec<_>>()
-        };
+        let (lower, upper) = dof_limits(robot);
         Streamer {
             model,
-            lower: limit(|l| l.lower),
-            upper: limit(|l| l.upper),
+            lower,
+            upper,
             joints: MovingAverage262::new(),
             root: MovingAverage262::new(),
             frames: 0,
