@@ -314,76 +314,62 @@ mod tests {
         }
     }
 
-    #[test]
-    fn fall_rate_anneal_steps_down_when_falls_are_rare() {
+    /// A `fall_rate_anneal` of level `assist` on 4 envs built from `params`: each call ends one
+    /// episode per env (`terminated` per env) and returns the level after it.
+    fn fall_rate_windows(params: &str) -> impl FnMut([bool; 4]) -> f32 {
         let mut fx = Fixture::new(4, 2, 3);
         let mut reg = Registry::new("curriculum");
         register(&mut reg);
-        let p = "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 4";
         let mut term = reg
-            .build("fall_rate_anneal", &table(p), &mut fx.build())
+            .build("fall_rate_anneal", &table(params), &mut fx.build())
             .unwrap();
         let id = fx.curriculum.id("assist").unwrap();
         let mut levels = fx.curriculum.clone();
-        let ids = [0usize, 1, 2, 3];
-        let mut run = |terminated: [bool; 4], levels: &mut CurriculumState| {
+        move |terminated| {
             fx.env.episode.terminated = terminated.to_vec();
             term.update(
                 &CurriculumCtx {
                     env: &fx.env,
-                    env_ids: &ids,
+                    env_ids: &[0, 1, 2, 3],
                     episode_rewards: &[],
                     episode_rewards_normalized: &[],
                 },
-                levels,
+                &mut levels,
             );
-        };
-        run([true, true, false, false], &mut levels); // 2 / 4 fell: no change
-        assert_eq!(levels.get(id), 1.0);
-        run([true, false, false, false], &mut levels); // 1 / 4 < 0.3
-        assert_eq!(levels.get(id), 0.75);
-        for _ in 0..5 {
-            run([false; 4], &mut levels);
+            levels.get(id)
         }
-        assert_eq!(levels.get(id), 0.0); // clamped at min
+    }
+
+    #[test]
+    fn fall_rate_anneal_steps_down_when_falls_are_rare() {
+        let mut run = fall_rate_windows(
+            "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 4",
+        );
+        assert_eq!(run([true, true, false, false]), 1.0); // 2 / 4 fell: no change
+        assert_eq!(run([true, false, false, false]), 0.75); // 1 / 4 < 0.3
+        for _ in 0..4 {
+            run([false; 4]);
+        }
+        assert_eq!(run([false; 4]), 0.0); // clamped at min
     }
 
     #[test]
     fn fall_rate_anneal_backs_off_when_falls_return() {
+        let mut run = fall_rate_windows(
+            "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 4\nraise_above = 0.6",
+        );
+        run([false; 4]);
+        assert_eq!(run([false; 4]), 0.5);
+        assert_eq!(run([true, true, false, false]), 0.5); // 0.5: between the thresholds
+        assert_eq!(run([true, true, true, false]), 0.75); // 0.75 > 0.6: back up
+        for _ in 0..2 {
+            run([true; 4]);
+        }
+        assert_eq!(run([true; 4]), 1.0); // clamped at initial
+        // A back-off below the lowering threshold is refused.
         let mut fx = Fixture::new(4, 2, 3);
         let mut reg = Registry::new("curriculum");
         register(&mut reg);
-        let p = "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 4\nraise_above = 0.6";
-        let mut term = reg
-            .build("fall_rate_anneal", &table(p), &mut fx.build())
-            .unwrap();
-        let id = fx.curriculum.id("assist").unwrap();
-        let mut levels = fx.curriculum.clone();
-        let ids = [0usize, 1, 2, 3];
-        let mut run = |terminated: [bool; 4], levels: &mut CurriculumState| {
-            fx.env.episode.terminated = terminated.to_vec();
-            term.update(
-                &CurriculumCtx {
-                    env: &fx.env,
-                    env_ids: &ids,
-                    episode_rewards: &[],
-                    episode_rewards_normalized: &[],
-                },
-                levels,
-            );
-        };
-        run([false; 4], &mut levels);
-        run([false; 4], &mut levels);
-        assert_eq!(levels.get(id), 0.5);
-        run([true, true, false, false], &mut levels); // 0.5: between the thresholds
-        assert_eq!(levels.get(id), 0.5);
-        run([true, true, true, false], &mut levels); // 0.75 > 0.6: back up
-        assert_eq!(levels.get(id), 0.75);
-        for _ in 0..3 {
-            run([true; 4], &mut levels);
-        }
-        assert_eq!(levels.get(id), 1.0); // clamped at initial
-        // A back-off below the lowering threshold is refused.
         let bad =
             "level = \"a\"\nstep = 0.1\nfall_rate_threshold = 0.3\nwindow = 4\nraise_above = 0.2";
         let e = reg
