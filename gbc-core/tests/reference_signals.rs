@@ -129,6 +129,7 @@ const OFF: SignalOptions = SignalOptions {
     foot_lock_band: 0.03,
     foot_lock_speed_band: 0.2,
     foot_ground: false,
+    swing_clearance: 0.0,
     source: String::new(),
 };
 
@@ -919,4 +920,75 @@ fn h1_2_mirror_matches_fk_of_the_mirrored_motion() {
             i % clip.num_links()
         );
     }
+}
+
+/// A swing foot sliding 3 mm above the ground at 0.3 m/s (labelled swing: too fast) while the
+/// other stands: with `swing_clearance` 1 cm its leg lifts it to 1 cm in every frame and its
+/// path along x is kept; the standing foot, the root and the labels do not change.
+#[test]
+fn swing_clearance_lifts_a_skimming_swing_foot() {
+    let m = biped();
+    let (fps, n) = (50.0f32, 100);
+    let nd = m.num_dofs();
+    let (rx, rz) = (dof(&m, "right_x_joint"), dof(&m, "right_z_joint"));
+    let mut q = vec![0.0; n * nd];
+    for t in 0..n {
+        q[t * nd + rx] = 0.3 * t as f32 / fps - 0.3;
+        q[t * nd + rz] = 0.003;
+    }
+    let tr = Traj {
+        fps,
+        pos: vec![[0.0, 0.0, 0.52]; n],
+        quat: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        q,
+    };
+    let base = SignalOptions {
+        ground: GroundAlign::Feet,
+        foot_ground: true,
+        ..OFF
+    };
+    let sole = |clip: &ReferenceClip, t: usize, f: &str| {
+        let l = link(&m, f);
+        clip.frame("link_pos_w", t).unwrap()[l * 3 + 2] - 0.02
+    };
+    let plain = clip_from_trajectory(&m, &feet(&m), "skim", &tr.view(), &base).unwrap();
+    let cleared = clip_from_trajectory(
+        &m,
+        &feet(&m),
+        "skim",
+        &tr.view(),
+        &SignalOptions {
+            swing_clearance: 0.01,
+            ..base.clone()
+        },
+    )
+    .unwrap();
+    let r = link(&m, "right_foot");
+    for t in 0..n {
+        assert!(
+            close(sole(&plain, t, "right_foot"), 0.003, 1e-5),
+            "frame {t}"
+        );
+        let h = sole(&cleared, t, "right_foot");
+        assert!(close(h, 0.01, 2e-4), "frame {t}: right sole at {h}");
+        assert!(
+            close(sole(&cleared, t, "left_foot"), 0.0, 1e-5),
+            "frame {t}"
+        );
+        let (x0, x1) = (
+            plain.frame("link_pos_w", t).unwrap()[r * 3],
+            cleared.frame("link_pos_w", t).unwrap()[r * 3],
+        );
+        assert!(close(x0, x1, 1e-4), "frame {t}: x {x0} -> {x1}");
+    }
+    assert_eq!(
+        plain.get("feet_contact").unwrap(),
+        cleared.get("feet_contact").unwrap()
+    );
+    assert_eq!(
+        plain.get("root_pos_w").unwrap(),
+        cleared.get("root_pos_w").unwrap()
+    );
+    let c = cleared.get("feet_contact").unwrap();
+    assert!((0..n).all(|t| c[t * 2] == 1.0 && c[t * 2 + 1] == 0.0));
 }

@@ -41,6 +41,9 @@ pub struct ConvertConfig {
     pub mirror: bool,
 }
 
+/// Default swing-foot clearance of the pipeline (m).
+pub const SWING_CLEARANCE: f32 = 0.01;
+
 impl Default for ConvertConfig {
     fn default() -> Self {
         ConvertConfig {
@@ -49,11 +52,13 @@ impl Default for ConvertConfig {
             // Planted feet locked: measured on the library's walk clip, the lower foot slid at
             // 0.26 m/s (median) and was never slow enough to count as a contact. Planted feet
             // grounded: with one alignment shift per clip, kinematic replay in rapier found the
-            // planted feet of `idle` hovering 1-3 mm (no contact) in 98 % of its frames.
+            // planted feet of `idle` hovering 1-3 mm (no contact) in 98 % of its frames. Swing
+            // feet cleared: see `swing_clearance`.
             signals: SignalOptions {
                 contact_min_duration_s: 0.06,
                 foot_lock: true,
                 foot_ground: true,
+                swing_clearance: SWING_CLEARANCE,
                 ..SignalOptions::default()
             },
             mirror: true,

@@ -263,3 +263,69 @@ fn short_training_lowers_validation_error_and_checkpoint_round_trips() {
         "{s:?}"
     );
 }
+
+#[test]
+fn optimisation_ik_recovers_targets_the_robot_can_reach() {
+    use gbc_retarget::ik::dataset::PoseSet;
+    use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
+    use gbc_retarget::ik::train::end_effector_errors_of;
+    let r = robot("h1_2");
+    let l = IkLosses::new(&r, Device::Cpu).unwrap();
+    tch::manual_seed(3);
+    // Reachable targets: the robot's own mapped links at random poses inside the limits (a
+    // band around the default pose, so that the solve from the default pose is well posed).
+    let n = 16;
+    let q0: Vec<f32> = r.resolved.q0.iter().map(|&v| v as f32).collect();
+    let (lo, hi): (Vec<f32>, Vec<f32>) = r
+        .model
+        .dofs
+        .iter()
+        .map(|&d| {
+            let lim = r.model.joints[d].limits;
+            (lim.lower as f32, lim.upper as f32)
+        })
+        .unzip();
+    let q_true = (Tensor::from_slice(&q0).view([1, -1])
+        + Tensor::randn([n, q0.len() as i64], (Kind::Float, Device::Cpu)) * 0.25)
+        .clamp_tensor(
+            Some(&Tensor::from_slice(&lo)),
+            Some(&Tensor::from_slice(&hi)),
+        );
+    let target = l.robot_pairs(&r, &q_true).unwrap();
+    let set = PoseSet {
+        pose: Tensor::zeros([n, 22, 3], (Kind::Float, Device::Cpu)),
+        target,
+    };
+    let before = end_effector_errors_of(
+        &r,
+        &l,
+        &Tensor::from_slice(&q0).view([1, -1]).repeat([n, 1]),
+        &set.target,
+    )
+    .unwrap()
+    .mean(Kind::Double)
+    .double_value(&[]);
+    let q = optimize(
+        &r,
+        &l,
+        &Default::default(),
+        &set,
+        None,
+        &OptimizeConfig::default(),
+    )
+    .unwrap();
+    let e = end_effector_errors_of(&r, &l, &q, &set.target).unwrap();
+    let (mean, max) = (
+        e.mean(Kind::Double).double_value(&[]),
+        e.max().double_value(&[]),
+    );
+    assert!(
+        before > 0.03,
+        "the random poses should be far from the default: {before}"
+    );
+    assert!(
+        mean < 0.003 && max < 0.02,
+        "mean {mean} m, max {max} m (from {before} m)"
+    );
+    assert!(q.isfinite().all().int64_value(&[]) == 1);
+}

@@ -278,3 +278,32 @@ fn non_locomotion_clips_do_what_they_say() {
     assert!(lx.iter().cloned().fold(f64::INFINITY, f64::min) < -0.3);
     assert!(lx.iter().zip(rx.iter()).map(|(a, b)| a * b).sum::<f64>() < 0.0);
 }
+
+/// Knees and elbows of the library bend about the hinge axes that the IK network's random
+/// poses assume (`ik::dataset::joint_noise_std`): local x for the knees, local y for the elbows.
+#[test]
+fn knees_and_elbows_are_hinges_about_the_assumed_axes() {
+    for name in clip_names() {
+        let clip = generate(name).unwrap();
+        let (mut off_axis, mut total) = (0.0f64, 0.0f64);
+        for f in &clip.rotations {
+            for (j, axis) in [
+                (joint::L_KNEE, 0),
+                (joint::R_KNEE, 0),
+                (joint::L_ELBOW, 1),
+                (joint::R_ELBOW, 1),
+            ] {
+                let v = f[j].to_array();
+                let n = f[j].length();
+                total += n;
+                off_axis += (n * n - v[axis] * v[axis]).max(0.0).sqrt();
+            }
+        }
+        assert!(total > 0.0, "{name}: no knee or elbow flexion at all");
+        assert!(
+            off_axis < 0.05 * total,
+            "{name}: {:.1} % of the hinge rotation is off its axis",
+            100.0 * off_axis / total
+        );
+    }
+}

@@ -65,6 +65,11 @@ pub struct SignalOptions {
     /// which a simulator sees as no contact. Lowering never exceeds the lowest foot's height,
     /// so no foot sinks. Off by default here; the retargeting pipeline turns it on.
     pub foot_ground: bool,
+    /// Swing-foot clearance (m, with `foot_ground`; 0: off): a foot moving faster than
+    /// `contact_speed` (so labelled swing) whose lowest point is below this height is lifted
+    /// to it through its leg's joints. A retargeted swing foot skims the ground as low as the
+    /// planted one, and a simulator sees a foot scuffing the ground where the labels say swing.
+    pub swing_clearance: f32,
     /// Free-form provenance stored in the clip.
     pub source: String,
 }
@@ -81,6 +86,7 @@ impl Default for SignalOptions {
             foot_lock_band: 0.03,
             foot_lock_speed_band: 0.2,
             foot_ground: false,
+            swing_clearance: 0.0,
             source: String::new(),
         }
     }
@@ -552,16 +558,16 @@ impl Planting<'_> {
             let (pb, _) = frame_pose(poses, b, f);
             (pb[0] - pa[0]).hypot(pb[1] - pa[1]) / self.dt
         };
-        let weights: Vec<f32> = (0..n)
-            .flat_map(|t| {
-                (0..nf)
-                    .map(|k| {
-                        let h = foot_low[t * nf + k];
-                        let abs = ((self.opts.foot_lock_height + band - h) / band).clamp(0.0, 1.0);
-                        let slow = (2.0 - speed_xy(t, self.feet[k]) / v_slow).clamp(0.0, 1.0);
-                        abs * slow
-                    })
-                    .collect::<Vec<_>>()
+        let speeds: Vec<f32> = (0..n)
+            .flat_map(|t| (0..nf).map(move |k| (t, k)))
+            .map(|(t, k)| speed_xy(t, self.feet[k]))
+            .collect();
+        let weights: Vec<f32> = (0..n * nf)
+            .map(|i| {
+                let h = foot_low[i];
+                let abs = ((self.opts.foot_lock_height + band - h) / band).clamp(0.0, 1.0);
+                let slow = (2.0 - speeds[i] / v_slow).clamp(0.0, 1.0);
+                abs * slow
             })
             .collect();
         let mut frame = vec![0.0f32; nl * POSE_DIM];
@@ -574,21 +580,31 @@ impl Planting<'_> {
             for (k, &f) in self.feet.iter().enumerate() {
                 let h = foot_low[t * nf + k].max(0.0);
                 let w = weights[t * nf + k];
-                if w <= 0.0 || chains[k].is_empty() {
-                    pin[k] = None;
+                if chains[k].is_empty() {
                     continue;
                 }
-                let q = &mut dof_pos[t * nd..(t + 1) * nd];
                 let (p0, r0) = frame_pose(poses, t, f);
-                let xy = pin[k].map_or([p0[0], p0[1]], |a| {
-                    [w * a[0] + (1.0 - w) * p0[0], w * a[1] + (1.0 - w) * p0[1]]
-                });
-                let goal = [xy[0], xy[1], p0[2] - w * h];
+                let goal = if w > 0.0 {
+                    let xy = pin[k].map_or([p0[0], p0[1]], |a| {
+                        [w * a[0] + (1.0 - w) * p0[0], w * a[1] + (1.0 - w) * p0[1]]
+                    });
+                    [xy[0], xy[1], p0[2] - w * h]
+                } else {
+                    pin[k] = None;
+                    let lift = self.opts.swing_clearance - foot_low[t * nf + k];
+                    if lift <= 0.0 || speeds[t * nf + k] < v_slow {
+                        continue;
+                    }
+                    [p0[0], p0[1], p0[2] + lift]
+                };
+                let q = &mut dof_pos[t * nd..(t + 1) * nd];
                 let moved = (goal[0] - p0[0])
                     .hypot(goal[1] - p0[1])
                     .hypot(goal[2] - p0[2]);
                 if moved < 1e-5 {
-                    pin[k] = Some([p0[0], p0[1]]);
+                    if w > 0.0 {
+                        pin[k] = Some([p0[0], p0[1]]);
+                    }
                     continue;
                 }
                 for _ in 0..2 {
@@ -635,8 +651,10 @@ impl Planting<'_> {
                     let (p, r) = frame_pose(poses, t, g);
                     foot_low[t * nf + j] = low(p, r, &self.foot_points[j]);
                 }
-                let (p, _) = frame_pose(poses, t, f);
-                pin[k] = Some([p[0], p[1]]);
+                if w > 0.0 {
+                    let (p, _) = frame_pose(poses, t, f);
+                    pin[k] = Some([p[0], p[1]]);
+                }
             }
         }
         Ok(())

@@ -5,7 +5,8 @@
 //! - `train`: calibrates, trains the IK network, writes `out=PATH` (default
 //!   `runs/ik/<robot>.safetensors`) and prints train / val / held-out errors as JSON.
 //! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
-//!   `input` is a BVH or AMASS `.npz` file, or a folder of them.
+//!   `input` is what `run` takes (a BVH or AMASS `.npz` file, a folder, library clips). `floor=true` adds the errors of
+//!   per-frame optimisation IK (`val_floor`, `test_floor`): what the mapping table allows.
 //!
 //! - end to end (no subcommand, or `run`): `retarget robot=h1_2 input=DIR_OR_FILE_OR_LIBRARY
 //!   output=datasets/h1_2`: calibration and IK training cached by a hash of their inputs,
@@ -35,10 +36,12 @@ use gbc_retarget::calibration::MappingIndex;
 use gbc_retarget::calibration::{CalibrationConfig, calibrate_cached};
 use gbc_retarget::convert::pipeline::RunSpec;
 use gbc_retarget::ik::dataset::{clip_poses, pose_set};
+use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
+use gbc_retarget::ik::train::end_effector_errors_of;
 use gbc_retarget::ik::train::{
     IkConfig, IkModel, build_datasets, error_stats, library_split, train,
 };
-use gbc_retarget::ik::{IkLosses, LossWeights, NetworkConfig, TrainConfig};
+use gbc_retarget::ik::{ErrorStats, IkLosses, LossWeights, NetworkConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// Everything `retarget` can be configured with.
@@ -70,32 +73,13 @@ fn load(args: &mut CliArgs) -> Result<Robot> {
     load_robot(&path).with_context(|| format!("loading robot `{}`", path.display()))
 }
 
-fn read_inputs(input: &Path) -> Result<Vec<MotionClip>> {
-    let mut files = vec![];
-    if input.is_dir() {
-        for e in std::fs::read_dir(input).with_context(|| input.display().to_string())? {
-            let p = e?.path();
-            if matches!(p.extension().and_then(|e| e.to_str()), Some("bvh" | "npz")) {
-                files.push(p);
-            }
-        }
-        files.sort();
-    } else {
-        files.push(input.to_path_buf());
-    }
-    let mut clips = vec![];
-    for f in files {
-        let clip = match f.extension().and_then(|e| e.to_str()) {
-            Some("bvh") => gbc_retarget::motion::bvh::read_bvh(&f, &Default::default())?.clip,
-            Some("npz") => gbc_retarget::motion::amass::read_amass(&f)?,
-            _ => bail!("{}: not a .bvh or .npz file", f.display()),
-        };
-        clips.push(clip);
-    }
-    if clips.is_empty() {
-        bail!("{}: no .bvh / .npz motion found", input.display());
-    }
-    Ok(clips)
+/// The clips of an `input=` argument, resolved like `run` does (files, folders, `library`,
+/// `library:NAME,...`).
+fn read_inputs(input: &str) -> Result<Vec<MotionClip>> {
+    gbc_retarget::convert::pipeline::resolve_inputs(input)?
+        .iter()
+        .map(|j| gbc_retarget::convert::pipeline::load_motion(&j.source).map_err(Into::into))
+        .collect()
 }
 
 fn main() -> Result<()> {
@@ -126,6 +110,7 @@ fn run() -> Result<i32> {
     let ckpt = take_str(&mut args, "checkpoint").map(PathBuf::from);
     let input = take_str(&mut args, "input");
     let udp = take_str(&mut args, "udp");
+    let floor = take_str(&mut args, "floor").is_some_and(|v| v == "true");
     // Overrides go onto the full default config, so overriding one field of a section keeps
     // the section's other (pipeline) defaults rather than the field type's own.
     let mut table = toml::Table::try_from(RetargetConfig::default())
@@ -197,15 +182,39 @@ fn run() -> Result<i32> {
             let (tr, va) =
                 build_datasets(&train_clips, &model.calibration, &map, &model.config.train)?;
             let input = input.context("missing `input=FILE_OR_DIR`")?;
-            let clips = read_inputs(Path::new(&input))?;
+            let clips = read_inputs(&input)?;
             let poses: Vec<_> = clips.iter().map(|c| clip_poses(c, 1)).collect();
             let te = pose_set(tch::Tensor::cat(&poses, 0), &model.calibration, &map);
             let row = |s: &PoseSetRef| error_stats(&model, &robot, &losses, s);
-            println!(
-                "{}",
-                serde_json::json!({"robot": robot.desc.name, "unit": "m",
-                    "train": row(&tr)?, "val": row(&va)?, "test": row(&te)?})
-            );
+            let mut table = serde_json::json!({"robot": robot.desc.name, "unit": "m",
+                "train": row(&tr)?, "val": row(&va)?, "test": row(&te)?});
+            // Which end effector carries the error (mean per link, test input).
+            let ee = gbc_retarget::ik::train::end_effector_pairs(&robot, &losses.map);
+            let e = gbc_retarget::ik::train::end_effector_errors(&model, &robot, &losses, &te)?
+                .view([-1, ee.len() as i64])
+                .mean_dim(0, false, tch::Kind::Double);
+            let per_link: serde_json::Map<String, serde_json::Value> = ee
+                .iter()
+                .enumerate()
+                .map(|(i, &p)| {
+                    let name = robot.model.links[losses.map.link[p]].name.clone();
+                    (name, e.double_value(&[i as i64]).into())
+                })
+                .collect();
+            table["test_mean_per_link"] = per_link.into();
+            if floor {
+                // Per-frame optimisation from the network's answer: what the mapping table and
+                // the calibration allow at all.
+                let (va_q, te_q) = (predict_all(&model, &va.pose), predict_all(&model, &te.pose));
+                let cfg = OptimizeConfig::default();
+                let w = &model.config.loss;
+                for (name, set, init) in [("val_floor", &va, va_q), ("test_floor", &te, te_q)] {
+                    let q = optimize(&robot, &losses, w, set, Some(&init), &cfg)?;
+                    let e = end_effector_errors_of(&robot, &losses, &q, &set.target)?;
+                    table[name] = serde_json::to_value(ErrorStats::of(&e, set.len()))?;
+                }
+            }
+            println!("{table}");
         }
         "stream" => {
             let ik = IkConfig {
@@ -234,6 +243,15 @@ fn run() -> Result<i32> {
 }
 
 type PoseSetRef = gbc_retarget::ik::dataset::PoseSet;
+
+fn predict_all(model: &IkModel, pose: &tch::Tensor) -> tch::Tensor {
+    let q: Vec<_> = pose
+        .split(2048, 0)
+        .iter()
+        .map(|p| model.predict(p))
+        .collect();
+    tch::Tensor::cat(&q, 0)
+}
 
 /// `retarget stream`: one JSON pose frame per line on stdin (or per datagram on the UDP socket
 /// `udp=ADDR`, answered to its sender), one JSON robot frame per line on stdout (or per reply

@@ -61,39 +61,64 @@ pub fn clip_poses(clip: &MotionClip, stride: usize) -> Tensor {
         .to_kind(Kind::Float)
 }
 
-/// Per-body-joint standard deviation (rad) of the random pose perturbations: large at the hips
-/// and shoulders, small along the spine and at the extremities, as in human range of motion.
-pub fn joint_noise_std() -> [f64; NUM_BODY_JOINTS] {
+/// Per-body-joint, per-axis standard deviation (rad) of the random pose perturbations (added
+/// to the rotation vector): large at the hips and shoulders, small along the spine and at the
+/// extremities, as in human range of motion. Knees and elbows are hinges (flexion about the
+/// local x and y axes of SMPL's rest frame): with `hinges`, their noise is about that axis
+/// only, since a twisted or side-bent shank asks for a compromise no robot hinge can meet.
+pub fn joint_noise_std(hinges: bool) -> [[f64; 3]; NUM_BODY_JOINTS] {
+    let iso = |s: f64| [s, s, s];
+    let (knee, elbow) = if hinges {
+        ([0.30, 0.03, 0.03], [0.03, 0.40, 0.03])
+    } else {
+        (iso(0.30), iso(0.40))
+    };
     [
-        0.0, // pelvis: canonical
-        0.35, 0.35, // hips
-        0.15, // spine1
-        0.30, 0.30, // knees
-        0.10, // spine2
-        0.20, 0.20, // ankles
-        0.10, // spine3
-        0.10, 0.10, // feet
-        0.15, // neck
-        0.15, 0.15, // collars
-        0.15, // head
-        0.45, 0.45, // shoulders
-        0.40, 0.40, // elbows
-        0.25, 0.25, // wrists
+        iso(0.0), // pelvis: canonical
+        iso(0.35),
+        iso(0.35), // hips
+        iso(0.15), // spine1
+        knee,
+        knee,
+        iso(0.10), // spine2
+        iso(0.20),
+        iso(0.20), // ankles
+        iso(0.10), // spine3
+        iso(0.10),
+        iso(0.10), // feet
+        iso(0.15), // neck
+        iso(0.15),
+        iso(0.15), // collars
+        iso(0.15), // head
+        iso(0.45),
+        iso(0.45), // shoulders
+        elbow,
+        elbow,
+        iso(0.25),
+        iso(0.25), // wrists
     ]
 }
 
-/// `n` random poses: a random base pose from `base` perturbed by Gaussian noise per joint
-/// ([`joint_noise_std`] times `scale`). Uses the global tch generator (seed it first).
-pub fn random_poses(base: &Tensor, n: i64, scale: f64) -> Tensor {
+/// `n` random poses: a random base pose from `base` perturbed by Gaussian noise per joint and
+/// axis ([`joint_noise_std`] times `scale`; with `spread`, times a per-pose factor uniform in
+/// [0, 2), which covers both the neighbourhood of real motion and poses far from it at the
+/// same mean spread). Uses the global tch generator (seed it first).
+pub fn random_poses(base: &Tensor, n: i64, scale: f64, hinges: bool, spread: bool) -> Tensor {
     let nb = base.size()[0];
     let idx = Tensor::randint(nb, [n], (Kind::Int64, Device::Cpu));
-    let std = Tensor::from_slice(&joint_noise_std().map(|s| (s * scale) as f32)).view([
-        1,
-        NUM_BODY_JOINTS as i64,
-        1,
-    ]);
+    let flat: Vec<f32> = joint_noise_std(hinges)
+        .iter()
+        .flatten()
+        .map(|s| (s * scale) as f32)
+        .collect();
+    let std = Tensor::from_slice(&flat).view([1, NUM_BODY_JOINTS as i64, 3]);
+    let spread = if spread {
+        Tensor::rand([n, 1, 1], (Kind::Float, Device::Cpu)) * 2.0
+    } else {
+        Tensor::ones([n, 1, 1], (Kind::Float, Device::Cpu))
+    };
     base.index_select(0, &idx)
-        + Tensor::randn([n, NUM_BODY_JOINTS as i64, 3], (Kind::Float, Device::Cpu)) * std
+        + Tensor::randn([n, NUM_BODY_JOINTS as i64, 3], (Kind::Float, Device::Cpu)) * std * spread
 }
 
 /// Targets `[N, P, 3]` of poses `[N, 22, 3]` under a calibration, in chunks.

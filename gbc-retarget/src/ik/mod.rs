@@ -4,11 +4,13 @@
 //! - [`network`]: the Transformer encoder and its config.
 //! - [`losses`]: `L_dist`, `L_limit`, `L_disturb`, `L_sym` and the single-DoF joint loss.
 //! - [`dataset`]: clip frames and random poses with their calibrated targets.
+//! - [`optimize`]: per-frame optimisation IK, the floor of the network's error.
 //! - [`train`]: AdamW training, end-effector evaluation and the safetensors checkpoint.
 
 pub mod dataset;
 pub mod losses;
 pub mod network;
+pub mod optimize;
 pub mod train;
 
 pub use losses::{IkLosses, LossWeights};

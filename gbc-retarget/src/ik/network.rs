@@ -1,8 +1,9 @@
 //! The IK network `f`: human body pose (22 joints, axis-angle) -> robot joint positions.
 //!
-//! A small ViT-like Transformer encoder: each joint's rotation vector is one token (linear
-//! embedding) plus a learned positional embedding, pre-LayerNorm encoder blocks (multi-head
-//! self-attention + GELU feed-forward), mean pooling over tokens and a linear head. Optional
+//! A small ViT-like Transformer encoder: each joint's rotation vector is one token (a linear
+//! embedding, shared or per joint) plus a learned positional embedding, pre-LayerNorm encoder
+//! blocks (multi-head self-attention + GELU feed-forward), then mean pooling over tokens or the
+//! flattened tokens, and a linear head. Optional
 //! spectral normalisation (one power iteration per forward, as in Miyato et al.) bounds each
 //! linear map's gain, which helps the smoothness term.
 
@@ -22,18 +23,41 @@ pub struct NetworkConfig {
     /// Feed-forward width as a multiple of `d_model`.
     pub ffn_ratio: i64,
     pub spectral_norm: bool,
+    /// Token embedding: `shared` (one linear map for every joint, ViT-style) or `per_joint`
+    /// (each joint its own 3 -> d_model map).
+    pub embedding: Embedding,
+    /// Readout: `mean` pooling over tokens, or `flatten` (the head reads every token).
+    pub pooling: Pooling,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Embedding {
+    Shared,
+    PerJoint,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Pooling {
+    Mean,
+    Flatten,
 }
 
 impl Default for NetworkConfig {
-    /// d_model 64, 2 layers, 4 heads; FFN 3x keeps the default under 0.1 M parameters (4x gives
-    /// ~104 k).
+    /// d_model 56, 2 layers, 4 heads, FFN 2x, per-joint embedding and a flattened readout:
+    /// 90 k parameters. Measured on the held-out library clips after 3,000 steps (docs/
+    /// experiments.md), the flattened readout is what generalises: 0.043 m mean error here,
+    /// 0.049 at d_model 64 / FFN 3x (127 k), 0.084 with the paper's mean pooling.
     fn default() -> Self {
         Self {
-            d_model: 64,
+            d_model: 56,
             layers: 2,
             heads: 4,
-            ffn_ratio: 3,
+            ffn_ratio: 2,
             spectral_norm: false,
+            embedding: Embedding::PerJoint,
+            pooling: Pooling::Flatten,
         }
     }
 }
@@ -132,7 +156,10 @@ impl Block {
 #[derive(Debug)]
 pub struct IkNetwork {
     embed: Linear,
+    /// `[22, 3, d]` per-joint embedding (replaces `embed` when set).
+    joint_embed: Option<Tensor>,
     pos: Tensor,
+    pooling: Pooling,
     blocks: Vec<Block>,
     ln: nn::LayerNorm,
     head: Linear,
@@ -148,6 +175,17 @@ impl IkNetwork {
             .collect();
         IkNetwork {
             embed: Linear::new(p / "embed", 3, d, false),
+            joint_embed: (cfg.embedding == Embedding::PerJoint).then(|| {
+                p.var(
+                    "joint_embed",
+                    &[NUM_BODY_JOINTS as i64, 3, d],
+                    nn::Init::Randn {
+                        mean: 0.0,
+                        stdev: 1.0 / 3f64.sqrt(),
+                    },
+                )
+            }),
+            pooling: cfg.pooling,
             pos: p.var(
                 "pos",
                 &[NUM_BODY_JOINTS as i64, d],
@@ -158,7 +196,15 @@ impl IkNetwork {
             ),
             blocks,
             ln: nn::layer_norm(p / "ln", vec![d], Default::default()),
-            head: Linear::new(p / "head", d, num_dofs as i64, sn),
+            head: Linear::new(
+                p / "head",
+                match cfg.pooling {
+                    Pooling::Mean => d,
+                    Pooling::Flatten => d * NUM_BODY_JOINTS as i64,
+                },
+                num_dofs as i64,
+                sn,
+            ),
             num_dofs: num_dofs as i64,
         }
     }
@@ -166,11 +212,19 @@ impl IkNetwork {
     /// `[B, 22, 3]` body pose -> `[B, dof]` joint positions. `train` updates the spectral-norm
     /// power iteration (no other train/eval difference: no dropout).
     pub fn forward_t(&self, pose: &Tensor, train: bool) -> Tensor {
-        let mut x = self.embed.forward(pose, train) + &self.pos;
+        let e = match &self.joint_embed {
+            Some(w) => (pose.unsqueeze(-1) * w).sum_dim_intlist(2, false, pose.kind()),
+            None => self.embed.forward(pose, train),
+        };
+        let mut x = e + &self.pos;
         for b in &self.blocks {
             x = b.forward(&x, train);
         }
-        let pooled = self.ln.forward(&x).mean_dim(1, false, x.kind());
+        let x = self.ln.forward(&x);
+        let pooled = match self.pooling {
+            Pooling::Mean => x.mean_dim(1, false, x.kind()),
+            Pooling::Flatten => x.flatten(1, -1),
+        };
         self.head.forward(&pooled, train)
     }
 

@@ -13,6 +13,7 @@ use tch::{Device, Kind, Tensor};
 use super::dataset::{PoseSet, clip_poses, pose_set, random_poses};
 use super::losses::{IkLosses, LossWeights};
 use super::network::{IkNetwork, NetworkConfig, num_parameters};
+use super::optimize::{OptimizeConfig, optimize};
 use crate::calibration::{Calibration, MappingIndex};
 use crate::error::{Result, RetargetError};
 use crate::motion::MotionClip;
@@ -33,11 +34,24 @@ pub struct TrainConfig {
     pub random_poses: i64,
     /// Scale of the random perturbations ([`super::dataset::joint_noise_std`]).
     pub random_scale: f64,
+    /// Knee and elbow noise about their hinge axes only.
+    pub random_hinges: bool,
+    /// A per-pose noise factor uniform in [0, 2) instead of 1.
+    pub random_spread: bool,
     pub val_fraction: f64,
     /// Evaluate on the validation split every this many steps (0: only at the end).
     pub eval_every: usize,
     /// Library clips kept out of training (test set).
     pub held_out_clips: Vec<String>,
+    /// Weight of the teacher term `mean (f(p) - q*)^2` (rad^2), where `q*` is the per-frame
+    /// optimisation IK of each training pose ([`super::optimize`]); 0 turns it off. Through the
+    /// FK alone the network stalls near the mean pose on the varied random poses (0.2 m); with
+    /// direct labels it gets the shape of the solution first and `L_dist` refines it.
+    pub teacher: f64,
+    /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated.
+    pub regularizer_batch: i64,
+    /// Iterations of the per-frame optimisation that labels the training poses.
+    pub teacher_iterations: usize,
 }
 
 impl Default for TrainConfig {
@@ -45,16 +59,23 @@ impl Default for TrainConfig {
         Self {
             steps: 3000,
             batch_size: 256,
-            lr: 2e-3,
+            // Through the FK the fit is learning-rate bound: 500 steps reach 0.26 / 0.18 / 0.10 m
+            // (training poses) at 5e-4 / 2e-3 / 1.5e-2; 4e-2 is no better.
+            lr: 1.5e-2,
             weight_decay: 1e-4,
             warmup_steps: 100,
             seed: 0,
             clip_stride: 10,
             random_poses: 6000,
             random_scale: 1.0,
+            random_hinges: true,
+            random_spread: false,
             val_fraction: 0.2,
             eval_every: 500,
             held_out_clips: vec!["walk_fast".into(), "wave".into()],
+            teacher: 1000.0,
+            teacher_iterations: 300,
+            regularizer_batch: 64,
         }
     }
 }
@@ -234,6 +255,23 @@ pub fn end_effector_errors(
     losses: &IkLosses,
     set: &PoseSet,
 ) -> Result<Tensor> {
+    let q: Vec<Tensor> = set
+        .pose
+        .split(2048, 0)
+        .iter()
+        .map(|p| model.predict(p))
+        .collect();
+    end_effector_errors_of(robot, losses, &Tensor::cat(&q, 0), &set.target)
+}
+
+/// Per-frame per-end-effector position errors `[N * E]` of joint positions `q` `[N, dof]`
+/// against the targets `[N, P, 3]` of a pose set.
+pub fn end_effector_errors_of(
+    robot: &Robot,
+    losses: &IkLosses,
+    q: &Tensor,
+    target: &Tensor,
+) -> Result<Tensor> {
     let ee: Vec<i64> = end_effector_pairs(robot, &losses.map)
         .into_iter()
         .map(|p| p as i64)
@@ -248,14 +286,8 @@ pub fn end_effector_errors(
     let ee = Tensor::from_slice(&ee);
     tch::no_grad(|| {
         let mut out = vec![];
-        for (p, t) in set
-            .pose
-            .split(2048, 0)
-            .iter()
-            .zip(set.target.split(2048, 0).iter())
-        {
-            let q = model.predict(p);
-            let r = losses.robot_pairs(robot, &q)?;
+        for (q, t) in q.split(2048, 0).iter().zip(target.split(2048, 0).iter()) {
+            let r = losses.robot_pairs(robot, q)?;
             let d = (r - t)
                 .index_select(1, &ee)
                 .square()
@@ -293,13 +325,21 @@ pub fn error_stats(
     losses: &IkLosses,
     set: &PoseSet,
 ) -> Result<ErrorStats> {
-    let e = end_effector_errors(model, robot, losses, set)?.to_kind(Kind::Double);
-    Ok(ErrorStats {
-        max: e.max().double_value(&[]),
-        mean: e.mean(Kind::Double).double_value(&[]),
-        median: e.median().double_value(&[]),
-        frames: set.len(),
-    })
+    let e = end_effector_errors(model, robot, losses, set)?;
+    Ok(ErrorStats::of(&e, set.len()))
+}
+
+impl ErrorStats {
+    /// Max, mean and median of per-end-effector errors `e` over `frames` frames.
+    pub fn of(e: &Tensor, frames: i64) -> ErrorStats {
+        let e = e.to_kind(Kind::Double);
+        ErrorStats {
+            max: e.max().double_value(&[]),
+            mean: e.mean(Kind::Double).double_value(&[]),
+            median: e.median().double_value(&[]),
+            frames,
+        }
+    }
 }
 
 /// Train / validation sets from clips plus random poses (80:20 by default, shuffled with the
@@ -323,7 +363,13 @@ pub fn build_datasets(
         });
     }
     let base = Tensor::cat(&frames, 0);
-    let rand = random_poses(&base, cfg.random_poses, cfg.random_scale);
+    let rand = random_poses(
+        &base,
+        cfg.random_poses,
+        cfg.random_scale,
+        cfg.random_hinges,
+        cfg.random_spread,
+    );
     let all = pose_set(Tensor::cat(&[base, rand], 0), cal, map);
     let n = all.len();
     let perm = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
@@ -375,6 +421,19 @@ pub fn train(
     .map_err(RetargetError::Tch)?;
     let start = Instant::now();
     let n = train.len();
+    let teacher = if cfg.teacher > 0.0 {
+        let opt_cfg = OptimizeConfig {
+            iterations: cfg.teacher_iterations,
+            ..Default::default()
+        };
+        tracing::info!(
+            frames = n,
+            "labelling the training poses by per-frame optimisation IK"
+        );
+        Some(optimize(robot, &losses, &w, train, None, &opt_cfg)?)
+    } else {
+        None
+    };
     let bar = gbc_core::logging::progress_bar(cfg.steps as u64, format!("IK {}", model.robot));
     for step in 0..cfg.steps {
         opt.set_lr(lr_at(&cfg, step));
@@ -384,15 +443,22 @@ pub fn train(
         let frac = step as f64 / cfg.steps.max(1) as f64;
         let wd = w.disturb_start + (w.disturb_end - w.disturb_start) * frac;
         let l_dist = losses.dist(robot, &q, &b.target)?;
+        // The smoothness and symmetry terms each run the network again; a slice of the batch
+        // estimates them well enough at a fraction of the cost.
+        let nr = cfg.regularizer_batch.clamp(1, cfg.batch_size);
+        let (reg_pose, reg_q) = (b.pose.narrow(0, 0, nr), q.narrow(0, 0, nr));
         let mut loss = &l_dist * w.dist + losses.limit(&q) * w.limit;
         if wd > 0.0 {
-            loss += losses.disturb(&model.net, &b.pose, &q, w.noise_std) * wd;
+            loss += losses.disturb(&model.net, &reg_pose, &reg_q, w.noise_std) * wd;
         }
         if w.sym > 0.0 {
-            loss += losses.sym(&model.net, &b.pose, &q) * w.sym;
+            loss += losses.sym(&model.net, &reg_pose, &reg_q) * w.sym;
         }
         if w.single_dof > 0.0 {
             loss += losses.single_dof(&q, &b.pose) * w.single_dof;
+        }
+        if let Some(t) = &teacher {
+            loss += (&q - t.index_select(0, &idx)).square().mean(Kind::Float) * cfg.teacher;
         }
         let lv = loss.double_value(&[]);
         if !lv.is_finite() {
