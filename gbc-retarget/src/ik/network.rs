@@ -108,7 +108,7 @@ impl Linear {
                 &self.ws / sigma.clamp_min(1e-6)
             }
         };
-        x.matmul(&w.transpose(0, 1)) + &self.bs
+        x.linear(&w, Some(&self.bs))
     }
 }
 
@@ -144,8 +144,20 @@ impl Block {
         let qkv = self.qkv.forward(&self.ln1.forward(x), train); // [B, T, 3D]
         let qkv = qkv.view([b, t, 3, self.heads, dh]).permute([2, 0, 3, 1, 4]); // [3, B, H, T, dh]
         let (q, k, v) = (qkv.get(0), qkv.get(1), qkv.get(2));
-        let att = (q.matmul(&k.transpose(-2, -1)) / (dh as f64).sqrt()).softmax(-1, x.kind());
-        let y = att.matmul(&v).transpose(1, 2).reshape([b, t, d]);
+        // The fused kernel: the batched 22 x 22 products of the plain formula are small GEMMs
+        // that cost more in dispatch than in arithmetic.
+        let y = Tensor::scaled_dot_product_attention(
+            &q,
+            &k,
+            &v,
+            None::<Tensor>,
+            0.0,
+            false,
+            None,
+            false,
+        )
+        .transpose(1, 2)
+        .reshape([b, t, d]);
         let x = x + self.out.forward(&y, train);
         let h = self.ff1.forward(&self.ln2.forward(&x), train).gelu("none");
         &x + self.ff2.forward(&h, train)
@@ -213,7 +225,8 @@ impl IkNetwork {
     /// power iteration (no other train/eval difference: no dropout).
     pub fn forward_t(&self, pose: &Tensor, train: bool) -> Tensor {
         let e = match &self.joint_embed {
-            Some(w) => (pose.unsqueeze(-1) * w).sum_dim_intlist(2, false, pose.kind()),
+            // One [B, 3] x [3, d] product per joint, batched over the joints.
+            Some(w) => pose.transpose(0, 1).bmm(w).transpose(0, 1),
             None => self.embed.forward(pose, train),
         };
         let mut x = e + &self.pos;

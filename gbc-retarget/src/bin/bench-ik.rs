@@ -1,0 +1,134 @@
+//! IK network speed and training time (issue figures), one JSON line per figure:
+//!
+//! - `ik_frames_per_s`: batched inference (4,096 poses per call) on the intra-op threads;
+//! - `ik_latency_p50_ms`, `ik_latency_p99_ms`: one pose per call (the streaming use), 2,000
+//!   calls after 100 warm-up calls;
+//! - peer `optimize_ik_frames_per_s`: per-frame optimisation IK through the same FK
+//!   ([`gbc_retarget::ik::optimize`], 300 Adam iterations per frame, 2,048 frames solved
+//!   together: the shape of GMR-style retargeters, which report 35-70 frames/s on desktop
+//!   CPUs) and `ik_vs_optimize_speed_ratio`;
+//! - `ik_train_s` (with `train=true`, the default): the default training run (library split,
+//!   3,000 steps) and its held-out errors `ik_test_mean_m`, `ik_test_median_m`.
+//!
+//! `cargo run --release -p gbc-retarget --bin bench-ik [robot=h1_2] [threads=1]
+//! [checkpoint=PATH] [train=false]`
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use gbc_core::config::CliArgs;
+use gbc_core::robot::load_robot;
+use gbc_retarget::calibration::{CalibrationConfig, MappingIndex, calibrate_cached};
+use gbc_retarget::ik::IkLosses;
+use gbc_retarget::ik::dataset::{clip_poses, pose_set};
+use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
+use gbc_retarget::ik::train::{
+    IkConfig, IkModel, build_datasets, error_stats, library_split, train,
+};
+use tch::{Device, Kind, Tensor};
+
+fn emit(figure: &str, value: f64, unit: &str) {
+    println!(r#"{{"bench": "ik", "figure": "{figure}", "value": {value:.4}, "unit": "{unit}"}}"#);
+}
+
+fn arg(args: &mut CliArgs, key: &str) -> Option<String> {
+    args.take(key).map(|v| match v {
+        toml::Value::String(s) => s,
+        other => other.to_string(),
+    })
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn main() -> Result<()> {
+    gbc_core::logging::init_logging();
+    let mut args = CliArgs::parse(std::env::args().skip(1))?;
+    let name = arg(&mut args, "robot").unwrap_or_else(|| "h1_2".into());
+    let threads: i32 = arg(&mut args, "threads")
+        .map(|f| f.parse())
+        .transpose()
+        .context("threads=N")?
+        .unwrap_or(1);
+    let do_train = arg(&mut args, "train").is_none_or(|v| v != "false");
+    tch::set_num_threads(threads);
+    let toml_path = PathBuf::from(format!("assets/robots/{name}/robot.toml"));
+    let robot = load_robot(&toml_path).with_context(|| toml_path.display().to_string())?;
+    let cal = calibrate_cached(
+        &robot,
+        &CalibrationConfig::default(),
+        Path::new("runs/cache"),
+    )?;
+    let map = MappingIndex::new(&robot)?;
+    let losses = IkLosses::new(&robot, Device::Cpu)?;
+    let cfg = IkConfig::default();
+
+    let (train_clips, test_clips) = library_split(&cfg.train)?;
+    let model = match arg(&mut args, "checkpoint") {
+        Some(p) => IkModel::load(Path::new(&p), &robot)?,
+        None if do_train => {
+            let (tr, va) = build_datasets(&train_clips, &cal, &map, &cfg.train)?;
+            let (model, report) = train(&robot, cal.clone(), cfg.clone(), &tr, &va)?;
+            emit("ik_train_s", report.train_s, "s");
+            let poses: Vec<Tensor> = test_clips.iter().map(|c| clip_poses(c, 1)).collect();
+            let test = pose_set(Tensor::cat(&poses, 0), &cal, &map);
+            let s = error_stats(&model, &robot, &losses, &test)?;
+            emit("ik_test_mean_m", s.mean, "m");
+            emit("ik_test_median_m", s.median, "m");
+            model
+        }
+        // The cost of inference does not depend on the weights.
+        None => IkModel::new(&robot, cal.clone(), cfg.clone()),
+    };
+
+    // Poses of the training clips, tiled to a batch.
+    let poses: Vec<Tensor> = train_clips.iter().map(|c| clip_poses(c, 1)).collect();
+    let all = Tensor::cat(&poses, 0);
+    let batch = all
+        .repeat([4096 / all.size()[0] + 1, 1, 1])
+        .narrow(0, 0, 4096);
+    let _ = model.predict(&batch);
+    let reps = 10;
+    let t = Instant::now();
+    for _ in 0..reps {
+        let q = model.predict(&batch);
+        assert_eq!(q.size()[0], 4096);
+    }
+    let ik_fps = (reps * 4096) as f64 / t.elapsed().as_secs_f64();
+    emit("ik_frames_per_s", ik_fps, "frames/s");
+
+    let n = all.size()[0];
+    let mut lat = Vec::with_capacity(2000);
+    for i in 0..2100 {
+        let p = all.narrow(0, i % n, 1);
+        let t = Instant::now();
+        let q = model.predict(&p);
+        let _ = q.double_value(&[0, 0]);
+        if i >= 100 {
+            lat.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    lat.sort_by(f64::total_cmp);
+    emit("ik_latency_p50_ms", percentile(&lat, 0.5), "ms");
+    emit("ik_latency_p99_ms", percentile(&lat, 0.99), "ms");
+
+    // Peer: per-frame optimisation of the same objective.
+    let set = pose_set(all.narrow(0, 0, n.min(2048)), &cal, &map);
+    let t = Instant::now();
+    let q = optimize(
+        &robot,
+        &losses,
+        &cfg.loss,
+        &set,
+        None,
+        &OptimizeConfig::default(),
+    )?;
+    let opt_fps = set.len() as f64 / t.elapsed().as_secs_f64();
+    assert_eq!(q.kind(), Kind::Float);
+    emit("optimize_ik_frames_per_s", opt_fps, "frames/s");
+    emit("ik_vs_optimize_speed_ratio", ik_fps / opt_fps, "x");
+    Ok(())
+}
