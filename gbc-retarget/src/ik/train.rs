@@ -407,6 +407,23 @@ pub fn train(
     train: &PoseSet,
     val: &PoseSet,
 ) -> Result<(IkModel, TrainReport)> {
+    // One intra-op thread while training: libtorch splits reductions by thread count, so the
+    // same seed gave different weights at 1 and 2 threads (measured); at this batch size a
+    // second thread buys little.
+    let threads = tch::get_num_threads();
+    tch::set_num_threads(1);
+    let out = train_single_thread(robot, calibration, config, train, val);
+    tch::set_num_threads(threads);
+    out
+}
+
+fn train_single_thread(
+    robot: &Robot,
+    calibration: Calibration,
+    config: IkConfig,
+    train: &PoseSet,
+    val: &PoseSet,
+) -> Result<(IkModel, TrainReport)> {
     tch::manual_seed(config.train.seed);
     let model = IkModel::new(robot, calibration, config);
     let losses = IkLosses::new(robot, Device::Cpu)?;
