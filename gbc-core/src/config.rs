@@ -276,6 +276,15 @@ impl CliArgs {
             .position(|o| o.path.len() == 1 && o.path[0] == key)?;
         Some(self.overrides.remove(i).value)
     }
+
+    /// [`CliArgs::take`] as text: a string value as is, any other literal as TOML writes it
+    /// (`threads=2` gives `"2"`).
+    pub fn take_string(&mut self, key: &str) -> Option<String> {
+        self.take(key).map(|v| match v {
+            Value::String(s) => s,
+            other => other.to_string(),
+        })
+    }
 }
 
 /// Loads a config file that may name a parent with `inherits = "NAME"` (resolved by `resolve`

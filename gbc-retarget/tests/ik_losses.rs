@@ -1,11 +1,9 @@
 //! IK losses, network and checkpoint: hand-computed values, finite-difference gradients,
 //! mirror identities and a short training run.
-use std::path::PathBuf;
+mod common;
 
-use gbc_core::robot::description::{Robot, load_robot};
-use gbc_retarget::calibration::{
-    Calibration, CalibrationConfig, MappingIndex, calibrate, pad_body_pose,
-};
+use common::{flat, quick_cal, robot};
+use gbc_retarget::calibration::{MappingIndex, pad_body_pose};
 use gbc_retarget::human::fk_tch::{forward_kinematics, parametric_offsets};
 use gbc_retarget::human::skeleton::{NUM_SEGMENTS, joint_index};
 use gbc_retarget::ik::dataset::{clip_poses, pose_set};
@@ -15,28 +13,6 @@ use gbc_retarget::ik::train::{
 };
 use gbc_retarget::ik::{IkLosses, TrainConfig};
 use tch::{Device, Kind, Tensor};
-
-fn robot(name: &str) -> Robot {
-    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/robots"))
-        .join(name)
-        .join("robot.toml");
-    load_robot(&p).unwrap()
-}
-
-fn flat(t: &Tensor) -> Vec<f64> {
-    Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
-}
-
-fn quick_cal(r: &Robot) -> Calibration {
-    calibrate(
-        r,
-        &CalibrationConfig {
-            iterations: 300,
-            ..Default::default()
-        },
-    )
-    .unwrap()
-}
 
 #[test]
 fn limit_loss_hand_computed_value_and_gradient() {

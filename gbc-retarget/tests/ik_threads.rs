@@ -1,35 +1,17 @@
 //! IK training is deterministic across intra-op thread counts. Its own test binary: tch's
 //! global generator is shared by the tests of one process, which run in parallel.
-use std::path::PathBuf;
+mod common;
 
-use gbc_core::robot::description::{Robot, load_robot};
-use gbc_retarget::calibration::{CalibrationConfig, MappingIndex, calibrate};
+use common::{flat, quick_cal, robot};
+use gbc_retarget::calibration::MappingIndex;
 use gbc_retarget::ik::train::{IkConfig, build_datasets, library_split, train};
-use tch::{Kind, Tensor};
-
-fn robot(name: &str) -> Robot {
-    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/robots"))
-        .join(name)
-        .join("robot.toml");
-    load_robot(&p).unwrap()
-}
-
-fn flat(t: &Tensor) -> Vec<f64> {
-    Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
-}
+use tch::Tensor;
 
 /// Same seed, same weights, whatever the intra-op thread count.
 #[test]
 fn ik_training_does_not_depend_on_the_thread_count() {
     let r = robot("h1_2");
-    let cal = calibrate(
-        &r,
-        &CalibrationConfig {
-            iterations: 300,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let cal = quick_cal(&r);
     let map = MappingIndex::new(&r).unwrap();
     let mut cfg = IkConfig::default();
     cfg.train.steps = 10;

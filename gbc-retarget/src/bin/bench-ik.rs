@@ -26,34 +26,24 @@ use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
 use gbc_retarget::ik::train::{
     IkConfig, IkModel, build_datasets, error_stats, library_split, train,
 };
+use gbc_retarget::stream::percentile;
 use tch::{Device, Kind, Tensor};
 
 fn emit(figure: &str, value: f64, unit: &str) {
     println!(r#"{{"bench": "ik", "figure": "{figure}", "value": {value:.4}, "unit": "{unit}"}}"#);
 }
 
-fn arg(args: &mut CliArgs, key: &str) -> Option<String> {
-    args.take(key).map(|v| match v {
-        toml::Value::String(s) => s,
-        other => other.to_string(),
-    })
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
 fn main() -> Result<()> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
-    let name = arg(&mut args, "robot").unwrap_or_else(|| "h1_2".into());
-    let threads: i32 = arg(&mut args, "threads")
+    let name = args.take_string("robot").unwrap_or_else(|| "h1_2".into());
+    let threads: i32 = args
+        .take_string("threads")
         .map(|f| f.parse())
         .transpose()
         .context("threads=N")?
         .unwrap_or(1);
-    let do_train = arg(&mut args, "train").is_none_or(|v| v != "false");
+    let do_train = args.take_string("train").is_none_or(|v| v != "false");
     tch::set_num_threads(threads);
     let toml_path = PathBuf::from(format!("assets/robots/{name}/robot.toml"));
     let robot = load_robot(&toml_path).with_context(|| toml_path.display().to_string())?;
@@ -67,7 +57,7 @@ fn main() -> Result<()> {
     let cfg = IkConfig::default();
 
     let (train_clips, test_clips) = library_split(&cfg.train)?;
-    let model = match arg(&mut args, "checkpoint") {
+    let model = match args.take_string("checkpoint") {
         Some(p) => IkModel::load(Path::new(&p), &robot)?,
         None if do_train => {
             let (tr, va) = build_datasets(&train_clips, &cal, &map, &cfg.train)?;
@@ -111,9 +101,8 @@ fn main() -> Result<()> {
             lat.push(t.elapsed().as_secs_f64() * 1e3);
         }
     }
-    lat.sort_by(f64::total_cmp);
-    emit("ik_latency_p50_ms", percentile(&lat, 0.5), "ms");
-    emit("ik_latency_p99_ms", percentile(&lat, 0.99), "ms");
+    emit("ik_latency_p50_ms", percentile(&lat, 50.0), "ms");
+    emit("ik_latency_p99_ms", percentile(&lat, 99.0), "ms");
 
     // Peer: per-frame optimisation of the same objective.
     let set = pose_set(all.narrow(0, 0, n.min(2048)), &cal, &map);

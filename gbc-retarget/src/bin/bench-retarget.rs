@@ -37,23 +37,18 @@ fn emit(figure: &str, value: f64, unit: &str) {
     );
 }
 
-fn arg(args: &mut CliArgs, key: &str) -> Option<String> {
-    args.take(key).map(|v| match v {
-        toml::Value::String(s) => s,
-        other => other.to_string(),
-    })
-}
-
 fn main() -> Result<()> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
-    let name = arg(&mut args, "robot").unwrap_or_else(|| "h1_2".into());
-    let frames: usize = arg(&mut args, "frames")
+    let name = args.take_string("robot").unwrap_or_else(|| "h1_2".into());
+    let frames: usize = args
+        .take_string("frames")
         .map(|f| f.parse())
         .transpose()
         .context("frames=N")?
         .unwrap_or(250);
-    let threads: i32 = arg(&mut args, "threads")
+    let threads: i32 = args
+        .take_string("threads")
         .map(|f| f.parse())
         .transpose()
         .context("threads=N")?
@@ -65,7 +60,7 @@ fn main() -> Result<()> {
     let robot = load_robot(&toml_path).with_context(|| toml_path.display().to_string())?;
 
     // Conversion of the library at 60 fps.
-    let model = match arg(&mut args, "checkpoint") {
+    let model = match args.take_string("checkpoint") {
         Some(p) => IkModel::load(Path::new(&p), &robot)?,
         None => {
             tracing::warn!(

@@ -55,16 +55,12 @@ struct RetargetConfig {
     convert: gbc_retarget::convert::ConvertConfig,
 }
 
-fn take_str(args: &mut CliArgs, key: &str) -> Option<String> {
-    args.take(key).map(|v| match v {
-        toml::Value::String(s) => s,
-        other => other.to_string(),
-    })
-}
-
 fn load(args: &mut CliArgs) -> Result<Robot> {
-    let name = take_str(args, "robot").context("missing `robot=NAME`")?;
-    let dir = PathBuf::from(take_str(args, "robots").unwrap_or_else(|| "assets/robots".into()));
+    let name = args.take_string("robot").context("missing `robot=NAME`")?;
+    let dir = PathBuf::from(
+        args.take_string("robots")
+            .unwrap_or_else(|| "assets/robots".into()),
+    );
     let path = if name.ends_with(".toml") {
         PathBuf::from(&name)
     } else {
@@ -96,21 +92,26 @@ fn run() -> Result<i32> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
     // 2 intra-op threads by default; `threads=1` avoids OpenMP spin-waits on a busy machine.
-    let threads = take_str(&mut args, "threads")
+    let threads = args
+        .take_string("threads")
         .and_then(|t| t.parse().ok())
         .unwrap_or(2);
     tch::set_num_threads(threads);
     let stage = args.positional.first().cloned().unwrap_or_default();
     let robot = load(&mut args)?;
-    let cache = PathBuf::from(take_str(&mut args, "cache").unwrap_or_else(|| "runs/cache".into()));
+    let cache = PathBuf::from(
+        args.take_string("cache")
+            .unwrap_or_else(|| "runs/cache".into()),
+    );
     let default_ckpt = PathBuf::from(format!("runs/ik/{}.safetensors", robot.desc.name));
-    let out = take_str(&mut args, "out")
-        .or_else(|| take_str(&mut args, "output"))
+    let out = args
+        .take_string("out")
+        .or_else(|| args.take_string("output"))
         .map(PathBuf::from);
-    let ckpt = take_str(&mut args, "checkpoint").map(PathBuf::from);
-    let input = take_str(&mut args, "input");
-    let udp = take_str(&mut args, "udp");
-    let floor = take_str(&mut args, "floor").is_some_and(|v| v == "true");
+    let ckpt = args.take_string("checkpoint").map(PathBuf::from);
+    let input = args.take_string("input");
+    let udp = args.take_string("udp");
+    let floor = args.take_string("floor").is_some_and(|v| v == "true");
     // Overrides go onto the full default config, so overriding one field of a section keeps
     // the section's other (pipeline) defaults rather than the field type's own.
     let mut table = toml::Table::try_from(RetargetConfig::default())
@@ -186,11 +187,14 @@ fn run() -> Result<i32> {
             let poses: Vec<_> = clips.iter().map(|c| clip_poses(c, 1)).collect();
             let te = pose_set(tch::Tensor::cat(&poses, 0), &model.calibration, &map);
             let row = |s: &PoseSetRef| error_stats(&model, &robot, &losses, s);
+            let te_errors =
+                gbc_retarget::ik::train::end_effector_errors(&model, &robot, &losses, &te)?;
             let mut table = serde_json::json!({"robot": robot.desc.name, "unit": "m",
-                "train": row(&tr)?, "val": row(&va)?, "test": row(&te)?});
+                "train": row(&tr)?, "val": row(&va)?,
+                "test": ErrorStats::of(&te_errors, te.len())});
             // Which end effector carries the error (mean per link, test input).
             let ee = gbc_retarget::ik::train::end_effector_pairs(&robot, &losses.map);
-            let e = gbc_retarget::ik::train::end_effector_errors(&model, &robot, &losses, &te)?
+            let e = te_errors
                 .view([-1, ee.len() as i64])
                 .mean_dim(0, false, tch::Kind::Double);
             let per_link: serde_json::Map<String, serde_json::Value> = ee
@@ -205,7 +209,10 @@ fn run() -> Result<i32> {
             if floor {
                 // Per-frame optimisation from the network's answer: what the mapping table and
                 // the calibration allow at all.
-                let (va_q, te_q) = (predict_all(&model, &va.pose), predict_all(&model, &te.pose));
+                let (va_q, te_q) = (
+                    model.predict_batched(&va.pose),
+                    model.predict_batched(&te.pose),
+                );
                 let cfg = OptimizeConfig::default();
                 let w = &model.config.loss;
                 for (name, set, init) in [("val_floor", &va, va_q), ("test_floor", &te, te_q)] {
@@ -243,15 +250,6 @@ fn run() -> Result<i32> {
 }
 
 type PoseSetRef = gbc_retarget::ik::dataset::PoseSet;
-
-fn predict_all(model: &IkModel, pose: &tch::Tensor) -> tch::Tensor {
-    let q: Vec<_> = pose
-        .split(2048, 0)
-        .iter()
-        .map(|p| model.predict(p))
-        .collect();
-    tch::Tensor::cat(&q, 0)
-}
 
 /// `retarget stream`: one JSON pose frame per line on stdin (or per datagram on the UDP socket
 /// `udp=ADDR`, answered to its sender), one JSON robot frame per line on stdout (or per reply

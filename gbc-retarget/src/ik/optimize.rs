@@ -12,6 +12,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::dataset::PoseSet;
 use super::losses::{IkLosses, LossWeights};
+use super::train::cosine_decay;
 use crate::error::{Result, RetargetError};
 
 /// Settings of the per-frame solve.
@@ -63,8 +64,10 @@ pub fn optimize(
             .map_err(RetargetError::Tch)?;
         for it in 0..cfg.iterations {
             // Cosine decay to 5 %: big steps to find the basin, small ones to settle in it.
-            let t = it as f64 / cfg.iterations.max(1) as f64;
-            opt.set_lr(cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())));
+            opt.set_lr(cosine_decay(
+                cfg.lr,
+                it as f64 / cfg.iterations.max(1) as f64,
+            ));
             // Adam scales each element by its own moments, so the frames stay independent
             // problems under a batch-mean loss.
             let loss =

@@ -117,6 +117,16 @@ impl IkModel {
         tch::no_grad(|| self.net.forward(&pose.to_kind(Kind::Float)))
     }
 
+    /// [`IkModel::predict`] in chunks of 2,048 poses, for sets of any size.
+    pub fn predict_batched(&self, pose: &Tensor) -> Tensor {
+        let q: Vec<Tensor> = pose
+            .split(2048, 0)
+            .iter()
+            .map(|p| self.predict(p))
+            .collect();
+        Tensor::cat(&q, 0)
+    }
+
     /// Writes the weights plus metadata (robot name, calibration, config) as safetensors,
     /// atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
@@ -255,13 +265,12 @@ pub fn end_effector_errors(
     losses: &IkLosses,
     set: &PoseSet,
 ) -> Result<Tensor> {
-    let q: Vec<Tensor> = set
-        .pose
-        .split(2048, 0)
-        .iter()
-        .map(|p| model.predict(p))
-        .collect();
-    end_effector_errors_of(robot, losses, &Tensor::cat(&q, 0), &set.target)
+    end_effector_errors_of(
+        robot,
+        losses,
+        &model.predict_batched(&set.pose),
+        &set.target,
+    )
 }
 
 /// Per-frame per-end-effector position errors `[N * E]` of joint positions `q` `[N, dof]`
@@ -395,8 +404,13 @@ pub fn lr_at(cfg: &TrainConfig, step: usize) -> f64 {
         return cfg.lr * (step + 1) as f64 / cfg.warmup_steps as f64;
     }
     let span = (cfg.steps.saturating_sub(cfg.warmup_steps)).max(1) as f64;
-    let t = ((step - cfg.warmup_steps) as f64 / span).min(1.0);
-    cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
+    cosine_decay(cfg.lr, (step - cfg.warmup_steps) as f64 / span)
+}
+
+/// `lr` at progress `t` in [0, 1] of a cosine decay to 5 % of it (`t` past 1 stays at 5 %).
+pub fn cosine_decay(lr: f64, t: f64) -> f64 {
+    let t = t.clamp(0.0, 1.0);
+    lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * t).cos()))
 }
 
 /// Trains a fresh network on `train`, reporting validation errors on `val`.

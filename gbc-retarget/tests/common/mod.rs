@@ -1,0 +1,31 @@
+//! Helpers shared by the IK test binaries.
+use std::path::PathBuf;
+
+use gbc_core::robot::description::{Robot, load_robot};
+use gbc_retarget::calibration::{Calibration, CalibrationConfig, calibrate};
+use tch::{Kind, Tensor};
+
+/// A robot of `assets/robots` by name.
+pub fn robot(name: &str) -> Robot {
+    let p = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../assets/robots"))
+        .join(name)
+        .join("robot.toml");
+    load_robot(&p).unwrap()
+}
+
+/// Every element of `t` as f64, row-major.
+pub fn flat(t: &Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(t.to_kind(Kind::Double).flatten(0, -1)).unwrap()
+}
+
+/// A shape calibration with 300 iterations (enough for the tests, fast).
+pub fn quick_cal(r: &Robot) -> Calibration {
+    calibrate(
+        r,
+        &CalibrationConfig {
+            iterations: 300,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+}
