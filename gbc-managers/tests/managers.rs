@@ -907,3 +907,40 @@ fn singular_reference_ends_the_episode_as_a_time_out() {
     assert!(m.reference_mask()[0]);
     assert_eq!(m.reference_obs().unwrap(), [0.0, 0.0]);
 }
+
+#[test]
+fn fall_rate_anneal_counts_finished_episodes_only() {
+    let reg = TermRegistry::with_builtins();
+    let text = r#"
+        episode_length_s = 0.1   # 5 steps of 0.02 s
+        [[terminations]]
+        term = "time_out"
+        [[terminations]]
+        term = "base_height_below"
+        name = "fell"
+        params = { min_height = 0.75 }
+        [[curriculum]]
+        term = "fall_rate_anneal"
+        params = { level = "toddler", initial = 1.0, min = 0.0, step = 0.1, fall_rate_threshold = 0.5, window = 2, raise_above = 0.7 }
+    "#;
+    let mut m = build(text, 2, &reg).unwrap();
+    let level = m.state.curriculum.id("toddler").unwrap();
+    // Both envs stand: the start-up reset of the 2 envs (one window) must not count.
+    let mut p = physics(vec![0.0, 0.0]);
+    let mut c = p.new_components();
+    m.reset_all(&mut p, &mut c).unwrap();
+    assert_eq!(m.state.curriculum.get(level), 1.0);
+    // Both time out at step 5: a window of 2 episodes without a fall anneals one step.
+    for _ in 0..5 {
+        m.step(&[0.0; 4], &mut p, &mut c).unwrap();
+    }
+    assert_eq!(m.reset_ids(), [0, 1]);
+    assert!((m.state.curriculum.get(level) - 0.9).abs() < 1e-6);
+    // Now both sink and fall at their 3rd step: fall rate 1 > 0.7 steps back up.
+    p.sink = vec![0.1, 0.1];
+    for _ in 0..3 {
+        m.step(&[0.0; 4], &mut p, &mut c).unwrap();
+    }
+    assert_eq!(m.termination.terminated(), [true, true]);
+    assert!((m.state.curriculum.get(level) - 1.0).abs() < 1e-6);
+}

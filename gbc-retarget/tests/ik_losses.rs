@@ -9,7 +9,7 @@ use gbc_retarget::human::skeleton::{NUM_SEGMENTS, joint_index};
 use gbc_retarget::ik::dataset::{clip_poses, pose_set};
 use gbc_retarget::ik::network::num_parameters;
 use gbc_retarget::ik::train::{
-    IkConfig, IkModel, build_datasets, error_stats, library_split, train,
+    IkConfig, IkModel, PREDICT_CHUNK, build_datasets, error_stats, library_split, train,
 };
 use gbc_retarget::ik::{IkLosses, TrainConfig};
 use tch::{Device, Kind, Tensor};
@@ -163,7 +163,7 @@ fn disturb_and_sym_gradients_reach_the_network() {
         }
         let q = model.net.forward_t(&pose, true);
         let loss = if name == "disturb" {
-            l.disturb(&model.net, &pose, &q, 0.05)
+            l.disturb(&model.net, &pose, &q, 0.05, 0.0)
         } else {
             l.sym(&model.net, &pose, &q)
         };
@@ -304,4 +304,49 @@ fn optimisation_ik_recovers_targets_the_robot_can_reach() {
         "mean {mean} m, max {max} m (from {before} m)"
     );
     assert!(q.isfinite().all().int64_value(&[]) == 1);
+}
+
+#[test]
+fn predict_in_chunks_equals_one_pass() {
+    let r = robot("h1_2");
+    let model = IkModel::new(&r, quick_cal(&r), IkConfig::default());
+    tch::manual_seed(3);
+    let n = PREDICT_CHUNK * 2 + 37;
+    let pose = Tensor::randn([n, 22, 3], (Kind::Float, Device::Cpu)) * 0.3;
+    let chunked = model.predict(&pose);
+    let one_pass = tch::no_grad(|| model.net.forward(&pose));
+    assert_eq!(chunked.size(), vec![n, r.model.num_dofs() as i64]);
+    let diff = (&chunked - &one_pass).abs().max().double_value(&[]);
+    assert!(diff < 1e-5, "chunked vs one pass: {diff}");
+}
+
+#[test]
+fn disturb_margin_frees_sensitivity_below_the_bound() {
+    let r = robot("h1_2");
+    let l = IkLosses::new(&r, Device::Cpu).unwrap();
+    let model = IkModel::new(&r, quick_cal(&r), IkConfig::default());
+    let pose = Tensor::randn([16, 22, 3], (Kind::Float, Device::Cpu)) * 0.3;
+    let q = tch::no_grad(|| model.net.forward(&pose));
+    let at = |margin: f64| {
+        tch::manual_seed(5);
+        tch::no_grad(|| l.disturb(&model.net, &pose, &q, 0.02, margin)).double_value(&[])
+    };
+    tch::manual_seed(5);
+    let s = tch::no_grad(|| l.sensitivity(&model.net, &pose, &q, 0.02));
+    let (mean, max) = (
+        s.mean(Kind::Double).double_value(&[]),
+        s.max().double_value(&[]),
+    );
+    // Margin 0 is the plain mean ratio; a margin above every sample's ratio costs nothing;
+    // in between, only the excess counts.
+    assert!(
+        (at(0.0) - mean).abs() < 1e-6 * mean.max(1.0),
+        "{} vs {mean}",
+        at(0.0)
+    );
+    assert_eq!(at(max + 1.0), 0.0);
+    let mid = 0.5 * mean;
+    let excess = (s - mid).relu().mean(Kind::Double).double_value(&[]);
+    assert!((at(mid) - excess).abs() < 1e-6, "{} vs {excess}", at(mid));
+    assert!(at(mid) < at(0.0));
 }

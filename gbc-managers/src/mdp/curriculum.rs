@@ -157,7 +157,8 @@ fn one() -> f32 {
     1.0
 }
 
-/// Anneals the toddler assist as falls decrease: over every `window` finished episodes, if the
+/// Anneals the toddler assist as falls decrease: over every `window` finished episodes (at
+/// least one step long), if the
 /// fraction that were terminated (fell) is below `fall_rate_threshold`, `level -= step`
 /// (clamped at `min`); with `raise_above`, a fall rate above it steps back up (clamped at
 /// `initial`).
@@ -170,6 +171,11 @@ pub struct FallRateAnneal {
 impl CurriculumTerm for FallRateAnneal {
     fn update(&mut self, ctx: &CurriculumCtx, levels: &mut CurriculumState) {
         for &e in ctx.env_ids {
+            // The start-up reset (and any reset before a step) ends no episode: counted, the
+            // 4,096 start-up resets of a large batch would anneal 0.3 before anything ran.
+            if ctx.env.episode.length[e] == 0 {
+                continue;
+            }
             self.episodes += 1;
             self.falls += ctx.env.episode.terminated[e] as u32;
             if self.episodes >= self.p.window {

@@ -1,6 +1,7 @@
 //! IK network speed and training time (issue figures), one JSON line per figure:
 //!
-//! - `ik_frames_per_s`: batched inference (4,096 poses per call) on the intra-op threads;
+//! - `ik_frames_per_s`: batched inference (4,096 poses per call, which `IkModel::predict` runs
+//!   in chunks of 256) on the intra-op threads;
 //! - `ik_latency_p50_ms`, `ik_latency_p99_ms`: one pose per call (the streaming use), 2,000
 //!   calls after 100 warm-up calls;
 //! - peer `optimize_ik_frames_per_s`: per-frame optimisation IK through the same FK

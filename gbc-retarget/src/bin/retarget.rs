@@ -206,15 +206,20 @@ fn run() -> Result<i32> {
                 })
                 .collect();
             table["test_mean_per_link"] = per_link.into();
+            // Smoothness: the mean `||f(p + n) - f(p)|| / ||n||` (rad per rad) at the
+            // `L_disturb` noise, the quantity that loss penalises.
+            let w = &model.config.loss;
+            tch::manual_seed(0);
+            let sens = tch::no_grad(|| {
+                let q = model.net.forward(&te.pose);
+                losses.sensitivity(&model.net, &te.pose, &q, w.noise_std)
+            });
+            table["test_sensitivity"] = sens.mean(tch::Kind::Double).double_value(&[]).into();
             if floor {
                 // Per-frame optimisation from the network's answer: what the mapping table and
                 // the calibration allow at all.
-                let (va_q, te_q) = (
-                    model.predict_batched(&va.pose),
-                    model.predict_batched(&te.pose),
-                );
+                let (va_q, te_q) = (model.predict(&va.pose), model.predict(&te.pose));
                 let cfg = OptimizeConfig::default();
-                let w = &model.config.loss;
                 for (name, set, init) in [("val_floor", &va, va_q), ("test_floor", &te, te_q)] {
                     let q = optimize(&robot, &losses, w, set, Some(&init), &cfg)?;
                     let e = end_effector_errors_of(&robot, &losses, &q, &set.target)?;

@@ -31,6 +31,9 @@ pub struct LossWeights {
     pub single_dof: f64,
     /// Standard deviation of the input noise of `L_disturb` (rad).
     pub noise_std: f64,
+    /// Sensitivity (rad of output per rad of input noise) that `L_disturb` leaves free; 0 is
+    /// the paper's form, which penalises any response to the input.
+    pub disturb_margin: f64,
 }
 
 impl Default for LossWeights {
@@ -43,6 +46,7 @@ impl Default for LossWeights {
             sym: 1000.0,
             single_dof: 100.0,
             noise_std: 0.02,
+            disturb_margin: 0.0,
         }
     }
 }
@@ -185,8 +189,9 @@ impl IkLosses {
             .mean(Kind::Float)
     }
 
-    /// `L_disturb`: batch mean of `||f(p + n) - f(p)|| / ||n||` with `n ~ N(0, std^2)`.
-    pub fn disturb(&self, net: &IkNetwork, pose: &Tensor, q: &Tensor, std: f64) -> Tensor {
+    /// Per sample `||f(p + n) - f(p)|| / ||n||` with `n ~ N(0, std^2)`: how far the output
+    /// moves per radian of input noise (`[B]`).
+    pub fn sensitivity(&self, net: &IkNetwork, pose: &Tensor, q: &Tensor, std: f64) -> Tensor {
         let n = pose.randn_like() * std;
         let qn = net.forward_t(&(pose + &n), true);
         let num = (qn - q)
@@ -198,7 +203,23 @@ impl IkLosses {
             .sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float)
             .sqrt()
             .clamp_min(1e-8);
-        (num / den).mean(Kind::Float)
+        num / den
+    }
+
+    /// `L_disturb`: batch mean of `max(0, s - margin)` for the [`IkLosses::sensitivity`] `s`:
+    /// `margin = 0` is the paper's plain ratio; a positive margin penalises only sensitivity
+    /// above that Lipschitz bound.
+    pub fn disturb(
+        &self,
+        net: &IkNetwork,
+        pose: &Tensor,
+        q: &Tensor,
+        std: f64,
+        margin: f64,
+    ) -> Tensor {
+        (self.sensitivity(net, pose, q, std) - margin)
+            .relu()
+            .mean(Kind::Float)
     }
 
     /// The robot mirror of `[B, dof]` joint vectors: `q_m[mirror[i]] = sign[i] q[i]`.

@@ -225,8 +225,10 @@ impl IkNetwork {
     /// power iteration (no other train/eval difference: no dropout).
     pub fn forward_t(&self, pose: &Tensor, train: bool) -> Tensor {
         let e = match &self.joint_embed {
-            // One [B, 3] x [3, d] product per joint, batched over the joints.
-            Some(w) => pose.transpose(0, 1).bmm(w).transpose(0, 1),
+            // One [B, 3] x [3, d] product per joint, batched over the joints. Made contiguous
+            // once here: element-wise ops keep their input's layout, so the joint-major layout
+            // would otherwise reach every later layer and cost a copy in each.
+            Some(w) => pose.transpose(0, 1).bmm(w).transpose(0, 1).contiguous(),
             None => self.embed.forward(pose, train),
         };
         let mut x = e + &self.pos;

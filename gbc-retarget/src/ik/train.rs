@@ -99,6 +99,9 @@ pub struct IkModel {
     pub config: IkConfig,
 }
 
+/// Poses per forward pass in [`IkModel::predict`].
+pub const PREDICT_CHUNK: i64 = 256;
+
 impl IkModel {
     pub fn new(robot: &Robot, calibration: Calibration, config: IkConfig) -> Self {
         let vs = nn::VarStore::new(Device::Cpu);
@@ -112,19 +115,25 @@ impl IkModel {
         }
     }
 
-    /// Joint positions `[B, dof]` for body poses `[B, 22, 3]` (no grad).
+    /// Joint positions `[B, dof]` for body poses `[B, 22, 3]` (no grad), any `B`.
+    ///
+    /// Large batches go through in chunks of [`PREDICT_CHUNK`] poses: a chunk's activations
+    /// stay in cache, where one pass over 4,096 poses streams ~60 MB of `qkv` through memory
+    /// (measured, 1 thread: 12k frames/s at 64-512 poses per chunk, 6.4k at 4,096). The result
+    /// does not depend on the chunking.
     pub fn predict(&self, pose: &Tensor) -> Tensor {
-        tch::no_grad(|| self.net.forward(&pose.to_kind(Kind::Float)))
-    }
-
-    /// [`IkModel::predict`] in chunks of 2,048 poses, for sets of any size.
-    pub fn predict_batched(&self, pose: &Tensor) -> Tensor {
-        let q: Vec<Tensor> = pose
-            .split(2048, 0)
-            .iter()
-            .map(|p| self.predict(p))
-            .collect();
-        Tensor::cat(&q, 0)
+        tch::no_grad(|| {
+            let pose = pose.to_kind(Kind::Float);
+            if pose.size()[0] <= PREDICT_CHUNK {
+                return self.net.forward(&pose);
+            }
+            let q: Vec<Tensor> = pose
+                .split(PREDICT_CHUNK, 0)
+                .iter()
+                .map(|p| self.net.forward(p))
+                .collect();
+            Tensor::cat(&q, 0)
+        })
     }
 
     /// Writes the weights plus metadata (robot name, calibration, config) as safetensors,
@@ -265,12 +274,7 @@ pub fn end_effector_errors(
     losses: &IkLosses,
     set: &PoseSet,
 ) -> Result<Tensor> {
-    end_effector_errors_of(
-        robot,
-        losses,
-        &model.predict_batched(&set.pose),
-        &set.target,
-    )
+    end_effector_errors_of(robot, losses, &model.predict(&set.pose), &set.target)
 }
 
 /// Per-frame per-end-effector position errors `[N * E]` of joint positions `q` `[N, dof]`
@@ -479,11 +483,16 @@ fn train_single_thread(
         let nr = cfg.regularizer_batch.clamp(1, cfg.batch_size);
         let (reg_pose, reg_q) = (b.pose.narrow(0, 0, nr), q.narrow(0, 0, nr));
         let mut loss = &l_dist * w.dist + losses.limit(&q) * w.limit;
+        let mut terms = [0.0f64; 2];
         if wd > 0.0 {
-            loss += losses.disturb(&model.net, &reg_pose, &reg_q, w.noise_std) * wd;
+            let l = losses.disturb(&model.net, &reg_pose, &reg_q, w.noise_std, w.disturb_margin);
+            terms[0] = l.double_value(&[]);
+            loss += l * wd;
         }
         if w.sym > 0.0 {
-            loss += losses.sym(&model.net, &reg_pose, &reg_q) * w.sym;
+            let l = losses.sym(&model.net, &reg_pose, &reg_q);
+            terms[1] = l.double_value(&[]);
+            loss += l * w.sym;
         }
         if w.single_dof > 0.0 {
             loss += losses.single_dof(&q, &b.pose) * w.single_dof;
@@ -509,6 +518,8 @@ fn train_single_thread(
                 step = step + 1,
                 loss = lv,
                 dist_rms_m = l_dist.double_value(&[]).sqrt(),
+                disturb = terms[0],
+                sym_rms_rad = terms[1].sqrt(),
                 val_mean_m = s.mean,
                 val_median_m = s.median,
                 "IK training"
