@@ -129,6 +129,7 @@ const OFF: SignalOptions = SignalOptions {
     foot_lock_band: 0.03,
     foot_lock_speed_band: 0.2,
     foot_ground: false,
+    ground_height: 0.05,
     swing_clearance: 0.0,
     source: String::new(),
 };
@@ -563,6 +564,56 @@ fn stance_foot_grounding_puts_the_planted_foot_on_the_ground() {
     )
     .unwrap();
     assert_eq!(a, b, "grounding needs ground alignment on the feet");
+}
+
+/// Root grounding reaches `ground_height`: the root rises 3 cm and stays there (both feet
+/// 3 cm up, as G1's legs came out when standing up from a squat). With `ground_height` 5 cm
+/// the second half is grounded like the first; at the planting height (2 cm) 1 cm is left.
+#[test]
+fn root_grounding_reaches_ground_height() {
+    let m = biped();
+    let (fps, n) = (50.0f32, 100);
+    let lowest = |clip: &ReferenceClip, t: usize| {
+        feet(&m)
+            .iter()
+            .map(|&f| clip.frame("link_pos_w", t).unwrap()[f * 3 + 2] - 0.02)
+            .fold(f32::INFINITY, f32::min)
+    };
+    let rise = |t: usize| 0.03 * ((t as f32 - 40.0) / 20.0).clamp(0.0, 1.0);
+    let tr = Traj {
+        fps,
+        pos: (0..n).map(|t| [0.0, 0.0, 0.52 + rise(t)]).collect(),
+        quat: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        q: vec![0.0; n * m.num_dofs()],
+    };
+    let opts = |ground_height: f32| SignalOptions {
+        ground: GroundAlign::Feet,
+        foot_ground: true,
+        ground_height,
+        ..OFF
+    };
+    let high = clip_from_trajectory(&m, &feet(&m), "rise", &tr.view(), &opts(0.05)).unwrap();
+    let root = |c: &ReferenceClip, t: usize| c.get("root_height").unwrap()[t];
+    for t in 0..n {
+        assert!(
+            lowest(&high, t).abs() < 1e-5,
+            "frame {t}: {}",
+            lowest(&high, t)
+        );
+        assert!(
+            close(root(&high, t), 0.52, 1e-5),
+            "frame {t}: {}",
+            root(&high, t)
+        );
+    }
+    // At 2 cm the root takes (0.02 + 0.03 - 0.03) / 0.03 = 2/3 of the 3 cm; leg planting has
+    // to stretch the legs for the rest.
+    let low = clip_from_trajectory(&m, &feet(&m), "rise", &tr.view(), &opts(0.02)).unwrap();
+    assert!(
+        close(root(&low, n - 1), 0.53, 1e-4),
+        "{}",
+        root(&low, n - 1)
+    );
 }
 
 #[test]

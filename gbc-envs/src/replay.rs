@@ -22,6 +22,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::physics::RapierBackend;
 
+/// A link's lowest collision points (link frame) and radii.
+type SupportPoints = Vec<([f32; 3], f32)>;
+
 /// Agreement of a clip's contact labels with the simulator's contacts.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ContactConsistency {
@@ -34,6 +37,25 @@ pub struct ContactConsistency {
     pub label_only: usize,
     /// Samples labelled swing while the simulator has the foot on the ground.
     pub sim_only: usize,
+    /// Deepest point of a foot's collision geometry below the ground in the clip (m, >= 0).
+    #[serde(default)]
+    pub max_penetration_m: f64,
+    /// Median height of the lowest foot point over the label-only samples (m): how far the
+    /// soles the labels call planted hover (`None` without such samples).
+    #[serde(default)]
+    pub label_only_median_height_m: Option<f64>,
+    /// The same over the sim-only samples (swing feet that touch).
+    #[serde(default)]
+    pub sim_only_median_height_m: Option<f64>,
+}
+
+/// Median of `v` (sorted in place); `None` when empty.
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
 }
 
 /// Physics options of the replay: the environments' defaults (5 ms, floating base, ground
@@ -56,6 +78,44 @@ pub fn contact_consistency(robot: &Robot, clip: &ReferenceClip) -> Result<Contac
     let drives = DofDrive::from_description(&robot.resolved);
     let mut sim = RapierBackend::build(&robot.model, &drives, &replay_options(robot), 1)?;
     contact_consistency_with(&mut sim, robot, clip)
+}
+
+/// A one-world backend of `kind` for replays (see [`replay_options`]); MuJoCo needs the
+/// `mujoco` feature of this crate.
+pub fn replay_backend(
+    robot: &Robot,
+    kind: crate::env::BackendKind,
+) -> Result<Box<dyn PhysicsBackend>> {
+    let drives = DofDrive::from_description(&robot.resolved);
+    let opts = replay_options(robot);
+    Ok(match kind {
+        crate::env::BackendKind::Rapier => {
+            Box::new(RapierBackend::build(&robot.model, &drives, &opts, 1)?)
+        }
+        // Four substeps of 1.25 ms: MuJoCo's collision detection runs before each substep and
+        // its soft contacts (no margin) push only after some penetration, so in a single 5 ms
+        // step a sole resting exactly at z = 0 gets no force at all (measured: H1-2 `idle` at
+        // 5 % consistency with one substep).
+        #[cfg(feature = "mujoco")]
+        crate::env::BackendKind::Mujoco => Box::new(crate::physics::mujoco::MujocoBackend::build(
+            &robot.model,
+            &drives,
+            &PhysicsOptions {
+                substeps: 4,
+                ..opts
+            },
+            1,
+        )?),
+        #[cfg(not(feature = "mujoco"))]
+        crate::env::BackendKind::Mujoco => {
+            return Err(CoreError::Invalid {
+                context: "replay backend".into(),
+                message: "this build has no MuJoCo backend: build with the `mujoco` feature \
+                          (`--features gbc-envs/mujoco`)"
+                    .into(),
+            });
+        }
+    })
 }
 
 /// [`contact_consistency`] on a given backend (world 0; built with the robot's feet and one
@@ -96,6 +156,55 @@ pub fn contact_consistency_with(
     let q = clip.get("dof_pos")?;
     let qd = clip.get("dof_vel")?;
     let labels = clip.get("feet_contact")?;
+    let link_pos = clip.get("link_pos_w")?;
+    let link_quat = clip.get("link_quat_w")?;
+    let nl = clip.link_names.len();
+    // Per clip foot: its link index in the clip and its collision geometry's lowest points.
+    let foot_geom: Vec<(usize, SupportPoints)> = clip
+        .feet
+        .iter()
+        .map(|name| {
+            let l = clip
+                .link_names
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| bad("link_names", format!("foot `{name}` is not a clip link")))?;
+            let m = link_names
+                .iter()
+                .position(|n| n == name)
+                .ok_or_else(|| bad("feet", format!("foot `{name}` is not a robot link")))?;
+            let pts = gbc_core::reference::signals::support_points(&robot.model, m);
+            Ok((
+                l,
+                if pts.is_empty() {
+                    vec![([0.0; 3], 0.0)]
+                } else {
+                    pts
+                },
+            ))
+        })
+        .collect::<Result<_>>()?;
+    if link_pos.len() < n * nl * 3 || link_quat.len() < n * nl * 4 {
+        return Err(bad(
+            "link_pos_w",
+            format!("shorter than {n} frames x {nl} links"),
+        ));
+    }
+    let foot_low = |t: usize, k: usize| -> f64 {
+        let (l, pts) = &foot_geom[k];
+        let o = t * nl + l;
+        let p = &link_pos[3 * o..3 * o + 3];
+        let q: [f32; 4] = [
+            link_quat[4 * o],
+            link_quat[4 * o + 1],
+            link_quat[4 * o + 2],
+            link_quat[4 * o + 3],
+        ];
+        pts.iter()
+            .map(|(c, r)| (p[2] + quat_rotate(q, *c)[2] - r) as f64)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (mut max_pen, mut h_label_only, mut h_sim_only) = (0.0f64, vec![], vec![]);
     let mut comps: Components = sim.new_components();
     let mut state = RobotStateBatch::default();
     let (mut agree, mut label_only, mut sim_only) = (0usize, 0usize, 0usize);
@@ -135,9 +244,17 @@ pub fn contact_consistency_with(
         for (k, &slot) in foot_slot.iter().enumerate() {
             let label = labels[t * nf + k] > 0.5;
             let contact = comps.contacts.foot_contact[slot] != 0;
+            let h = foot_low(t, k);
+            max_pen = max_pen.max(-h);
             match (label, contact) {
-                (true, false) => label_only += 1,
-                (false, true) => sim_only += 1,
+                (true, false) => {
+                    label_only += 1;
+                    h_label_only.push(h);
+                }
+                (false, true) => {
+                    sim_only += 1;
+                    h_sim_only.push(h);
+                }
                 _ => {
                     agree += 1;
                     foot_agree[k] += 1;
@@ -155,5 +272,8 @@ pub fn contact_consistency_with(
             .collect(),
         label_only,
         sim_only,
+        max_penetration_m: max_pen,
+        label_only_median_height_m: median(&mut h_label_only),
+        sim_only_median_height_m: median(&mut h_sim_only),
     })
 }

@@ -77,6 +77,10 @@ fn a_hovering_stance_and_a_planted_swing_are_both_mismatches() {
     let c = contact_consistency(&robot, &hover).unwrap();
     assert_eq!((c.label_only, c.sim_only), (100, 0), "{c:?}");
     assert_eq!(c.consistency, 0.0);
+    // The hover is reported: the soles 3 cm up, nothing below the ground.
+    let h = c.label_only_median_height_m.unwrap();
+    assert!((h - 0.03).abs() < 1e-4, "{h}");
+    assert!(c.max_penetration_m < 1e-5 && c.sim_only_median_height_m.is_none());
 
     // On the ground but labelled swing for the first half second on the left foot.
     let mut clip = standing(&robot, 0.0);
@@ -86,6 +90,7 @@ fn a_hovering_stance_and_a_planted_swing_are_both_mismatches() {
     }
     let c = contact_consistency(&robot, &clip).unwrap();
     assert_eq!((c.label_only, c.sim_only), (0, 25), "{c:?}");
+    assert!(c.sim_only_median_height_m.unwrap().abs() < 1e-4, "{c:?}");
     assert!((c.consistency - 0.75).abs() < 1e-12);
     assert!((c.per_foot[0] - 0.5).abs() < 1e-12 && c.per_foot[1] == 1.0);
 }
@@ -97,4 +102,12 @@ fn a_clip_of_another_robot_is_an_error_naming_the_field() {
     clip.feet[0] = "no_such_foot".into();
     let e = contact_consistency(&robot, &clip).unwrap_err().to_string();
     assert!(e.contains("feet") && e.contains("no_such_foot"), "{e}");
+}
+
+#[test]
+fn sunk_feet_report_their_penetration() {
+    let robot = h1_2();
+    let clip = standing(&robot, -0.004);
+    let c = contact_consistency(&robot, &clip).unwrap();
+    assert!((c.max_penetration_m - 0.004).abs() < 1e-4, "{c:?}");
 }

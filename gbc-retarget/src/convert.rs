@@ -43,6 +43,8 @@ pub struct ConvertConfig {
 
 /// Default swing-foot clearance of the pipeline (m).
 pub const SWING_CLEARANCE: f32 = 0.01;
+/// Default contact-label height of the pipeline (m).
+pub const CONTACT_HEIGHT: f32 = 0.005;
 
 impl Default for ConvertConfig {
     fn default() -> Self {
@@ -53,8 +55,12 @@ impl Default for ConvertConfig {
             // 0.26 m/s (median) and was never slow enough to count as a contact. Planted feet
             // grounded: with one alignment shift per clip, kinematic replay in rapier found the
             // planted feet of `idle` hovering 1-3 mm (no contact) in 98 % of its frames. Swing
-            // feet cleared: see `swing_clearance`.
+            // feet cleared: see `swing_clearance`. Contact labels within 5 mm of the ground:
+            // planted feet end at 0 after grounding, and what the old 5 cm threshold added
+            // were soles hovering millimetres up that no simulator touches (library, kinematic
+            // replay in rapier: 0.972 -> 0.978 H1-2, 0.916 -> 0.935 G1; 2.5 mm: 0.979 / 0.950).
             signals: SignalOptions {
+                contact_height: CONTACT_HEIGHT,
                 contact_min_duration_s: 0.06,
                 foot_lock: true,
                 foot_ground: true,

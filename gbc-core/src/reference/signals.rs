@@ -59,12 +59,18 @@ pub struct SignalOptions {
     /// faster (m/s): a retargeted swing foot often skims the ground as low as the planted one.
     pub foot_lock_speed_band: f32,
     /// Stance-foot grounding (with `ground = "feet"` only): the root height is lowered, frame by
-    /// frame, so that the lowest foot touches the ground while it is planted (weight: the
-    /// height ramp of `foot_lock_height` / `foot_lock_band`). One shift for the whole clip
+    /// frame, so that the lowest foot touches the ground while it is planted (weight: 1 while
+    /// the lowest foot is below `ground_height`, falling to 0 over `foot_lock_band` above it). One shift for the whole clip
     /// leaves the planted feet hovering a few millimetres wherever the retargeted root bobs,
     /// which a simulator sees as no contact. Lowering never exceeds the lowest foot's height,
     /// so no foot sinks. Off by default here; the retargeting pipeline turns it on.
     pub foot_ground: bool,
+    /// Height (m) up to which stance-foot grounding lowers the root fully. Higher than
+    /// `foot_lock_height` (which plants single feet): when the lowest foot is this high, both
+    /// feet hover, which in the motion library is the IK's leg error, not flight: G1's `squat`
+    /// stood up with both soles 2-5 cm above the ground at 2 cm (measured by kinematic
+    /// replay: 105 of 752 samples labelled stance without contact; 0 at 5 cm).
+    pub ground_height: f32,
     /// Swing-foot clearance (m, with `foot_ground`; 0: off): a foot moving faster than
     /// `contact_speed` (so labelled swing) whose lowest point is below this height is lifted
     /// to it through its leg's joints. A retargeted swing foot skims the ground as low as the
@@ -86,6 +92,7 @@ impl Default for SignalOptions {
             foot_lock_band: 0.03,
             foot_lock_speed_band: 0.2,
             foot_ground: false,
+            ground_height: 0.05,
             swing_clearance: 0.0,
             source: String::new(),
         }
@@ -328,7 +335,21 @@ pub fn clip_from_trajectory_with_info(
             dt,
             opts,
         };
-        planted.plant(&pos, &quat, &mut dof_pos, &mut poses, &mut foot_low)?;
+        planted.plant(&pos, &quat, &mut dof_pos, &mut poses, &mut foot_low, None)?;
+        // The planting weights come from the speeds before planting; a foot that was only
+        // partly planted (0.05-0.1 m/s before, slower once pinned) can end labelled stance a
+        // few millimetres up (G1 `walk`: 124 of 1,028 samples labelled stance hovered 2.4 mm
+        // (median), no contact in the simulator). A second pass puts every foot the labels call
+        // stance on the ground.
+        let stance = contact_labels(&poses, &foot_low, feet, nl, dt, traj.fps, opts);
+        planted.plant(
+            &pos,
+            &quat,
+            &mut dof_pos,
+            &mut poses,
+            &mut foot_low,
+            Some(&stance),
+        )?;
     }
 
     // Root signals.
@@ -362,32 +383,8 @@ pub fn clip_from_trajectory_with_info(
     }
     let link_lin_vel_w = diff_flat(&link_pos_w, nl * 3, dt);
 
-    // Contacts: slow and low. The speed is the foot link origin's horizontal speed: a planted
-    // foot's origin also moves vertically as the retargeted sole rolls heel to toe, and at
-    // 50 fps 1 mm of height change per frame is already 0.05 m/s (measured on the library by
-    // kinematic replay in rapier: contact consistency 0.69 with the 3-D speed, 0.89 without
-    // its vertical part); a lifting foot leaves through the height test.
     let nf = feet.len();
-    let mut contact = vec![0.0f32; n * nf];
-    for t in 0..n {
-        for (k, &f) in feet.iter().enumerate() {
-            let v = &link_lin_vel_w[(t * nl + f) * 3..(t * nl + f) * 3 + 3];
-            let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
-            if speed < opts.contact_speed && foot_low[t * nf + k] < opts.contact_height {
-                contact[t * nf + k] = 1.0;
-            }
-        }
-    }
-    let min_run = (opts.contact_min_duration_s.max(0.0) * traj.fps).round() as usize;
-    if min_run > 1 {
-        for k in 0..nf {
-            let mut c: Vec<bool> = (0..n).map(|t| contact[t * nf + k] > 0.5).collect();
-            debounce(&mut c, min_run);
-            for (t, v) in c.iter().enumerate() {
-                contact[t * nf + k] = f32::from(u8::from(*v));
-            }
-        }
-    }
+    let contact = contact_labels(&poses, &foot_low, feet, nl, dt, traj.fps, opts);
     let mut phase = vec![0.0f32; n * nf * 2];
     let mut touchdowns = Vec::with_capacity(nf);
     for k in 0..nf {
@@ -453,9 +450,60 @@ pub fn clip_from_trajectory_with_info(
     ))
 }
 
+/// Foot-contact labels `[n, feet]` (1 = stance) of link poses `[n, links, 7]` with lowest foot
+/// points `foot_low` `[n, feet]`: slow and low, then debounced.
+///
+/// Slow: the foot link origin's horizontal speed (central differences) is below
+/// `contact_speed`. A planted foot's origin also moves vertically as the retargeted sole rolls
+/// heel to toe, and at 50 fps 1 mm of height change per frame is already 0.05 m/s (measured on
+/// the library by kinematic replay in rapier: contact consistency 0.69 with the 3-D speed, 0.89
+/// without its vertical part); a lifting foot leaves through the height test.
+fn contact_labels(
+    poses: &[f32],
+    foot_low: &[f32],
+    feet: &[usize],
+    nl: usize,
+    dt: f32,
+    fps: f32,
+    opts: &SignalOptions,
+) -> Vec<f32> {
+    let nf = feet.len();
+    let n = foot_low.len().checked_div(nf).unwrap_or(0);
+    let xy: Vec<f32> = (0..n)
+        .flat_map(|t| {
+            feet.iter().flat_map(move |&f| {
+                let o = (t * nl + f) * POSE_DIM;
+                [poses[o], poses[o + 1]]
+            })
+        })
+        .collect();
+    let v = diff_flat(&xy, nf * 2, dt);
+    let mut contact = vec![0.0f32; n * nf];
+    for t in 0..n {
+        for k in 0..nf {
+            let i = t * nf + k;
+            let speed = v[2 * i].hypot(v[2 * i + 1]);
+            if speed < opts.contact_speed && foot_low[i] < opts.contact_height {
+                contact[i] = 1.0;
+            }
+        }
+    }
+    let min_run = (opts.contact_min_duration_s.max(0.0) * fps).round() as usize;
+    if min_run > 1 {
+        for k in 0..nf {
+            let mut c: Vec<bool> = (0..n).map(|t| contact[t * nf + k] > 0.5).collect();
+            debounce(&mut c, min_run);
+            for (t, v) in c.iter().enumerate() {
+                contact[t * nf + k] = f32::from(u8::from(*v));
+            }
+        }
+    }
+    contact
+}
+
 /// Stance-foot grounding (see [`SignalOptions::foot_ground`]): frame `t` is lowered by
 /// `w h`, `h` the lowest foot's height (>= 0 after the alignment) and `w` its height ramp, 1
-/// up to `foot_lock_height` and 0 from `foot_lock_height + foot_lock_band`: a planted foot
+/// up to `ground_height` and 0 from `ground_height + foot_lock_band`: a planted foot
 /// ends at the ground, a lifted one keeps a continuous, increasing height.
 fn ground_stance_feet(
     pos: &mut [[f32; 3]],
@@ -474,7 +522,7 @@ fn ground_stance_feet(
         if !h.is_finite() || h <= 0.0 {
             continue;
         }
-        let w = ((opts.foot_lock_height + band - h) / band).clamp(0.0, 1.0);
+        let w = ((opts.ground_height + band - h) / band).clamp(0.0, 1.0);
         let dz = -w * h;
         p[2] += dz;
         for l in 0..nl {
@@ -485,6 +533,9 @@ fn ground_stance_feet(
         }
     }
 }
+
+/// Damped least-squares iterations of leg planting.
+const PLANT_ITERATIONS: usize = 2;
 
 /// Leg planting, the second half of stance-foot grounding: the root shift grounds only the
 /// lowest foot, so in double support the other planted foot still hovers (by the IK's error,
@@ -511,6 +562,7 @@ impl Planting<'_> {
         dof_pos: &mut [f32],
         poses: &mut [f32],
         foot_low: &mut [f32],
+        stance: Option<&[f32]>,
     ) -> Result<()> {
         let m = self.model;
         let (n, nd, nl, nf) = (pos.len(), m.num_dofs(), m.links.len(), self.feet.len());
@@ -562,8 +614,13 @@ impl Planting<'_> {
             .flat_map(|t| (0..nf).map(move |k| (t, k)))
             .map(|(t, k)| speed_xy(t, self.feet[k]))
             .collect();
+        // With `stance` (the second pass), weight 1 on the stance samples and nothing else
+        // moves.
         let weights: Vec<f32> = (0..n * nf)
             .map(|i| {
+                if let Some(s) = stance {
+                    return s[i];
+                }
                 let h = foot_low[i];
                 let abs = ((self.opts.foot_lock_height + band - h) / band).clamp(0.0, 1.0);
                 let slow = (2.0 - speeds[i] / v_slow).clamp(0.0, 1.0);
@@ -591,6 +648,9 @@ impl Planting<'_> {
                     [xy[0], xy[1], p0[2] - w * h]
                 } else {
                     pin[k] = None;
+                    if stance.is_some() {
+                        continue;
+                    }
                     let lift = self.opts.swing_clearance - foot_low[t * nf + k];
                     if lift <= 0.0 || speeds[t * nf + k] < v_slow {
                         continue;
@@ -607,7 +667,7 @@ impl Planting<'_> {
                     }
                     continue;
                 }
-                for _ in 0..2 {
+                for _ in 0..PLANT_ITERATIONS {
                     self.tree.forward_batch(Some(&root), q, &mut frame)?;
                     let (p, r) = frame_pose(&frame, 0, f);
                     let dr = quat_to_rotvec(quat_mul(r0, quat_conj(r)));

@@ -1,4 +1,4 @@
-//! `retarget fit|train|eval robot=NAME [key=value ...]`: shape calibration, IK training and
+//! `retarget fit|train|eval|replay robot=NAME [key=value ...]`: shape calibration, IK training and
 //! evaluation (Hydra-style overrides of [`RetargetConfig`], e.g. `train.steps=2000`).
 //!
 //! - `fit`: calibrates (cached under `cache=DIR`, default `runs/cache`) and prints the errors.
@@ -7,6 +7,11 @@
 //! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
 //!   `input` is what `run` takes (a BVH or AMASS `.npz` file, a folder, library clips). `floor=true` adds the errors of
 //!   per-frame optimisation IK (`val_floor`, `test_floor`): what the mapping table allows.
+//!
+//! - `replay dataset=DIR [clip=NAME,...] [backend=rapier|mujoco]`: kinematic replay of dataset
+//!   clips in the simulator (`gbc_envs::replay`), one JSON line per clip (contact consistency,
+//!   label-only / sim-only samples, the median foot height of each kind, the deepest foot
+//!   penetration) and a total line.
 //!
 //! - end to end (no subcommand, or `run`): `retarget robot=h1_2 input=DIR_OR_FILE_OR_LIBRARY
 //!   output=datasets/h1_2`: calibration and IK training cached by a hash of their inputs,
@@ -112,6 +117,9 @@ fn run() -> Result<i32> {
     let input = args.take_string("input");
     let udp = args.take_string("udp");
     let floor = args.take_string("floor").is_some_and(|v| v == "true");
+    let dataset = args.take_string("dataset").map(PathBuf::from);
+    let clip_names = args.take_string("clip");
+    let backend = args.take_string("backend");
     // Overrides go onto the full default config, so overriding one field of a section keeps
     // the section's other (pipeline) defaults rather than the field type's own.
     let mut table = toml::Table::try_from(RetargetConfig::default())
@@ -139,6 +147,48 @@ fn run() -> Result<i32> {
             })?;
             println!("{}", serde_json::to_string(&report.summary)?);
             return Ok(i32::from(report.summary.failed > 0));
+        }
+        "replay" => {
+            let dir = dataset.context("missing `dataset=DIR` (a reference dataset)")?;
+            let data = gbc_core::reference::ReferenceDataset::load(&dir)?;
+            let kind = match backend.as_deref().unwrap_or("rapier") {
+                "rapier" => gbc_envs::env::BackendKind::Rapier,
+                "mujoco" => gbc_envs::env::BackendKind::Mujoco,
+                other => anyhow::bail!("backend=`{other}`: expected `rapier` or `mujoco`"),
+            };
+            let wanted: Option<Vec<&str>> = clip_names.as_deref().map(|c| c.split(',').collect());
+            if let Some(w) = &wanted
+                && let Some(missing) = w.iter().find(|n| !data.clips.iter().any(|c| c.name == **n))
+            {
+                let names: Vec<&str> = data.clips.iter().map(|c| c.name.as_str()).collect();
+                anyhow::bail!(
+                    "clip=`{missing}` is not in {} (clips: {})",
+                    dir.display(),
+                    names.join(", ")
+                );
+            }
+            let mut sim = gbc_envs::replay::replay_backend(&robot, kind)?;
+            let (mut agree, mut samples, mut pen) = (0.0, 0.0, 0.0f64);
+            for clip in &data.clips {
+                if wanted
+                    .as_ref()
+                    .is_some_and(|w| !w.contains(&clip.name.as_str()))
+                {
+                    continue;
+                }
+                let c = gbc_envs::replay::contact_consistency_with(sim.as_mut(), &robot, clip)?;
+                let s = (c.frames * c.per_foot.len()) as f64;
+                agree += c.consistency * s;
+                samples += s;
+                pen = pen.max(c.max_penetration_m);
+                println!("{}", serde_json::json!({"clip": clip.name, "replay": c}));
+            }
+            println!(
+                "{}",
+                serde_json::json!({"robot": robot.desc.name, "backend": backend.as_deref().unwrap_or("rapier"),
+                    "contact_consistency": agree / samples.max(1.0), "samples": samples,
+                    "max_penetration_m": pen})
+            );
         }
         "fit" => {
             let cal = calibrate_cached(&robot, &cfg.calibration, &cache)?;
