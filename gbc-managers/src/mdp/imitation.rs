@@ -96,12 +96,19 @@ pub fn register_rewards(r: &mut Registry<dyn RewardTerm>) {
 
 pub fn register_terminations(r: &mut Registry<dyn TerminationTerm>) {
     r.register("reference_deviation", |p: DeviationParams, b| {
-        if p.max_height_error.is_none() && p.max_gravity_angle.is_none() {
-            return Err(b.error("params", "set max_height_error and/or max_gravity_angle"));
+        if p.max_height_error.is_none()
+            && p.max_gravity_angle.is_none()
+            && p.max_position_error.is_none()
+        {
+            return Err(b.error(
+                "params",
+                "set max_height_error, max_gravity_angle and/or max_position_error",
+            ));
         }
         for (k, v) in [
             ("max_height_error", p.max_height_error),
             ("max_gravity_angle", p.max_gravity_angle),
+            ("max_position_error", p.max_position_error),
         ] {
             if let Some(v) = v
                 && !(v > 0.0 && v.is_finite())
@@ -111,9 +118,13 @@ pub fn register_terminations(r: &mut Registry<dyn TerminationTerm>) {
         }
         b.use_reference_key(RefKey::RootHeight);
         b.use_reference_key(RefKey::ProjectedGravityB);
+        if p.max_position_error.is_some() {
+            b.use_reference_key(RefKey::RootPosW);
+        }
         Ok(Box::new(ReferenceDeviation {
             max_height: p.max_height_error.unwrap_or(f32::INFINITY),
             max_angle: p.max_gravity_angle.unwrap_or(f32::INFINITY),
+            max_position: p.max_position_error,
         }))
     });
     r.register("reference_ended", |_: super::NoParams, _| {
@@ -363,13 +374,20 @@ struct DeviationParams {
     /// reference (rad).
     #[serde(default)]
     max_gravity_angle: Option<f32>,
+    /// Largest allowed horizontal distance (m) between the root and the reference root, which
+    /// is re-integrated from the episode's reset state: a robot that stands while its reference
+    /// walks away ends its episode (DeepMimic's early termination). Off when absent.
+    #[serde(default)]
+    max_position_error: Option<f32>,
 }
 
-/// Imitation-aware termination: the root is too far from the reference in height, or its
-/// orientation relative to gravity is too far from the reference's.
+/// Imitation-aware termination: the root is too far from the reference in height (or, with
+/// `max_position_error`, horizontally), or its orientation relative to gravity is too far from
+/// the reference's.
 pub struct ReferenceDeviation {
     max_height: f32,
     max_angle: f32,
+    max_position: Option<f32>,
 }
 impl TerminationTerm for ReferenceDeviation {
     fn compute(&mut self, ctx: &TermCtx, out: &mut [bool]) {
@@ -384,7 +402,12 @@ impl TerminationTerm for ReferenceDeviation {
             let g = robot_row(ctx.comps, RefKey::ProjectedGravityB, e);
             let gr = r.frames.row(RefKey::ProjectedGravityB, e);
             let cos = (g[0] * gr[0] + g[1] * gr[1] + g[2] * gr[2]).clamp(-1.0, 1.0);
-            *o = (z - h).abs() > self.max_height || cos.acos() > self.max_angle;
+            let far = self.max_position.is_some_and(|m| {
+                let p = &ctx.comps.root.pos_w[3 * e..3 * e + 2];
+                let pr = r.frames.row(RefKey::RootPosW, e);
+                (p[0] - pr[0]).hypot(p[1] - pr[1]) > m
+            });
+            *o = (z - h).abs() > self.max_height || cos.acos() > self.max_angle || far;
         }
     }
 }
@@ -629,6 +652,23 @@ mod tests {
         let mut out = [false; 4];
         term.compute(&fx.ctx(), &mut out);
         assert_eq!(out, [false, true, true, false]);
+        // Horizontal distance: env 0 0.5 m behind its reference root.
+        for e in 0..4 {
+            fx.env.reference.frames.row_mut(RefKey::RootPosW, e)[..2]
+                .copy_from_slice(&fx.comps.root.pos_w[3 * e..3 * e + 2].to_vec());
+        }
+        fx.env.reference.frames.row_mut(RefKey::RootPosW, 0)[0] += 0.5;
+        let far = |m: f32, fx: &mut Fixture| {
+            let p = format!("max_position_error = {m}");
+            let mut t = reg
+                .build("reference_deviation", &table(&p), &mut fx.build())
+                .unwrap();
+            let mut out = [false; 4];
+            t.compute(&fx.ctx(), &mut out);
+            out
+        };
+        assert_eq!(far(0.4, &mut fx), [true, false, false, false]);
+        assert_eq!(far(0.6, &mut fx), [false; 4]);
         let mut ended = reg
             .build("reference_ended", &table(""), &mut fx.build())
             .unwrap();
