@@ -8,8 +8,8 @@
 //!   `input` is what `run` takes (a BVH or AMASS `.npz` file, a folder, library clips). `floor=true` adds the errors of
 //!   per-frame optimisation IK (`val_floor`, `test_floor`): what the mapping table allows.
 //!
-//! - `replay dataset=DIR [clip=NAME,...] [backend=rapier|mujoco]`: kinematic replay of dataset
-//!   clips in the simulator (`gbc_envs::replay`), one JSON line per clip (contact consistency,
+//! - `replay [dataset=DIR] [clip=NAME,...|clip=FILE.safetensors] [backend=rapier|mujoco]`:
+//!   kinematic replay of dataset clips (default dataset `datasets/<robot>`) in the simulator (`gbc_envs::replay`), one JSON line per clip (contact consistency,
 //!   label-only / sim-only samples, the median foot height of each kind, the deepest foot
 //!   penetration) and a total line.
 //!
@@ -149,8 +149,21 @@ fn run() -> Result<i32> {
             return Ok(i32::from(report.summary.failed > 0));
         }
         "replay" => {
-            let dir = dataset.context("missing `dataset=DIR` (a reference dataset)")?;
-            let data = gbc_core::reference::ReferenceDataset::load(&dir)?;
+            // `clip=FILE.safetensors` replays one clip file; otherwise clips by name from
+            // `dataset=DIR` (default `datasets/<robot>`).
+            let one_file = clip_names
+                .as_deref()
+                .filter(|c| c.ends_with(".safetensors") && dataset.is_none())
+                .map(PathBuf::from);
+            let dir =
+                dataset.unwrap_or_else(|| PathBuf::from(format!("datasets/{}", robot.desc.name)));
+            let (clips, clip_names) = match one_file {
+                Some(f) => (vec![gbc_core::reference::ReferenceClip::load(&f)?], None),
+                None => (
+                    gbc_core::reference::ReferenceDataset::load(&dir)?.clips,
+                    clip_names,
+                ),
+            };
             let kind = match backend.as_deref().unwrap_or("rapier") {
                 "rapier" => gbc_envs::env::BackendKind::Rapier,
                 "mujoco" => gbc_envs::env::BackendKind::Mujoco,
@@ -158,9 +171,9 @@ fn run() -> Result<i32> {
             };
             let wanted: Option<Vec<&str>> = clip_names.as_deref().map(|c| c.split(',').collect());
             if let Some(w) = &wanted
-                && let Some(missing) = w.iter().find(|n| !data.clips.iter().any(|c| c.name == **n))
+                && let Some(missing) = w.iter().find(|n| !clips.iter().any(|c| c.name == **n))
             {
-                let names: Vec<&str> = data.clips.iter().map(|c| c.name.as_str()).collect();
+                let names: Vec<&str> = clips.iter().map(|c| c.name.as_str()).collect();
                 anyhow::bail!(
                     "clip=`{missing}` is not in {} (clips: {})",
                     dir.display(),
@@ -169,7 +182,7 @@ fn run() -> Result<i32> {
             }
             let mut sim = gbc_envs::replay::replay_backend(&robot, kind)?;
             let (mut agree, mut samples, mut pen) = (0.0, 0.0, 0.0f64);
-            for clip in &data.clips {
+            for clip in &clips {
                 if wanted
                     .as_ref()
                     .is_some_and(|w| !w.contains(&clip.name.as_str()))
