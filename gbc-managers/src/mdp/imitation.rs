@@ -655,7 +655,7 @@ mod tests {
         // Horizontal distance: env 0 0.5 m behind its reference root.
         for e in 0..4 {
             fx.env.reference.frames.row_mut(RefKey::RootPosW, e)[..2]
-                .copy_from_slice(&fx.comps.root.pos_w[3 * e..3 * e + 2].to_vec());
+                .copy_from_slice(&fx.comps.root.pos_w[3 * e..3 * e + 2]);
         }
         fx.env.reference.frames.row_mut(RefKey::RootPosW, 0)[0] += 0.5;
         let far = |m: f32, fx: &mut Fixture| {
