@@ -206,8 +206,24 @@ fn short_training_lowers_validation_error_and_checkpoint_round_trips() {
     let (model, rep) = train(&r, cal.clone(), cfg, &tr, &va).unwrap();
     eprintln!("{rep:?}");
     assert!(rep.final_val.mean < 0.6 * rep.initial_val.mean, "{rep:?}");
+    // The learning curve: losses every 25 steps and the last one, validation at 0 and the end.
+    let steps: Vec<usize> = rep.curve.train.iter().map(|p| p.0).collect();
+    assert_eq!(steps, [1, 26, 51, 60]);
+    assert_eq!(rep.curve.val.len(), 2);
+    assert_eq!(
+        rep.curve.val[0],
+        (0, rep.initial_val.mean, rep.initial_val.median)
+    );
+    assert_eq!(
+        rep.curve.val[1],
+        (60, rep.final_val.mean, rep.final_val.median)
+    );
 
     let dir = tempfile::tempdir().unwrap();
+    let png = gbc_retarget::ik::curve::curve_path(&dir.path().join("ik.safetensors"));
+    gbc_retarget::ik::curve::plot_learning_curve(&png, &rep.curve, "h1_2").unwrap();
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG", "{}", png.display());
     let path = dir.path().join("ik.safetensors");
     model.save(&path).unwrap();
     let back = IkModel::load(&path, &r).unwrap();

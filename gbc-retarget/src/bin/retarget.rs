@@ -3,7 +3,8 @@
 //!
 //! - `fit`: calibrates (cached under `cache=DIR`, default `runs/cache`) and prints the errors.
 //! - `train`: calibrates, trains the IK network, writes `out=PATH` (default
-//!   `runs/ik/<robot>.safetensors`) and prints train / val / held-out errors as JSON.
+//!   `runs/ik/<robot>.safetensors`) and its learning curve beside it
+//!   (`<robot>.learning_curve.png`), and prints train / val / held-out errors as JSON.
 //! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
 //!   `input` is what `run` takes (a BVH or AMASS `.npz` file, a folder, library clips). `floor=true` adds the errors of
 //!   per-frame optimisation IK (`val_floor`, `test_floor`): what the mapping table allows.
@@ -223,6 +224,9 @@ fn run() -> Result<i32> {
                 std::fs::create_dir_all(parent)?;
             }
             model.save(&path)?;
+            let png = gbc_retarget::ik::curve::curve_path(&path);
+            gbc_retarget::ik::curve::plot_learning_curve(&png, &report.curve, &robot.desc.name)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", png.display()))?;
             let losses = IkLosses::new(&robot, tch::Device::Cpu)?;
             let test = if test_clips.is_empty() {
                 None

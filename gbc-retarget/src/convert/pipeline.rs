@@ -288,6 +288,11 @@ pub fn ik_model(spec: &RunSpec) -> Result<(IkModel, PathBuf)> {
     let (model, report) = train(robot, cal, spec.ik.clone(), &tr, &va)?;
     tracing::info!("IK trained: {}", serde_json::to_string(&report)?);
     model.save(&path)?;
+    let png = crate::ik::curve::curve_path(&path);
+    match crate::ik::curve::plot_learning_curve(&png, &report.curve, &robot.desc.name) {
+        Ok(()) => tracing::info!("IK learning curve: {}", png.display()),
+        Err(e) => tracing::warn!("{}: learning curve not drawn: {e}", png.display()),
+    }
     Ok((model, path))
 }
 

@@ -6,7 +6,9 @@
 //! - [`dataset`]: clip frames and random poses with their calibrated targets.
 //! - [`optimize`]: per-frame optimisation IK, the floor of the network's error.
 //! - [`train`]: AdamW training, end-effector evaluation and the safetensors checkpoint.
+//! - [`curve`]: the learning curve training records, and its PNG.
 
+pub mod curve;
 pub mod dataset;
 pub mod losses;
 pub mod network;

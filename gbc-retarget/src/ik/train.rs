@@ -400,6 +400,10 @@ pub struct TrainReport {
     pub initial_val: ErrorStats,
     pub final_val: ErrorStats,
     pub final_train: ErrorStats,
+    /// Loss and validation error along the way (not in the printed JSON: see
+    /// [`super::curve::plot_learning_curve`]).
+    #[serde(skip)]
+    pub curve: super::curve::LearningCurve,
 }
 
 /// Learning rate at `step`: linear warm-up, then cosine decay to 5 % of `lr`.
@@ -448,6 +452,10 @@ fn train_single_thread(
     let cfg = model.config.train.clone();
     let w = model.config.loss.clone();
     let initial_val = error_stats(&model, robot, &losses, val)?;
+    let mut curve = super::curve::LearningCurve {
+        train: vec![],
+        val: vec![(0, initial_val.mean, initial_val.median)],
+    };
     let mut opt = nn::AdamW {
         wd: cfg.weight_decay,
         ..Default::default()
@@ -512,8 +520,14 @@ fn train_single_thread(
         loss.backward();
         opt.step();
         bar.inc(1);
+        if step % super::curve::TRAIN_EVERY == 0 || step + 1 == cfg.steps {
+            curve
+                .train
+                .push((step + 1, lv, l_dist.double_value(&[]).sqrt()));
+        }
         if cfg.eval_every > 0 && (step + 1) % cfg.eval_every == 0 {
             let s = error_stats(&model, robot, &losses, val)?;
+            curve.val.push((step + 1, s.mean, s.median));
             tracing::info!(
                 step = step + 1,
                 loss = lv,
@@ -530,12 +544,18 @@ fn train_single_thread(
     let train_s = start.elapsed().as_secs_f64();
     let final_val = error_stats(&model, robot, &losses, val)?;
     let final_train = error_stats(&model, robot, &losses, train)?;
+    if curve.val.last().is_none_or(|p| p.0 != cfg.steps) {
+        curve
+            .val
+            .push((cfg.steps, final_val.mean, final_val.median));
+    }
     let report = TrainReport {
         parameters: num_parameters(&model.vs),
         train_s,
         initial_val,
         final_val,
         final_train,
+        curve,
     };
     Ok((model, report))
 }
