@@ -10,6 +10,8 @@ use serde::{Deserialize, Serialize};
 const FONT: &str = "monospace";
 
 type PlotResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+/// A named, coloured line of `(step, value)` points.
+type Series = (&'static str, RGBColor, Vec<(f64, f64)>);
 
 /// What training recorded along the way.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -95,7 +97,7 @@ fn draw(path: &Path, curve: &LearningCurve, title: &str) -> PlotResult<()> {
         .x_desc("step")
         .y_desc("m")
         .draw()?;
-    let series: [(&str, RGBColor, Vec<(f64, f64)>); 3] = [
+    let series: [Series; 3] = [
         (
             "validation mean",
             RED,
