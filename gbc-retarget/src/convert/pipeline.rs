@@ -296,11 +296,18 @@ pub fn ik_model(spec: &RunSpec) -> Result<(IkModel, PathBuf)> {
     Ok((model, path))
 }
 
-/// The pipeline identity stored in the manifest: a changed config or network redoes all clips.
+/// Revision of what the conversion computes from the same config and network; bumped with
+/// every change of its output, so that a resumed run redoes datasets an older build wrote
+/// (2: root grounding to `ground_height`, contact labels at 5 mm, the second planting pass).
+pub const PIPELINE_REVISION: u32 = 2;
+
+/// The pipeline identity stored in the manifest: a changed config, network or
+/// [`PIPELINE_REVISION`] redoes all clips.
 fn pipeline_json(spec: &RunSpec, ckpt_sha: &str) -> serde_json::Value {
     serde_json::json!({
         "convert": spec.convert,
         "ik_checkpoint_sha256": ckpt_sha,
+        "revision": PIPELINE_REVISION,
         "version": format!("gbc-retarget {}", env!("CARGO_PKG_VERSION")),
     })
 }
