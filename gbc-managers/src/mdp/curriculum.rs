@@ -321,9 +321,10 @@ mod tests {
     }
 
     /// A `fall_rate_anneal` of level `assist` on 4 envs built from `params`: each call ends one
-    /// episode per env (`terminated` per env) and returns the level after it.
+    /// episode (10 steps long) per env (`terminated` per env) and returns the level after it.
     fn fall_rate_windows(params: &str) -> impl FnMut([bool; 4]) -> f32 {
         let mut fx = Fixture::new(4, 2, 3);
+        fx.env.episode.length = vec![10; 4];
         let mut reg = Registry::new("curriculum");
         register(&mut reg);
         let mut term = reg
