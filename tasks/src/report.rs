@@ -152,3 +152,118 @@ pub fn plot_stage(
     }
     Ok(())
 }
+
+/// Redraws the plots of [`plot_stage`] from a stage folder's `progress.csv` (for a run that was
+/// interrupted before its stage ended, or to redraw an old one). `dir` is a stage folder or a
+/// run folder (then every stage folder in it); returns the stage folders drawn.
+pub fn plot_from_csv(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    let csv = dir.join("progress.csv");
+    if !csv.is_file() {
+        let mut stages: Vec<_> = std::fs::read_dir(dir)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join("progress.csv").is_file())
+            .collect();
+        stages.sort();
+        if stages.is_empty() {
+            anyhow::bail!(
+                "{}: neither a stage folder (progress.csv) nor a run folder with stages",
+                dir.display()
+            );
+        }
+        let mut done = vec![];
+        for s in stages {
+            done.extend(plot_from_csv(&s)?);
+        }
+        return Ok(done);
+    }
+    let text =
+        std::fs::read_to_string(&csv).map_err(|e| anyhow::anyhow!("{}: {e}", csv.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| anyhow::anyhow!("{}: empty", csv.display()))?
+        .split(',')
+        .collect();
+    let rows: Vec<Vec<f64>> = lines
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.trim().parse::<f64>().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let col = |name: &str| -> Option<Vec<f64>> {
+        let i = header.iter().position(|h| *h == name)?;
+        Some(
+            rows.iter()
+                .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+        )
+    };
+    let title = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let mut curves = vec![];
+    for (label, key) in [
+        ("mean episode return", "Train/mean_reward"),
+        ("mean episode length (steps)", "Train/mean_episode_length"),
+        ("mean step reward", "Train/mean_step_reward"),
+    ] {
+        if let Some(c) = col(key) {
+            curves.push((label, c));
+        }
+    }
+    plot_curves(&dir.join("learning_curve.png"), &title, &curves)?;
+    let series = |prefix: &str| -> Vec<(String, Vec<f64>)> {
+        header
+            .iter()
+            .filter_map(|h| h.strip_prefix(prefix).map(|n| (h, n)))
+            .filter_map(|(h, n)| col(h).map(|c| (n.to_string(), c)))
+            .collect()
+    };
+    let rewards = series("Episode/Episode_Reward/");
+    if !rewards.is_empty() {
+        plot_lines(
+            &dir.join("rewards.png"),
+            &format!("{title}: reward terms (episode mean per second)"),
+            &rewards,
+        )?;
+    }
+    let levels = series("Episode/Curriculum/");
+    if !levels.is_empty() {
+        plot_lines(
+            &dir.join("curriculum.png"),
+            &format!("{title}: curriculum levels"),
+            &levels,
+        )?;
+    }
+    Ok(vec![dir.to_path_buf()])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plots_redrawn_from_a_progress_csv() {
+        let run = tempfile::tempdir().unwrap();
+        let stage = run.path().join("1_ppo");
+        std::fs::create_dir(&stage).unwrap();
+        std::fs::write(
+            stage.join("progress.csv"),
+            "iteration,Train/mean_reward,Train/mean_episode_length,Train/mean_step_reward,\
+             Episode/Episode_Reward/alive,Episode/Curriculum/toddler\n\
+             1,NaN,NaN,0.1,0.5,1.0\n2,3.0,40,0.2,0.6,0.9\n3,4.0,60,0.3,0.7,0.8\n",
+        )
+        .unwrap();
+        assert_eq!(plot_from_csv(run.path()).unwrap(), [stage.clone()]);
+        for png in ["learning_curve.png", "rewards.png", "curriculum.png"] {
+            let b = std::fs::read(stage.join(png)).unwrap();
+            assert_eq!(&b[1..4], b"PNG", "{png}");
+        }
+        let e = plot_from_csv(&stage.join("nope")).unwrap_err().to_string();
+        assert!(e.contains("nope"), "{e}");
+    }
+}

@@ -14,7 +14,9 @@
 //! progress.csv, TensorBoard events, checkpoints and PNG plots (one sub-folder per stage when
 //! there are several); the final actor is exported to TorchScript (`policy.pt`).
 //! `resume=PATH` continues the first stage from a checkpoint; `prior=PATH` gives
-//! `dagger_stage2` its prior when it is the first stage.
+//! `dagger_stage2` its prior when it is the first stage. `train plot=DIR` only redraws the PNG
+//! plots of a run or stage folder from its `progress.csv` (a run stopped before its stage
+//! ended has none).
 
 use anyhow::Context;
 use gbc_core::config::CliArgs;
@@ -67,6 +69,12 @@ fn run() -> anyhow::Result<()> {
     let runs_root = path_arg(&mut cli, "runs_dir")?.unwrap_or_else(|| PathBuf::from("runs"));
     let resume = path_arg(&mut cli, "resume")?;
     let prior_path = path_arg(&mut cli, "prior")?;
+    if let Some(dir) = path_arg(&mut cli, "plot")? {
+        for d in tasks::report::plot_from_csv(&dir)? {
+            println!("plots redrawn in {}", d.display());
+        }
+        return Ok(());
+    }
     if let Some(extra) = cli.positional.first() {
         anyhow::bail!("unexpected argument `{extra}`: arguments are task=NAME and key.path=value");
     }
