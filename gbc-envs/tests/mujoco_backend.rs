@@ -102,14 +102,28 @@ fn standing_drives(r: &gbc_core::robot::Robot) -> Vec<DofDrive> {
     drives
 }
 
+fn robot(name: &str) -> gbc_core::robot::Robot {
+    load_robot(&workspace().join(format!("assets/robots/{name}/robot.toml"))).unwrap()
+}
+
 #[test]
 fn h1_2_stands_for_20_s_on_its_primitive_colliders() {
-    let r = h1_2();
-    let drives = standing_drives(&r);
-    let options = standing_options(&r);
+    stands_for_20_s(&h1_2());
+}
+
+#[test]
+fn g1_stands_for_20_s_on_its_primitive_colliders() {
+    stands_for_20_s(&robot("g1"));
+}
+
+/// The standing bar of the physics issue (root height within 3 cm, feet sliding under 1 cm,
+/// 20 s in the default pose under PD), and both feet carrying the weight.
+fn stands_for_20_s(r: &gbc_core::robot::Robot) {
+    let drives = standing_drives(r);
+    let options = standing_options(r);
     let mut sim = MujocoBackend::build(&r.model, &drives, &options, 1).unwrap();
     let mut comps = sim.new_components();
-    sim.reset_worlds(&[0], &standing_state(&r, 1), &mut comps)
+    sim.reset_worlds(&[0], &standing_state(r, 1), &mut comps)
         .unwrap();
     let q0: Vec<f32> = r.resolved.q0.iter().map(|&x| x as f32).collect();
     comps.targets.pos.copy_from_slice(&q0);
@@ -134,7 +148,8 @@ fn h1_2_stands_for_20_s_on_its_primitive_colliders() {
     }
     assert_eq!(l, r.model.links.len());
     eprintln!(
-        "H1-2 standing 20 s (MuJoCo): max |root z - {h0}| = {:.2} cm, max foot slide = {:.2} mm, final root z {:.4} m",
+        "{} standing 20 s (MuJoCo): max |root z - {h0}| = {:.2} cm, max foot slide = {:.2} mm, final root z {:.4} m",
+        r.desc.name,
         100.0 * max_dh,
         1000.0 * max_slide,
         comps.root.pos_w[2]

@@ -258,7 +258,10 @@ mod tests {
              1,NaN,NaN,0.1,0.5,1.0\n2,3.0,40,0.2,0.6,0.9\n3,4.0,60,0.3,0.7,0.8\n",
         )
         .unwrap();
-        assert_eq!(plot_from_csv(run.path()).unwrap(), [stage.clone()]);
+        assert_eq!(
+            plot_from_csv(run.path()).unwrap(),
+            std::slice::from_ref(&stage)
+        );
         for png in ["learning_curve.png", "rewards.png", "curriculum.png"] {
             let b = std::fs::read(stage.join(png)).unwrap();
             assert_eq!(&b[1..4], b"PNG", "{png}");
