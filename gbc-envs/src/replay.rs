@@ -20,8 +20,6 @@ use gbc_core::robot::description::Robot;
 use gbc_core::{CoreError, Result};
 use serde::{Deserialize, Serialize};
 
-use crate::physics::RapierBackend;
-
 /// A link's lowest collision points (link frame) and radii.
 type SupportPoints = Vec<([f32; 3], f32)>;
 
@@ -75,9 +73,8 @@ pub fn replay_options(robot: &Robot) -> PhysicsOptions {
 
 /// Replays `clip` kinematically in a one-world rapier backend of `robot` and compares contacts.
 pub fn contact_consistency(robot: &Robot, clip: &ReferenceClip) -> Result<ContactConsistency> {
-    let drives = DofDrive::from_description(&robot.resolved);
-    let mut sim = RapierBackend::build(&robot.model, &drives, &replay_options(robot), 1)?;
-    contact_consistency_with(&mut sim, robot, clip)
+    let mut sim = replay_backend(robot, crate::env::BackendKind::Rapier)?;
+    contact_consistency_with(sim.as_mut(), robot, clip)
 }
 
 /// A one-world backend of `kind` for replays (see [`replay_options`]); MuJoCo needs the
@@ -87,33 +84,18 @@ pub fn replay_backend(
     kind: crate::env::BackendKind,
 ) -> Result<Box<dyn PhysicsBackend>> {
     let drives = DofDrive::from_description(&robot.resolved);
-    let opts = replay_options(robot);
-    Ok(match kind {
-        crate::env::BackendKind::Rapier => {
-            Box::new(RapierBackend::build(&robot.model, &drives, &opts, 1)?)
-        }
-        // Four substeps of 1.25 ms: MuJoCo's collision detection runs before each substep and
-        // its soft contacts (no margin) push only after some penetration, so in a single 5 ms
-        // step a sole resting exactly at z = 0 gets no force at all (measured: H1-2 `idle` at
-        // 5 % consistency with one substep).
-        #[cfg(feature = "mujoco")]
-        crate::env::BackendKind::Mujoco => Box::new(crate::physics::mujoco::MujocoBackend::build(
-            &robot.model,
-            &drives,
-            &PhysicsOptions {
-                substeps: 4,
-                ..opts
-            },
-            1,
-        )?),
-        #[cfg(not(feature = "mujoco"))]
-        crate::env::BackendKind::Mujoco => {
-            return Err(CoreError::Invalid {
-                context: "replay backend".into(),
-                message: "this build has no MuJoCo backend: build with the `mujoco` feature \
-                          (`--features gbc-envs/mujoco`)"
-                    .into(),
-            });
+    let mut opts = replay_options(robot);
+    // Four substeps of 1.25 ms in MuJoCo: its collision detection runs before each substep and
+    // its soft contacts (no margin) push only after some penetration, so in a single 5 ms
+    // step a sole resting exactly at z = 0 gets no force at all (measured: H1-2 `idle` at
+    // 5 % consistency with one substep).
+    if kind == crate::env::BackendKind::Mujoco {
+        opts.substeps = 4;
+    }
+    crate::physics::build_backend(kind, &robot.model, &drives, &opts, 1)?.ok_or_else(|| {
+        CoreError::Invalid {
+            context: "replay backend".into(),
+            message: crate::physics::NO_MUJOCO.into(),
         }
     })
 }

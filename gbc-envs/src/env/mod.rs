@@ -25,8 +25,6 @@ use tch::{Device, Kind, Tensor};
 
 pub use config::{BackendKind, BaseKind, EnvCfg};
 
-use crate::physics::RapierBackend;
-
 /// Wall-clock split of the env's steps, for the benchmark.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct StepTimers {
@@ -139,30 +137,17 @@ impl ManagerBasedRlEnv {
                 message: e.to_string(),
             })?;
         let build = || -> Result<Box<dyn PhysicsBackend>> {
-            Ok(match cfg.backend {
-                BackendKind::Rapier => Box::new(RapierBackend::build(
-                    &robot.model,
-                    &drives,
-                    &options,
-                    cfg.num_envs,
-                )?),
-                #[cfg(feature = "mujoco")]
-                BackendKind::Mujoco => Box::new(crate::physics::mujoco::MujocoBackend::build(
-                    &robot.model,
-                    &drives,
-                    &options,
-                    cfg.num_envs,
-                )?),
-                #[cfg(not(feature = "mujoco"))]
-                BackendKind::Mujoco => {
-                    return Err(CoreError::Config {
-                        path: source.to_path_buf(),
-                        field: "env.backend".into(),
-                        message: "this build has no MuJoCo backend: build gbc-envs with \
-                                  `--features gbc-envs/mujoco`"
-                            .into(),
-                    });
-                }
+            crate::physics::build_backend(
+                cfg.backend,
+                &robot.model,
+                &drives,
+                &options,
+                cfg.num_envs,
+            )?
+            .ok_or_else(|| CoreError::Config {
+                path: source.to_path_buf(),
+                field: "env.backend".into(),
+                message: crate::physics::NO_MUJOCO.into(),
             })
         };
         let inner = match &pool {

@@ -16,3 +16,34 @@ pub mod rapier_world;
 mod world;
 
 pub use batch::RapierBackend;
+
+use gbc_core::physics::{DofDrive, PhysicsBackend, PhysicsOptions};
+use gbc_core::robot::RobotModel;
+
+use crate::env::BackendKind;
+
+/// Why [`build_backend`] returned `None`.
+pub const NO_MUJOCO: &str =
+    "this build has no MuJoCo backend: build gbc-envs with `--features gbc-envs/mujoco`";
+
+/// A backend of `kind` with `num_worlds` worlds; `None` when this build lacks `kind` (MuJoCo
+/// without the `mujoco` feature; see [`NO_MUJOCO`]), so that the caller names its own field.
+pub fn build_backend(
+    kind: BackendKind,
+    model: &RobotModel,
+    drives: &[DofDrive],
+    options: &PhysicsOptions,
+    num_worlds: usize,
+) -> gbc_core::Result<Option<Box<dyn PhysicsBackend>>> {
+    Ok(match kind {
+        BackendKind::Rapier => Some(Box::new(RapierBackend::build(
+            model, drives, options, num_worlds,
+        )?)),
+        #[cfg(feature = "mujoco")]
+        BackendKind::Mujoco => Some(Box::new(mujoco::MujocoBackend::build(
+            model, drives, options, num_worlds,
+        )?)),
+        #[cfg(not(feature = "mujoco"))]
+        BackendKind::Mujoco => None,
+    })
+}
