@@ -119,7 +119,6 @@ pub fn plot_stage(
         ),
         ("mean step reward", col(&|s| s.mean_step_reward)),
     ];
-    plot_curves(&dir.join("learning_curve.png"), title, &curves)?;
     let mut keys: Vec<&String> = stats.iter().flat_map(|s| s.extras.keys()).collect();
     keys.sort();
     keys.dedup();
@@ -134,20 +133,37 @@ pub fn plot_stage(
             })
             .collect()
     };
-    let rewards = series("Episode_Reward/");
+    draw_stage(
+        dir,
+        title,
+        &curves,
+        &series("Episode_Reward/"),
+        &series("Curriculum/"),
+    )
+}
+
+/// Writes the three plots of a stage: `learning_curve.png` from `curves`, `rewards.png` and
+/// `curriculum.png` from the reward-term and curriculum series when there are any.
+fn draw_stage(
+    dir: &Path,
+    title: &str,
+    curves: &[(&str, Vec<f64>)],
+    rewards: &[(String, Vec<f64>)],
+    levels: &[(String, Vec<f64>)],
+) -> anyhow::Result<()> {
+    plot_curves(&dir.join("learning_curve.png"), title, curves)?;
     if !rewards.is_empty() {
         plot_lines(
             &dir.join("rewards.png"),
             &format!("{title}: reward terms (episode mean per second)"),
-            &rewards,
+            rewards,
         )?;
     }
-    let levels = series("Curriculum/");
     if !levels.is_empty() {
         plot_lines(
             &dir.join("curriculum.png"),
             &format!("{title}: curriculum levels"),
-            &levels,
+            levels,
         )?;
     }
     Ok(())
@@ -215,7 +231,6 @@ pub fn plot_from_csv(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
             curves.push((label, c));
         }
     }
-    plot_curves(&dir.join("learning_curve.png"), &title, &curves)?;
     let series = |prefix: &str| -> Vec<(String, Vec<f64>)> {
         header
             .iter()
@@ -223,22 +238,13 @@ pub fn plot_from_csv(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
             .filter_map(|(h, n)| col(h).map(|c| (n.to_string(), c)))
             .collect()
     };
-    let rewards = series("Episode/Episode_Reward/");
-    if !rewards.is_empty() {
-        plot_lines(
-            &dir.join("rewards.png"),
-            &format!("{title}: reward terms (episode mean per second)"),
-            &rewards,
-        )?;
-    }
-    let levels = series("Episode/Curriculum/");
-    if !levels.is_empty() {
-        plot_lines(
-            &dir.join("curriculum.png"),
-            &format!("{title}: curriculum levels"),
-            &levels,
-        )?;
-    }
+    draw_stage(
+        dir,
+        &title,
+        &curves,
+        &series("Episode/Episode_Reward/"),
+        &series("Episode/Curriculum/"),
+    )?;
     Ok(vec![dir.to_path_buf()])
 }
 
