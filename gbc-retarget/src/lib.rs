@@ -15,6 +15,7 @@ pub mod error;
 pub mod human;
 pub mod ik;
 pub mod motion;
+mod png;
 pub mod postprocess;
 pub mod stream;
 

@@ -5,14 +5,11 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
+use crate::png::{FONT, PlotResult, write_atomically};
+
 use gbc_core::reference::ReferenceClip;
 
 use crate::postprocess::RobotTrajectory;
-
-/// Monospace: plotters clips glyphs with a negative left bearing (the `j` of DejaVu Sans).
-const FONT: &str = "monospace";
-
-type PlotResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
 /// The `k` joint channels that move most (largest variance of the filtered signal).
 pub fn busiest_channels(clip: &ReferenceClip, k: usize) -> Vec<usize> {
@@ -36,10 +33,7 @@ pub fn busiest_channels(clip: &ReferenceClip, k: usize) -> Vec<usize> {
 /// Writes the plot of `clip` (filtered) against `raw` (resampled, unfiltered) to `path`
 /// (written beside under a temporary name, then renamed: never half a PNG).
 pub fn plot_clip(path: &Path, clip: &ReferenceClip, raw: &RobotTrajectory) -> PlotResult<()> {
-    let tmp = path.with_extension("partial.png");
-    draw(&tmp, clip, raw)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+    write_atomically(path, |tmp| draw(tmp, clip, raw))
 }
 
 fn draw(path: &Path, clip: &ReferenceClip, raw: &RobotTrajectory) -> PlotResult<()> {

@@ -4,12 +4,10 @@
 use std::path::Path;
 
 use plotters::prelude::*;
+
+use crate::png::{FONT, PlotResult, write_atomically};
 use serde::{Deserialize, Serialize};
 
-/// Monospace: plotters clips glyphs with a negative left bearing (the `j` of DejaVu Sans).
-const FONT: &str = "monospace";
-
-type PlotResult<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 /// A named, coloured line of `(step, value)` points.
 type Series = (&'static str, RGBColor, Vec<(f64, f64)>);
 
@@ -34,10 +32,7 @@ pub const TRAIN_EVERY: usize = 25;
 /// Draws `curve` to `path` (PNG, written under a temporary name and renamed: never half a
 /// file): the training loss on a log scale above, the validation errors below.
 pub fn plot_learning_curve(path: &Path, curve: &LearningCurve, title: &str) -> PlotResult<()> {
-    let tmp = path.with_extension("partial.png");
-    draw(&tmp, curve, title)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+    write_atomically(path, |tmp| draw(tmp, curve, title))
 }
 
 fn draw(path: &Path, curve: &LearningCurve, title: &str) -> PlotResult<()> {
