@@ -285,6 +285,24 @@ impl CliArgs {
             other => other.to_string(),
         })
     }
+
+    /// [`CliArgs::take_string`] parsed as `T` (`threads=2`); `None` when absent, an error
+    /// naming the key when the value does not parse.
+    pub fn take_parsed<T>(&mut self, key: &str) -> Result<Option<T>>
+    where
+        T: std::str::FromStr,
+        T::Err: std::fmt::Display,
+    {
+        self.take_string(key)
+            .map(|v| {
+                v.parse().map_err(|e| CoreError::Config {
+                    path: PathBuf::from("<command line>"),
+                    field: key.to_string(),
+                    message: format!("`{v}`: {e}"),
+                })
+            })
+            .transpose()
+    }
 }
 
 /// Loads a config file that may name a parent with `inherits = "NAME"` (resolved by `resolve`
@@ -441,6 +459,16 @@ mod tests {
         assert_eq!(cli.positional, vec!["train", "--verbose"]);
         assert_eq!(cli.overrides[0].path, vec!["ppo", "lr"]);
         assert_eq!(cli.overrides[0].value.as_float(), Some(3e-4));
+    }
+
+    #[test]
+    fn take_parsed_values_and_errors() {
+        let args = ["threads=2", "frames=abc"].map(String::from);
+        let mut cli = CliArgs::parse(args).unwrap();
+        assert_eq!(cli.take_parsed::<i32>("threads").unwrap(), Some(2));
+        assert_eq!(cli.take_parsed::<i32>("threads").unwrap(), None);
+        let e = cli.take_parsed::<usize>("frames").unwrap_err().to_string();
+        assert!(e.contains("frames") && e.contains("abc"), "{e}");
     }
 
     #[test]

@@ -38,12 +38,7 @@ fn main() -> Result<()> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
     let name = args.take_string("robot").unwrap_or_else(|| "h1_2".into());
-    let threads: i32 = args
-        .take_string("threads")
-        .map(|f| f.parse())
-        .transpose()
-        .context("threads=N")?
-        .unwrap_or(1);
+    let threads: i32 = args.take_parsed("threads")?.unwrap_or(1);
     let do_train = args.take_string("train").is_none_or(|v| v != "false");
     tch::set_num_threads(threads);
     let toml_path = PathBuf::from(format!("assets/robots/{name}/robot.toml"));

@@ -41,17 +41,9 @@ fn main() -> Result<()> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
     let name = args.take_string("robot").unwrap_or_else(|| "h1_2".into());
-    let frames: usize = args
-        .take_string("frames")
-        .map(|f| f.parse())
-        .transpose()
-        .context("frames=N")?
-        .unwrap_or(250);
+    let frames: usize = args.take_parsed("frames")?.unwrap_or(250);
     let threads: i32 = args
-        .take_string("threads")
-        .map(|f| f.parse())
-        .transpose()
-        .context("threads=N")?
+        .take_parsed("threads")?
         // One intra-op thread: on the shared 2-core machine 2 threads measured ~5x slower
         // (OpenMP spin-waits against the other processes).
         .unwrap_or(1);

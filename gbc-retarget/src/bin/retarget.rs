@@ -165,7 +165,8 @@ fn run() -> Result<i32> {
                     clip_names,
                 ),
             };
-            let kind = match backend.as_deref().unwrap_or("rapier") {
+            let backend = backend.as_deref().unwrap_or("rapier");
+            let kind = match backend {
                 "rapier" => gbc_envs::env::BackendKind::Rapier,
                 "mujoco" => gbc_envs::env::BackendKind::Mujoco,
                 other => anyhow::bail!("backend=`{other}`: expected `rapier` or `mujoco`"),
@@ -199,7 +200,7 @@ fn run() -> Result<i32> {
             }
             println!(
                 "{}",
-                serde_json::json!({"robot": robot.desc.name, "backend": backend.as_deref().unwrap_or("rapier"),
+                serde_json::json!({"robot": robot.desc.name, "backend": backend,
                     "contact_consistency": agree / samples.max(1.0), "samples": samples,
                     "max_penetration_m": pen})
             );
