@@ -1,6 +1,6 @@
 //! The MuJoCo backend behind the physics trait: analytic free-body response to external
-//! wrenches, exact reset, thread-count independence, a user MJCF matched by name, and H1-2
-//! standing on the project's primitive-collider URDF.
+//! wrenches, exact reset, thread-count independence, and a user MJCF matched by name (the
+//! standing test runs on every backend in `backend_conformance.rs`).
 #![cfg(feature = "mujoco")]
 
 use gbc_core::physics::{BaseMode, DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
@@ -80,90 +80,6 @@ fn standing_state(r: &gbc_core::robot::Robot, k: usize) -> RobotStateBatch {
         [1.0, 0.0, 0.0, 0.0],
         &q0,
     )
-}
-
-/// Drives for standing under PD alone. With the training gains (ankles 20-40 N m/rad) a
-/// humanoid is an inverted pendulum that needs more ankle stiffness than that (leaning by `d`
-/// about the ankles needs `m g h d` of torque: `2 kp > m g h`, ~620 N m/rad for H1-2) and
-/// topples in any correct simulator after ~1 s. The load-bearing joints get kp = 1000,
-/// kd = 20 (as the rapier standing test); effort limits and the arms' gains stay robot.toml's.
-fn standing_drives(r: &gbc_core::robot::Robot) -> Vec<DofDrive> {
-    let mut drives = DofDrive::from_description(&r.resolved);
-    for (d, name) in drives.iter_mut().zip(r.model.dof_names()) {
-        if ["hip", "knee", "ankle", "torso", "waist"]
-            .iter()
-            .any(|w| name.contains(w))
-        {
-            d.stiffness = 1000.0;
-            d.damping = 20.0;
-            d.armature = d.armature.max(0.01);
-        }
-    }
-    drives
-}
-
-fn robot(name: &str) -> gbc_core::robot::Robot {
-    load_robot(&workspace().join(format!("assets/robots/{name}/robot.toml"))).unwrap()
-}
-
-#[test]
-fn h1_2_stands_for_20_s_on_its_primitive_colliders() {
-    stands_for_20_s(&h1_2());
-}
-
-#[test]
-fn g1_stands_for_20_s_on_its_primitive_colliders() {
-    stands_for_20_s(&robot("g1"));
-}
-
-/// The standing bar of the physics issue (root height within 3 cm, feet sliding under 1 cm,
-/// 20 s in the default pose under PD), and both feet carrying the weight.
-fn stands_for_20_s(r: &gbc_core::robot::Robot) {
-    let drives = standing_drives(r);
-    let options = standing_options(r);
-    let mut sim = MujocoBackend::build(&r.model, &drives, &options, 1).unwrap();
-    let mut comps = sim.new_components();
-    sim.reset_worlds(&[0], &standing_state(r, 1), &mut comps)
-        .unwrap();
-    let q0: Vec<f32> = r.resolved.q0.iter().map(|&x| x as f32).collect();
-    comps.targets.pos.copy_from_slice(&q0);
-    let h0 = r.resolved.default_root_height;
-    let l = comps.num_links;
-    let feet = r.resolved.feet.clone();
-    let foot_xy = |c: &gbc_core::components::Components, f: usize| {
-        [c.links.pos_w[3 * f], c.links.pos_w[3 * f + 1]]
-    };
-    let start: Vec<[f32; 2]> = feet.iter().map(|&f| foot_xy(&comps, f)).collect();
-    let steps = (20.0 / options.control_dt()).round() as usize;
-    let (mut max_dh, mut max_slide) = (0.0f64, 0.0f64);
-    for _ in 0..steps {
-        sim.step(&mut comps);
-        assert_eq!(comps.invalid[0], 0);
-        max_dh = max_dh.max((comps.root.pos_w[2] as f64 - h0).abs());
-        for (k, &f) in feet.iter().enumerate() {
-            let p = foot_xy(&comps, f);
-            let s = ((p[0] - start[k][0]).powi(2) + (p[1] - start[k][1]).powi(2)).sqrt();
-            max_slide = max_slide.max(s as f64);
-        }
-    }
-    assert_eq!(l, r.model.links.len());
-    eprintln!(
-        "{} standing 20 s (MuJoCo): max |root z - {h0}| = {:.2} cm, max foot slide = {:.2} mm, final root z {:.4} m",
-        r.desc.name,
-        100.0 * max_dh,
-        1000.0 * max_slide,
-        comps.root.pos_w[2]
-    );
-    assert!(max_dh < 0.03, "root height off by {max_dh} m");
-    assert!(max_slide < 0.01, "feet slid {max_slide} m");
-    assert!(comps.contacts.foot_contact.iter().all(|&c| c == 1));
-    // Both feet carry the weight: total foot force ~ m g.
-    let total: f32 = feet.iter().map(|&f| comps.contacts.force_norm[f]).sum();
-    let mg = (r.model.total_mass() * 9.81) as f32;
-    assert!(
-        (total - mg).abs() < 0.05 * mg,
-        "feet carry {total} N of {mg} N"
-    );
 }
 
 /// Two worlds: world 1 is run, reset, and must then reproduce world 0's fresh trajectory bit

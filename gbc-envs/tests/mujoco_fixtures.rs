@@ -1,12 +1,10 @@
-//! The MuJoCo backend against the shared MuJoCo fixtures (`../shared/fixtures/README.md`):
-//! forward kinematics of the exported MJCF, and the fixed-base PD dynamics replayed at 5 ms
-//! with actuator PD under implicitfast (the "actuator PD" rows).
+//! Forward kinematics of the exported MJCF against the shared MuJoCo fixtures
+//! (`../shared/fixtures/fk`). The dynamics fixtures run on every backend in
+//! `backend_conformance.rs`.
 #![cfg(feature = "mujoco")]
 
-use gbc_core::physics::{BaseMode, DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::mjcf::{self, MjcfBase, MjcfCollisions, MjcfOptions};
 use gbc_core::robot::{RobotModel, UrdfOptions, load_urdf_with};
-use gbc_envs::physics::mujoco::MujocoBackend;
 use gbc_envs::physics::mujoco::mujoco_rs::mujoco_c as c;
 use gbc_envs::physics::mujoco::mujoco_rs::prelude::{MjData, MjModel};
 use serde_json::Value;
@@ -109,109 +107,4 @@ fn fk_h1_2_matches_fixture() {
 #[test]
 fn fk_g1_matches_fixture() {
     fk_case("g1");
-}
-
-/// Fixed-base PD tracking: replays the fixture's target trajectory through the backend at
-/// dt = 5 ms and returns the RMS joint-angle error over all samples and joints.
-fn dynamics_case(key: &str) -> (f64, f64) {
-    let fix = fixture(&format!("dynamics/{key}_fixed_base_pd.json"));
-    let model = robot(&fix);
-    let names: Vec<&str> = fix["joint_names"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s.as_str().unwrap())
-        .collect();
-    assert_eq!(
-        names,
-        model.dof_names(),
-        "fixture joint order = URDF DoF order"
-    );
-    let ctl = &fix["controller"];
-    let (kp, kd) = (ctl["kp"].as_f64().unwrap(), ctl["kd"].as_f64().unwrap());
-    let drives = DofDrive::uniform(&model, kp, kd);
-    let effort = f64s(&ctl["effort_limit"]);
-    for (d, e) in drives.iter().zip(&effort) {
-        assert_eq!(d.effort_limit, *e);
-    }
-    let root = &fix["model"]["root_link_pose"];
-    let (p, q) = (f64s(&root["pos"]), f64s(&root["quat_wxyz"]));
-    let dt = 0.005;
-    let options = PhysicsOptions {
-        dt,
-        decimation: 1,
-        substeps: 1,
-        base: BaseMode::Fixed {
-            pos: [p[0], p[1], p[2]],
-            quat: [q[0], q[1], q[2], q[3]],
-        },
-        ground: None,
-        joint_limits: false,
-        gravity: [0.0, 0.0, -9.81],
-        max_speed: 1e3,
-        ..Default::default()
-    };
-    let mut sim = MujocoBackend::build(&model, &drives, &options, 1).unwrap();
-    let mut comps = sim.new_components();
-    let tg = &fix["target"];
-    let (q0, a, f, phi) = (
-        f64s(&tg["q0"]),
-        f64s(&tg["A"]),
-        f64s(&tg["f_hz"]),
-        f64s(&tg["phi"]),
-    );
-    let target = |t: f64| -> Vec<f32> {
-        (0..q0.len())
-            .map(|j| (q0[j] + a[j] * (2.0 * std::f64::consts::PI * f[j] * t + phi[j]).sin()) as f32)
-            .collect()
-    };
-    let n = names.len();
-    let state = RobotStateBatch::repeat(
-        1,
-        [p[0] as f32, p[1] as f32, p[2] as f32],
-        [1.0, 0.0, 0.0, 0.0],
-        &target(0.0),
-    );
-    sim.reset_worlds(&[0], &state, &mut comps).unwrap();
-    let samples = fix["samples"].as_array().unwrap();
-    let every = fix["integration"]["sample_every"].as_f64().unwrap();
-    let per = (every / dt).round() as usize;
-    let (mut sq, mut count) = (0.0f64, 0usize);
-    for (s, sample) in samples.iter().enumerate() {
-        if s > 0 {
-            for k in 0..per {
-                let t = ((s - 1) * per + k) as f64 * dt;
-                comps.targets.pos.copy_from_slice(&target(t));
-                sim.step(&mut comps);
-            }
-        }
-        assert_eq!(comps.invalid[0], 0);
-        let want = f64s(&sample["q"]);
-        assert_eq!(want.len(), n);
-        for (&got, &w) in comps.joints.pos[..n].iter().zip(&want) {
-            let e = got as f64 - w;
-            sq += e * e;
-            count += 1;
-        }
-    }
-    let rms = (sq / count as f64).sqrt();
-    let reference = fix["integrator_checks"]["implicitfast_dt5e-3_actuator_pd"]["rms_q_rad"]
-        .as_f64()
-        .unwrap();
-    eprintln!(
-        "{key}: MuJoCo backend, implicitfast dt = 5 ms, actuator PD: RMS q error {rms:.3e} rad (fixture's MuJoCo run: {reference:.3e})"
-    );
-    (rms, reference)
-}
-
-#[test]
-fn dynamics_h1_2_fixed_base_pd_at_5ms() {
-    let (rms, reference) = dynamics_case("h1_2");
-    assert!(rms <= 1.1 * reference, "{rms} vs {reference}");
-}
-
-#[test]
-fn dynamics_g1_fixed_base_pd_at_5ms() {
-    let (rms, reference) = dynamics_case("g1");
-    assert!(rms <= 1.1 * reference, "{rms} vs {reference}");
 }

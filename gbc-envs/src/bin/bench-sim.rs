@@ -15,6 +15,7 @@ use gbc_core::config::parse_toml;
 use gbc_core::physics::{DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::description::{RobotDescription, resolve};
 use gbc_core::robot::urdf::load_urdf;
+use gbc_envs::env::BackendKind;
 use gbc_envs::physics::RapierBackend;
 use gbc_envs::physics::fidelity::replay_fixture;
 use std::path::{Path, PathBuf};
@@ -100,7 +101,7 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
         torso_link: res.torso_link,
         ..Default::default()
     };
-    // The standing setting (as in `tests/physics_standing.rs` and MuJoCo's reference script):
+    // The standing setting (as in `tests/backend_conformance.rs` and MuJoCo's reference script):
     // the training ankle gains cannot hold the robot upright under PD alone (an inverted
     // pendulum needs `2 kp > m g h`), and a fallen robot would time a different contact load.
     let mut drives = DofDrive::from_description(&res);
@@ -251,7 +252,7 @@ fn main() -> Result<()> {
 
     for (name, urdf, fixture) in &args.fixtures {
         let model = load_urdf(urdf)?;
-        let r = replay_fixture(&model, fixture, 0.005, 1, 2.0)?;
+        let r = replay_fixture(BackendKind::Rapier, &model, fixture, 0.005, 1, 2.0)?;
         emit("fidelity_rms_rad", r.rms_rad, "rad", name);
         emit("fidelity_max_abs_rad", r.max_abs_rad, "rad", name);
         emit(

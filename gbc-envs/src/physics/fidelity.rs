@@ -1,16 +1,15 @@
 //! Replay of a fixed-base PD dynamics fixture (`fixtures/dynamics/*_fixed_base_pd.json`, made
-//! with MuJoCo at 1e-5 s): same model, same targets, our backend at its control step; reports
-//! the joint-angle error against the reference trajectory.
+//! with MuJoCo at 1e-5 s): same model, same targets, either backend at its control step;
+//! reports the joint-angle error against the reference trajectory.
 
-use gbc_core::physics::{
-    BaseMode, DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch, SelfCollision,
-};
+use gbc_core::physics::{BaseMode, DofDrive, PhysicsOptions, RobotStateBatch, SelfCollision};
 use gbc_core::robot::RobotModel;
 use gbc_core::{CoreError, Result};
 use serde::Deserialize;
 use std::path::Path;
 
-use super::RapierBackend;
+use super::{NO_MUJOCO, build_backend};
+use crate::env::BackendKind;
 
 #[derive(Deserialize)]
 struct Fixture {
@@ -68,8 +67,10 @@ pub struct FidelityReport {
     pub step_seconds: f64,
 }
 
-/// Replays the fixture for `duration` s (at most the fixture's length) with physics step `dt`.
+/// Replays the fixture for `duration` s (at most the fixture's length) with physics step `dt`
+/// in `backend` (both get the same drives, options and targets).
 pub fn replay_fixture(
+    backend: BackendKind,
     model: &RobotModel,
     fixture: &Path,
     dt: f64,
@@ -136,7 +137,11 @@ pub fn replay_fixture(
         max_speed: 1e3,
         ..Default::default()
     };
-    let mut sim = RapierBackend::build(model, &drives, &options, 1)?;
+    let mut sim =
+        build_backend(backend, model, &drives, &options, 1)?.ok_or_else(|| CoreError::Invalid {
+            context: fixture.display().to_string(),
+            message: NO_MUJOCO.into(),
+        })?;
     let mut comps = sim.new_components();
     let target = |t: f64, out: &mut [f32]| {
         for (j, &d) in map.iter().enumerate() {
