@@ -98,10 +98,10 @@ fn run() -> Result<i32> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
     // 2 intra-op threads by default; `threads=1` avoids OpenMP spin-waits on a busy machine.
-    let threads = args
-        .take_string("threads")
-        .and_then(|t| t.parse().ok())
-        .unwrap_or(2);
+    let threads: i32 = args.take_parsed("threads")?.unwrap_or(2);
+    if threads < 1 {
+        anyhow::bail!("threads={threads}: at least 1");
+    }
     tch::set_num_threads(threads);
     let stage = args.positional.first().cloned().unwrap_or_default();
     let robot = load(&mut args)?;
