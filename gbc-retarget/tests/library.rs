@@ -307,3 +307,76 @@ fn knees_and_elbows_are_hinges_about_the_assumed_axes() {
         );
     }
 }
+
+/// The arm range of motion of the IK network's random poses
+/// (`ik::dataset::with_arm_range_of_motion`) contains every library arm pose, the raised arm
+/// of `wave` included; it redraws only the shoulders and elbows, within the ball and on the
+/// elbows' hinge axis with the side's sign.
+#[test]
+fn arm_range_of_motion_covers_the_library_and_keeps_the_rest() {
+    use gbc_retarget::ik::dataset::{
+        ELBOW_RANGE_RAD, SHOULDER_RANGE_RAD, clip_poses, with_arm_range_of_motion,
+    };
+    for name in clip_names() {
+        let clip = generate(name).unwrap();
+        for f in &clip.rotations {
+            for j in [joint::L_SHOULDER, joint::R_SHOULDER] {
+                assert!(f[j].length() <= SHOULDER_RANGE_RAD, "{name}: shoulder {j}");
+            }
+            let (l, r) = (f[joint::L_ELBOW].y, f[joint::R_ELBOW].y);
+            assert!(
+                (-ELBOW_RANGE_RAD..=0.0).contains(&l),
+                "{name}: left elbow {l}"
+            );
+            assert!(
+                (0.0..=ELBOW_RANGE_RAD).contains(&r),
+                "{name}: right elbow {r}"
+            );
+        }
+    }
+    tch::manual_seed(3);
+    let base = clip_poses(&generate("walk").unwrap(), 1);
+    let out = with_arm_range_of_motion(&base);
+    let n = base.size()[0];
+    let (b, o): (Vec<f32>, Vec<f32>) = (
+        Vec::try_from(base.flatten(0, -1)).unwrap(),
+        Vec::try_from(out.flatten(0, -1)).unwrap(),
+    );
+    let arm = [
+        joint::L_SHOULDER,
+        joint::R_SHOULDER,
+        joint::L_ELBOW,
+        joint::R_ELBOW,
+    ];
+    let (mut overhead, mut max_r) = (0, 0.0f32);
+    for i in 0..n as usize {
+        let at = |v: &[f32], j: usize| -> [f32; 3] {
+            let k = (i * 22 + j) * 3;
+            [v[k], v[k + 1], v[k + 2]]
+        };
+        for j in 0..22 {
+            if !arm.contains(&j) {
+                assert_eq!(at(&b, j), at(&o, j), "joint {j} changed");
+            }
+        }
+        for j in [joint::L_SHOULDER, joint::R_SHOULDER] {
+            let v = at(&o, j);
+            let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            assert!(r <= SHOULDER_RANGE_RAD as f32 + 1e-5);
+            max_r = max_r.max(r);
+        }
+        // Left arm raised: rotated up about +z from the T-pose (the hanging arm is -z).
+        if at(&o, joint::L_SHOULDER)[2] > 1.0 {
+            overhead += 1;
+        }
+        let (l, r) = (at(&o, joint::L_ELBOW), at(&o, joint::R_ELBOW));
+        assert!(l[0] == 0.0 && l[2] == 0.0 && r[0] == 0.0 && r[2] == 0.0);
+        assert!((-ELBOW_RANGE_RAD as f32..=0.0).contains(&l[1]));
+        assert!((0.0..=ELBOW_RANGE_RAD as f32).contains(&r[1]));
+    }
+    assert!(max_r > 1.8, "the ball's edge is reached: {max_r}");
+    assert!(
+        overhead > n / 20,
+        "{overhead} of {n} poses raise the left arm"
+    );
+}

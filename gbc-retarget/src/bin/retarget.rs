@@ -274,6 +274,13 @@ fn run() -> Result<i32> {
                 })
                 .collect();
             table["test_mean_per_link"] = per_link.into();
+            // The network's answer as the dataset stores it: clamped to the URDF limits. A
+            // network trained without `L_limit` can look better unclamped than it is.
+            let te_q = model.predict(&te.pose);
+            let clamped = losses.clamp_to_limits(&te_q);
+            let e = end_effector_errors_of(&robot, &losses, &clamped, &te.target)?;
+            table["test_clamped"] = serde_json::to_value(ErrorStats::of(&e, te.len()))?;
+            table["test_out_of_limits"] = losses.out_of_limits_fraction(&te_q).into();
             // Smoothness: the mean `||f(p + n) - f(p)|| / ||n||` (rad per rad) at the
             // `L_disturb` noise, the quantity that loss penalises.
             let w = &model.config.loss;

@@ -121,6 +121,39 @@ pub fn random_poses(base: &Tensor, n: i64, scale: f64, hinges: bool, spread: boo
         + Tensor::randn([n, NUM_BODY_JOINTS as i64, 3], (Kind::Float, Device::Cpu)) * std * spread
 }
 
+/// Largest shoulder rotation (rad, from SMPL's T-pose rest) of [`with_arm_range_of_motion`]:
+/// enough to reach from the hanging arm (about 1.4 rad down) to the arm overhead.
+pub const SHOULDER_RANGE_RAD: f64 = 2.0;
+/// Largest elbow flexion (rad) of [`with_arm_range_of_motion`].
+pub const ELBOW_RANGE_RAD: f64 = 2.5;
+
+/// `pose` `[N, 22, 3]` with both arms redrawn over the human range of motion: each shoulder a
+/// rotation uniform in the ball of radius [`SHOULDER_RANGE_RAD`] (hanging, forward, sideways,
+/// overhead and everything between), each elbow a flexion uniform in [0, [`ELBOW_RANGE_RAD`]]
+/// about its hinge axis. Perturbing recorded frames only explores near them: with the
+/// library's hanging arms, an arm raised over the head (`wave`) is never seen.
+pub fn with_arm_range_of_motion(pose: &Tensor) -> Tensor {
+    use crate::human::skeleton::joint::{L_ELBOW, L_SHOULDER, R_ELBOW, R_SHOULDER};
+    let n = pose.size()[0];
+    let opts = (Kind::Float, Device::Cpu);
+    let out = pose.copy();
+    for j in [L_SHOULDER, R_SHOULDER] {
+        // Uniform in the ball: a uniform direction, radius ~ R u^(1/3).
+        let dir = Tensor::randn([n, 3], opts);
+        let dir = &dir / dir.norm_scalaropt_dim(2, [1], true).clamp_min(1e-6);
+        let r = Tensor::rand([n, 1], opts).pow_tensor_scalar(1.0 / 3.0) * SHOULDER_RANGE_RAD;
+        out.select(1, j as i64).copy_(&(dir * r));
+    }
+    // Elbows flex about SMPL's local y: negative on the left, positive on the right.
+    for (j, sign) in [(L_ELBOW, -1.0), (R_ELBOW, 1.0)] {
+        let e = Tensor::rand([n], opts) * (sign * ELBOW_RANGE_RAD);
+        let zero = Tensor::zeros([n], opts);
+        out.select(1, j as i64)
+            .copy_(&Tensor::stack(&[&zero, &e, &zero], 1));
+    }
+    out
+}
+
 /// Targets `[N, P, 3]` of poses `[N, 22, 3]` under a calibration, in chunks.
 pub fn targets(pose: &Tensor, cal: &Calibration, map: &MappingIndex) -> Tensor {
     tch::no_grad(|| {

@@ -181,6 +181,21 @@ impl IkLosses {
             / self.weight_sum)
     }
 
+    /// `q` clamped to the URDF limits (what the conversion stores).
+    pub fn clamp_to_limits(&self, q: &Tensor) -> Tensor {
+        q.clamp_tensor(Some(&self.lower), Some(&self.upper))
+    }
+
+    /// Fraction of the values of `q` outside the URDF limits.
+    pub fn out_of_limits_fraction(&self, q: &Tensor) -> f64 {
+        let out = q
+            .gt_tensor(&self.upper)
+            .logical_or(&q.lt_tensor(&self.lower));
+        out.to_kind(Kind::Double)
+            .mean(Kind::Double)
+            .double_value(&[])
+    }
+
     /// `L_limit`: batch mean of the summed squared limit violations (rad^2).
     pub fn limit(&self, q: &Tensor) -> Tensor {
         let over = (q - &self.upper).relu() + (&self.lower - q).relu();

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
-use super::dataset::{PoseSet, clip_poses, pose_set, random_poses};
+use super::dataset::{PoseSet, clip_poses, pose_set, random_poses, with_arm_range_of_motion};
 use super::losses::{IkLosses, LossWeights};
 use super::network::{IkNetwork, NetworkConfig, num_parameters};
 use super::optimize::{OptimizeConfig, optimize};
@@ -38,6 +38,9 @@ pub struct TrainConfig {
     pub random_hinges: bool,
     /// A per-pose noise factor uniform in [0, 2) instead of 1.
     pub random_spread: bool,
+    /// Share of the random poses whose arms are redrawn over the human range of motion
+    /// ([`super::dataset::with_arm_range_of_motion`]) instead of perturbed.
+    pub random_arm_fraction: f64,
     pub val_fraction: f64,
     /// Evaluate on the validation split every this many steps (0: only at the end).
     pub eval_every: usize,
@@ -57,7 +60,9 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            steps: 3000,
+            // With the arms over their range of motion, 6,000 steps reach the goal (H1-2 held-out
+            // 0.039 / 0.015 m; 3,000: 0.045 / 0.023) in ~11 minutes on one thread.
+            steps: 6000,
             batch_size: 256,
             // Through the FK the fit is learning-rate bound: 500 steps reach 0.26 / 0.18 / 0.10 m
             // (training poses) at 5e-4 / 2e-3 / 1.5e-2; 4e-2 is no better.
@@ -66,10 +71,15 @@ impl Default for TrainConfig {
             warmup_steps: 100,
             seed: 0,
             clip_stride: 10,
-            random_poses: 6000,
+            // Measured (3,000 steps, H1-2, held-out library mean / median, CMU clip mean, m):
+            // 6,000 perturbed poses 0.070 / 0.029, CMU 0.123; a quarter of them with the arms
+            // redrawn 0.056 / 0.026, 0.114; half 0.053 / 0.021, 0.117; 12,000, half
+            // 0.045 / 0.023, 0.096 (G1: 0.042 / 0.021, 0.094 -> 0.040 / 0.024, 0.080).
+            random_poses: 12000,
             random_scale: 1.0,
             random_hinges: true,
             random_spread: false,
+            random_arm_fraction: 0.5,
             val_fraction: 0.2,
             eval_every: 500,
             held_out_clips: vec!["walk_fast".into(), "wave".into()],
@@ -383,6 +393,14 @@ pub fn build_datasets(
         cfg.random_hinges,
         cfg.random_spread,
     );
+    let n_arm =
+        ((cfg.random_poses as f64) * cfg.random_arm_fraction.clamp(0.0, 1.0)).round() as i64;
+    let rand = if n_arm > 0 {
+        let arms = with_arm_range_of_motion(&rand.narrow(0, 0, n_arm));
+        Tensor::cat(&[arms, rand.narrow(0, n_arm, cfg.random_poses - n_arm)], 0)
+    } else {
+        rand
+    };
     let all = pose_set(Tensor::cat(&[base, rand], 0), cal, map);
     let n = all.len();
     let perm = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
