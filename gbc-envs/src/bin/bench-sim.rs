@@ -5,7 +5,10 @@
 //! ```text
 //! bench-sim [--robot-toml assets/robots/h1_2/robot.toml] [--urdf PATH] [--fixture PATH]
 //!           [--mujoco SCRIPT] [--worlds 1024] [--threads 2] [--seconds 10]
+//!           [--backend rapier|mujoco]
 //! ```
+//! `--backend mujoco` (needs the `mujoco` feature) times this project's MuJoCo backend instead
+//! of rapier, at its standing setting (4 substeps of 1.25 ms); every line names the backend.
 //! `--urdf` overrides the URDF the robot.toml names (e.g. the mesh URDF in `shared/`);
 //! `--fixture` (repeatable as `ROBOT=URDF=FIXTURE`) adds a fidelity replay; `--mujoco` runs
 //! `SCRIPT --dt 0.005 --armature 0.01` and reports the ratio.
@@ -26,6 +29,7 @@ struct Args {
     urdf: Option<PathBuf>,
     fixtures: Vec<(String, PathBuf, PathBuf)>,
     mujoco: Option<PathBuf>,
+    backend: BackendKind,
     worlds: usize,
     threads: usize,
     seconds: f64,
@@ -37,6 +41,7 @@ fn parse_args() -> Result<Args> {
         urdf: None,
         fixtures: Vec::new(),
         mujoco: None,
+        backend: BackendKind::Rapier,
         worlds: 1024,
         threads: 2,
         seconds: 10.0,
@@ -48,6 +53,13 @@ fn parse_args() -> Result<Args> {
             "--robot-toml" => a.robot_toml = val()?.into(),
             "--urdf" => a.urdf = Some(val()?.into()),
             "--mujoco" => a.mujoco = Some(val()?.into()),
+            "--backend" => {
+                a.backend = match val()?.as_str() {
+                    "rapier" => BackendKind::Rapier,
+                    "mujoco" => BackendKind::Mujoco,
+                    other => bail!("--backend: `{other}` is not rapier or mujoco"),
+                }
+            }
             "--worlds" => a.worlds = val()?.parse().context("--worlds")?,
             "--threads" => a.threads = val()?.parse().context("--threads")?,
             "--seconds" => a.seconds = val()?.parse().context("--seconds")?,
@@ -66,15 +78,19 @@ fn parse_args() -> Result<Args> {
     Ok(a)
 }
 
+static BACKEND: std::sync::OnceLock<&'static str> = std::sync::OnceLock::new();
+
 fn emit(figure: &str, value: f64, unit: &str, robot: &str) {
+    let backend = BACKEND.get().copied().unwrap_or("rapier");
     println!(
         "{}",
-        serde_json::json!({"bench": "sim", "figure": figure, "value": value, "unit": unit, "robot": robot})
+        serde_json::json!({"bench": "sim", "figure": figure, "value": value, "unit": unit, "robot": robot, "backend": backend})
     );
 }
 
 struct Standing {
-    sim: RapierBackend,
+    sim: Box<dyn PhysicsBackend>,
+    bytes_per_world: usize,
     comps: gbc_core::components::Components,
     q0: Vec<f32>,
     /// Root height at the start.
@@ -97,6 +113,10 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
     let res = resolve(&desc, &model, &args.robot_toml)?;
     let opts = PhysicsOptions {
         decimation,
+        substeps: match args.backend {
+            BackendKind::Rapier => 1,
+            BackendKind::Mujoco => 4,
+        },
         feet: res.feet.clone(),
         torso_link: res.torso_link,
         ..Default::default()
@@ -113,7 +133,22 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
             d.armature = d.armature.max(0.01);
         }
     }
-    let mut sim = RapierBackend::build(&model, &drives, &opts, worlds)?;
+    let (mut sim, bytes_per_world): (Box<dyn PhysicsBackend>, usize) = match args.backend {
+        BackendKind::Rapier => {
+            let s = RapierBackend::build(&model, &drives, &opts, worlds)?;
+            let b = s.approx_bytes_per_world();
+            (Box::new(s), b)
+        }
+        #[cfg(feature = "mujoco")]
+        BackendKind::Mujoco => {
+            let s =
+                gbc_envs::physics::mujoco::MujocoBackend::build(&model, &drives, &opts, worlds)?;
+            let b = s.approx_bytes_per_world();
+            (Box::new(s), b)
+        }
+        #[cfg(not(feature = "mujoco"))]
+        BackendKind::Mujoco => bail!("{}", gbc_envs::physics::NO_MUJOCO),
+    };
     let mut comps = sim.new_components();
     let q0: Vec<f32> = res.q0.iter().map(|&x| x as f32).collect();
     let ids: Vec<usize> = (0..worlds).collect();
@@ -129,6 +164,7 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
     Ok((
         Standing {
             sim,
+            bytes_per_world,
             comps,
             q0,
             z0: z,
@@ -162,6 +198,10 @@ fn run_mujoco(script: &Path) -> Result<serde_json::Value> {
 fn main() -> Result<()> {
     gbc_core::logging::init_logging();
     let args = parse_args()?;
+    let _ = BACKEND.set(match args.backend {
+        BackendKind::Rapier => "rapier",
+        BackendKind::Mujoco => "mujoco",
+    });
 
     // Single thread, one world, decimation 1: physics steps per second of a standing robot.
     let pool1 = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
@@ -247,12 +287,12 @@ fn main() -> Result<()> {
         "1/s",
         &robot,
     );
-    let bytes = batch.sim.approx_bytes_per_world() + batch.comps.bytes_per_env();
+    let bytes = batch.bytes_per_world + batch.comps.bytes_per_env();
     emit("bytes_per_world", bytes as f64, "B", &robot);
 
     for (name, urdf, fixture) in &args.fixtures {
         let model = load_urdf(urdf)?;
-        let r = replay_fixture(BackendKind::Rapier, &model, fixture, 0.005, 1, 2.0)?;
+        let r = replay_fixture(args.backend, &model, fixture, 0.005, 1, 2.0)?;
         emit("fidelity_rms_rad", r.rms_rad, "rad", name);
         emit("fidelity_max_abs_rad", r.max_abs_rad, "rad", name);
         emit(

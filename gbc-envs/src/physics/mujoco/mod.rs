@@ -39,6 +39,12 @@ pub struct MujocoBackend {
 }
 
 impl MujocoBackend {
+    /// Bytes of heap held per world (mean over the worlds; the shared model not counted).
+    pub fn approx_bytes_per_world(&self) -> usize {
+        let total: usize = self.worlds.iter().map(|w| w.heap_bytes(&self.model)).sum();
+        total / self.worlds.len().max(1)
+    }
+
     /// Loads a user's MJCF file (meshes relative to it) for `model`: every robot link must be a
     /// body of the same name and every DoF a hinge/slide joint of the same name with an actuator
     /// on it; those actuators are rewritten to the PD law of `drives`, and the timestep and

@@ -125,6 +125,23 @@ pub(crate) struct World {
     scratch: Outputs,
 }
 
+impl World {
+    /// Heap of this world's `mjData` (its main buffer and arena; MuJoCo allocates both at
+    /// `mj_makeData`), plus its own model copy when it has one.
+    pub(crate) fn heap_bytes(&self, shared: &Arc<MjModel>) -> usize {
+        let d = self.data.ffi();
+        let own_model = if Arc::ptr_eq(&self.model, shared) {
+            0
+        } else {
+            usize::try_from(self.model.ffi().nbuffer).unwrap_or(0)
+        };
+        usize::try_from(d.nbuffer).unwrap_or(0)
+            + usize::try_from(d.narena).unwrap_or(0)
+            + own_model
+            + 8 * (self.kp.len() * 3)
+    }
+}
+
 fn quat_of(q: &[f64]) -> DQuat {
     DQuat::from_xyzw(q[1], q[2], q[3], q[0])
 }
