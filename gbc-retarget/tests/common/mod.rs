@@ -1,3 +1,4 @@
+#![allow(dead_code)] // Each test binary uses a subset of the helpers.
 //! Helpers shared by the IK test binaries.
 use std::path::PathBuf;
 
