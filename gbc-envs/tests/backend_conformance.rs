@@ -10,20 +10,17 @@
 //!   for 20 s: root height within 3 cm of the start, feet sliding under 1 cm, both feet carrying
 //!   the weight.
 //!
-//! Gains for standing: PD alone cannot hold a humanoid with the training gains (ankles 20-40
-//! N m/rad): leaning by `d` about the ankles needs `m g h d` of ankle torque, so the two ankles
-//! together need `2 kp > m g h` (~620 N m/rad for H1-2, ~240 for G1) or the robot topples like
-//! an inverted pendulum in any correct simulator. The load-bearing joints (legs, torso/waist)
-//! get kp = 1000, kd = 20 (the MuJoCo reference bench's servos); the arms keep robot.toml's.
+//! Gains for standing: `gbc_envs::physics::standing_drives` (load-bearing joints at kp = 1000,
+//! kd = 20, the MuJoCo reference bench's servos; the arms keep robot.toml's).
 
 mod physics_common;
 
 use gbc_core::components::Components;
-use gbc_core::physics::{DofDrive, PhysicsOptions, RobotStateBatch};
+use gbc_core::physics::{PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::{Robot, UrdfOptions, load_robot, load_urdf_with};
 use gbc_envs::env::BackendKind;
-use gbc_envs::physics::build_backend;
 use gbc_envs::physics::fidelity::replay_fixture;
+use gbc_envs::physics::{build_backend, standing_drives};
 use physics_common::shared;
 use std::path::PathBuf;
 
@@ -87,27 +84,18 @@ fn standing_options(backend: BackendKind, r: &Robot) -> PhysicsOptions {
     }
 }
 
-fn standing_drives(r: &Robot) -> Vec<DofDrive> {
-    let mut drives = DofDrive::from_description(&r.resolved);
-    for (d, name) in drives.iter_mut().zip(r.model.dof_names()) {
-        if ["hip", "knee", "ankle", "torso", "waist"]
-            .iter()
-            .any(|w| name.contains(w))
-        {
-            d.stiffness = 1000.0;
-            d.damping = 20.0;
-            d.armature = d.armature.max(0.01);
-        }
-    }
-    drives
-}
-
 fn stands_for_20_s(backend: BackendKind, robot: &str) {
     let r = load_robot(&workspace().join(format!("assets/robots/{robot}/robot.toml"))).unwrap();
     let options = standing_options(backend, &r);
-    let mut sim = build_backend(backend, &r.model, &standing_drives(&r), &options, 1)
-        .unwrap()
-        .expect("backend compiled in");
+    let mut sim = build_backend(
+        backend,
+        &r.model,
+        &standing_drives(&r.resolved, &r.model),
+        &options,
+        1,
+    )
+    .unwrap()
+    .expect("backend compiled in");
     let mut c = sim.new_components();
     let q0: Vec<f32> = r.resolved.q0.iter().map(|&x| x as f32).collect();
     let h0 = r.resolved.default_root_height;

@@ -15,7 +15,7 @@
 
 use anyhow::{Context, Result, bail};
 use gbc_core::config::parse_toml;
-use gbc_core::physics::{DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
+use gbc_core::physics::{PhysicsBackend, PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::description::{RobotDescription, resolve};
 use gbc_core::robot::urdf::load_urdf;
 use gbc_envs::env::BackendKind;
@@ -124,15 +124,7 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
     // The standing setting (as in `tests/backend_conformance.rs` and MuJoCo's reference script):
     // the training ankle gains cannot hold the robot upright under PD alone (an inverted
     // pendulum needs `2 kp > m g h`), and a fallen robot would time a different contact load.
-    let mut drives = DofDrive::from_description(&res);
-    let load_bearing = regex::Regex::new("hip|knee|ankle|torso|waist")?;
-    for (d, name) in drives.iter_mut().zip(model.dof_names()) {
-        if load_bearing.is_match(name) {
-            d.stiffness = 1000.0;
-            d.damping = 20.0;
-            d.armature = d.armature.max(0.01);
-        }
-    }
+    let drives = gbc_envs::physics::standing_drives(&res, &model);
     let (mut sim, bytes_per_world): (Box<dyn PhysicsBackend>, usize) = match args.backend {
         BackendKind::Rapier => {
             let s = RapierBackend::build(&model, &drives, &opts, worlds)?;

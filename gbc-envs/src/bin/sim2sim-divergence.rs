@@ -20,7 +20,7 @@
 //!
 //! Both engines get the same options: 5 ms physics step, 4 per control step (50 Hz), 4
 //! substeps (MuJoCo integrates the PD stiffness explicitly and needs the 1.25 ms step for the
-//! stiff standing servos, see `tests/mujoco_backend.rs`). PD alone cannot hold a humanoid with
+//! stiff standing servos, see `tests/backend_conformance.rs`). PD alone cannot hold a humanoid with
 //! the training ankle gains (an inverted pendulum needs `2 kp > m g h` at the ankles), so the
 //! load-bearing joints (names containing hip, knee, ankle, torso, waist) get kp = 1000,
 //! kd = 20, as in the standing tests; `--training-gains` keeps the robot.toml gains instead.
@@ -171,20 +171,11 @@ fn sample(t: f64, a: &Components, b: &Components) -> Sample {
 
 /// Drives for the rollout (see the module documentation).
 fn drives(robot: &Robot, training_gains: bool) -> Vec<DofDrive> {
-    let mut drives = DofDrive::from_description(&robot.resolved);
-    if !training_gains {
-        for (d, name) in drives.iter_mut().zip(robot.model.dof_names()) {
-            if ["hip", "knee", "ankle", "torso", "waist"]
-                .iter()
-                .any(|w| name.contains(w))
-            {
-                d.stiffness = 1000.0;
-                d.damping = 20.0;
-                d.armature = d.armature.max(0.01);
-            }
-        }
+    if training_gains {
+        DofDrive::from_description(&robot.resolved)
+    } else {
+        gbc_envs::physics::standing_drives(&robot.resolved, &robot.model)
     }
-    drives
 }
 
 fn print_sample(s: &Sample) {
