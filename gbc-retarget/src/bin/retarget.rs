@@ -255,8 +255,9 @@ fn run() -> Result<i32> {
             let poses: Vec<_> = clips.iter().map(|c| clip_poses(c, 1)).collect();
             let te = pose_set(tch::Tensor::cat(&poses, 0), &model.calibration, &map);
             let row = |s: &PoseSetRef| error_stats(&model, &robot, &losses, s);
-            let te_errors =
-                gbc_retarget::ik::train::end_effector_errors(&model, &robot, &losses, &te)?;
+            // The network's answer on the test input, predicted once for every figure below.
+            let te_q = model.predict(&te.pose);
+            let te_errors = end_effector_errors_of(&robot, &losses, &te_q, &te.target)?;
             let mut table = serde_json::json!({"robot": robot.desc.name, "unit": "m",
                 "train": row(&tr)?, "val": row(&va)?,
                 "test": ErrorStats::of(&te_errors, te.len())});
@@ -276,7 +277,6 @@ fn run() -> Result<i32> {
             table["test_mean_per_link"] = per_link.into();
             // The network's answer as the dataset stores it: clamped to the URDF limits. A
             // network trained without `L_limit` can look better unclamped than it is.
-            let te_q = model.predict(&te.pose);
             let clamped = losses.clamp_to_limits(&te_q);
             let e = end_effector_errors_of(&robot, &losses, &clamped, &te.target)?;
             table["test_clamped"] = serde_json::to_value(ErrorStats::of(&e, te.len()))?;
@@ -293,7 +293,7 @@ fn run() -> Result<i32> {
             if floor {
                 // Per-frame optimisation from the network's answer: what the mapping table and
                 // the calibration allow at all.
-                let (va_q, te_q) = (model.predict(&va.pose), model.predict(&te.pose));
+                let va_q = model.predict(&va.pose);
                 let cfg = OptimizeConfig::default();
                 for (name, set, init) in [("val_floor", &va, va_q), ("test_floor", &te, te_q)] {
                     let q = optimize(&robot, &losses, w, set, Some(&init), &cfg)?;
