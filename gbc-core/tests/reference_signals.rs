@@ -131,6 +131,7 @@ const OFF: SignalOptions = SignalOptions {
     foot_ground: false,
     ground_height: 0.05,
     swing_clearance: 0.0,
+    support_gap_s: 0.0,
     source: String::new(),
 };
 
@@ -1042,4 +1043,99 @@ fn swing_clearance_lifts_a_skimming_swing_foot() {
     );
     let c = cleared.get("feet_contact").unwrap();
     assert!((0..n).all(|t| c[t * 2] == 1.0 && c[t * 2 + 1] == 0.0));
+}
+
+/// Walking's double support lost to retargeting: the left foot carries until frame 30, then
+/// lifts and moves on (a rolling origin, too fast to plant) while the right foot is still
+/// swinging, 3 mm up and cleared to 1 cm, and lands only at frame 40. Without support
+/// continuity no foot touches the ground in between; with it the left foot stays on the ground
+/// until the right lands, is labelled stance there, and is released over 0.1 s. A root that
+/// falls ballistically is flight and stays untouched.
+#[test]
+fn support_continuity_keeps_a_foot_on_the_ground_unless_the_root_flies() {
+    let m = biped();
+    let (fps, n) = (50.0f32, 80);
+    let nd = m.num_dofs();
+    let (lx, lz) = (dof(&m, "left_x_joint"), dof(&m, "left_z_joint"));
+    let (rx, rz) = (dof(&m, "right_x_joint"), dof(&m, "right_z_joint"));
+    let mut q = vec![0.0; n * nd];
+    for t in 0..n {
+        let s = t as f32 / fps;
+        let after = |t0: usize| (t as f32 - t0 as f32).max(0.0) / fps;
+        q[t * nd + lx] = 0.2 * after(30);
+        q[t * nd + lz] = (0.25 * after(30)).min(0.05);
+        q[t * nd + rx] = 0.3 * s.min(40.0 / fps) - 0.3;
+        q[t * nd + rz] = if t < 40 { 0.003 } else { 0.0 };
+    }
+    let level = Traj {
+        fps,
+        pos: vec![[0.0, 0.0, 0.52]; n],
+        quat: vec![[1.0, 0.0, 0.0, 0.0]; n],
+        q,
+    };
+    let opts = |gap: f32| SignalOptions {
+        ground: GroundAlign::Feet,
+        foot_ground: true,
+        contact_height: 0.005,
+        swing_clearance: 0.01,
+        support_gap_s: gap,
+        ..OFF
+    };
+    let soles = |clip: &ReferenceClip, t: usize| {
+        let z = |f: &str| clip.frame("link_pos_w", t).unwrap()[link(&m, f) * 3 + 2] - 0.02;
+        (z("left_foot"), z("right_foot"))
+    };
+    let lowest = |clip: &ReferenceClip, t: usize| {
+        let (l, r) = soles(clip, t);
+        l.min(r)
+    };
+    let plain = clip_from_trajectory(&m, &feet(&m), "gap", &level.view(), &opts(0.0)).unwrap();
+    let air: Vec<usize> = (0..n).filter(|&t| lowest(&plain, t) > 0.005).collect();
+    assert!(
+        air.len() >= 6 && air.iter().all(|t| (30..40).contains(t)),
+        "air frames without support continuity: {air:?}"
+    );
+    let kept = clip_from_trajectory(&m, &feet(&m), "gap", &level.view(), &opts(0.3)).unwrap();
+    let c = kept.get("feet_contact").unwrap();
+    for t in 0..n {
+        let h = lowest(&kept, t);
+        assert!(h.abs() < 1e-3, "frame {t}: lowest sole at {h}");
+    }
+    for &t in &air {
+        let (l, _) = soles(&kept, t);
+        assert!(
+            l.abs() < 1e-3 && c[t * 2] == 1.0,
+            "frame {t}: left sole {l}"
+        );
+    }
+    // Released over 0.1 s (5 frames): back on its path by frame 45, rising in between.
+    for t in 45..n {
+        assert!(
+            close(soles(&kept, t).0, soles(&plain, t).0, 1e-4),
+            "frame {t}"
+        );
+    }
+    for t in 40..45 {
+        assert!(soles(&kept, t + 1).0 > soles(&kept, t).0, "frame {t}");
+    }
+
+    // A root in free fall from frame 30 to 44 (gravity's parabola, 0.28 s, 9.6 cm high): a
+    // hop, which stays.
+    let mut flying = Traj {
+        pos: level.pos.clone(),
+        ..level
+    };
+    for (t, p) in flying.pos.iter_mut().enumerate() {
+        let tau = (t as f32 - 30.0) / fps;
+        if (30..=44).contains(&t) {
+            p[2] += 0.5 * 9.81 * tau * (0.28 - tau);
+        }
+    }
+    let a = clip_from_trajectory(&m, &feet(&m), "fly", &flying.view(), &opts(0.0)).unwrap();
+    let b = clip_from_trajectory(&m, &feet(&m), "fly", &flying.view(), &opts(0.3)).unwrap();
+    assert_eq!(a.get("link_pos_w").unwrap(), b.get("link_pos_w").unwrap());
+    assert_eq!(
+        a.get("feet_contact").unwrap(),
+        b.get("feet_contact").unwrap()
+    );
 }

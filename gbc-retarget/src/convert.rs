@@ -145,6 +145,78 @@ fn core(name: &str, field: &str, e: gbc_core::CoreError) -> RetargetError {
     }
 }
 
+/// Results tagged with the index of their item.
+type Indexed<R> = Vec<(usize, R)>;
+
+/// `f` over `items` with one [`Converter`] per worker thread, each with its own copy of the
+/// network and one intra-op thread (the global torch setting is restored afterwards); results
+/// in the order of `items`, and the same whatever `workers` is, since each item runs whole on
+/// one thread. Measured on the library at 60 fps (2-core EPYC): the network takes 0.32 s per
+/// minute of motion on one thread, where two intra-op threads on the same batches gain ~20 %;
+/// two clips at a time use both cores fully.
+pub fn par_convert<T, R, F>(
+    robot: &Robot,
+    model: &IkModel,
+    items: &[T],
+    workers: usize,
+    f: F,
+) -> Result<Vec<R>>
+where
+    T: Sync,
+    R: Send,
+    F: Fn(&Converter, &T) -> R + Sync,
+{
+    let workers = workers.clamp(1, items.len().max(1));
+    if workers == 1 {
+        let conv = Converter::new(robot, model)?;
+        return Ok(items.iter().map(|x| f(&conv, x)).collect());
+    }
+    let models = (0..workers)
+        .map(|_| model.try_clone(robot))
+        .collect::<Result<Vec<_>>>()?;
+    let prev = tch::get_num_threads();
+    tch::set_num_threads(1);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let parts: Vec<std::thread::Result<Result<Indexed<R>>>> = std::thread::scope(|s| {
+        let handles: Vec<_> = models
+            .into_iter()
+            .map(|m| {
+                let (next, f) = (&next, &f);
+                s.spawn(move || -> Result<Indexed<R>> {
+                    // OpenMP's thread count is per thread: a new thread would start teams of
+                    // every core.
+                    tch::set_num_threads(1);
+                    let conv = Converter::new(robot, &m)?;
+                    let mut out = vec![];
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(x) = items.get(i) else { break };
+                        out.push((i, f(&conv, x)));
+                    }
+                    Ok(out)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join()).collect()
+    });
+    tch::set_num_threads(prev);
+    let mut all = Vec::with_capacity(items.len());
+    for p in parts {
+        match p {
+            Ok(r) => all.extend(r?),
+            Err(_) => {
+                return Err(RetargetError::Invalid {
+                    path: format!("<robot {}>", robot.desc.name).into(),
+                    field: "conversion worker".into(),
+                    msg: "a conversion thread panicked".into(),
+                });
+            }
+        }
+    }
+    all.sort_by_key(|(i, _)| *i);
+    Ok(all.into_iter().map(|(_, r)| r).collect())
+}
+
 /// Lower and upper position limits per DoF, in the robot's DoF order.
 pub(crate) fn dof_limits(robot: &Robot) -> (Vec<f32>, Vec<f32>) {
     let m = &robot.model;

@@ -262,3 +262,29 @@ fn the_stream_command_answers_udp_datagrams() {
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("stream_latency_p99_ms"), "{stderr}");
 }
+
+/// Converting clips on several worker threads (each with its own copy of the network) gives
+/// exactly the joints of one converter in sequence, in the order of the inputs.
+#[test]
+fn parallel_conversion_equals_the_sequential_one() {
+    let robot = robot();
+    let model = model(&robot);
+    let skel = HumanSkeleton::default();
+    let clips: Vec<_> = ["walk", "squat", "wave"]
+        .iter()
+        .map(|n| library::generate_with(n, &skel, 30.0).unwrap())
+        .collect();
+    let conv = Converter::new(&robot, &model).unwrap();
+    let one: Vec<Vec<f32>> = clips
+        .iter()
+        .map(|c| conv.raw_clip(c, &c.name).unwrap().traj.dof_pos)
+        .collect();
+    let par = gbc_retarget::convert::par_convert(&robot, &model, &clips, 2, |c, clip| {
+        c.raw_clip(clip, &clip.name).map(|r| r.traj.dof_pos)
+    })
+    .unwrap();
+    assert_eq!(par.len(), 3);
+    for (i, (a, b)) in one.iter().zip(par).enumerate() {
+        assert_eq!(a, &b.unwrap(), "clip {i}");
+    }
+}

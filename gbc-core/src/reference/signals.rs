@@ -76,6 +76,17 @@ pub struct SignalOptions {
     /// to it through its leg's joints. A retargeted swing foot skims the ground as low as the
     /// planted one, and a simulator sees a foot scuffing the ground where the labels say swing.
     pub swing_clearance: f32,
+    /// Support continuity (s, with `foot_ground`; 0: off): a run of frames shorter than this
+    /// in which no foot touches the ground (every lowest point above `contact_height`) while
+    /// the root does not fall ballistically (its mean vertical acceleration above -g/2) is
+    /// double support that retargeting lost, not flight: the robot's foot is shorter than the
+    /// human's, so rolling about the human's ball lifts the robot's toe before the other foot
+    /// lands (measured on the library's `walk` for H1-2: no foot on the ground in 14.5 % of
+    /// the frames, 6 frames per step at 50 fps). The foot that carried the frame before the
+    /// run is lowered onto the ground through its leg's joints, orientation as retargeted,
+    /// until the run ends, then released over `SUPPORT_RELEASE_S`. Running's flight (a
+    /// ballistic root) stays.
+    pub support_gap_s: f32,
     /// Free-form provenance stored in the clip.
     pub source: String,
 }
@@ -94,6 +105,7 @@ impl Default for SignalOptions {
             foot_ground: false,
             ground_height: 0.05,
             swing_clearance: 0.0,
+            support_gap_s: 0.0,
             source: String::new(),
         }
     }
@@ -326,6 +338,8 @@ pub fn clip_from_trajectory_with_info(
         ground_stance_feet(&mut pos, &mut poses, &mut foot_low, feet.len(), nl, opts);
     }
     let stance_slide = lock_stance_feet(&mut pos, &mut poses, &foot_low, feet, nl, dt, opts);
+    // Samples (frame * feet + foot) whose foot support continuity put on the ground.
+    let mut kept: Vec<usize> = vec![];
     if opts.foot_ground && opts.ground == GroundAlign::Feet {
         let planted = Planting {
             model,
@@ -350,6 +364,9 @@ pub fn clip_from_trajectory_with_info(
             &mut foot_low,
             Some(&stance),
         )?;
+        if opts.support_gap_s > 0.0 {
+            kept = planted.keep_support(&pos, &quat, &mut dof_pos, &mut poses, &mut foot_low)?;
+        }
     }
 
     // Root signals.
@@ -384,7 +401,12 @@ pub fn clip_from_trajectory_with_info(
     let link_lin_vel_w = diff_flat(&link_pos_w, nl * 3, dt);
 
     let nf = feet.len();
-    let contact = contact_labels(&poses, &foot_low, feet, nl, dt, traj.fps, opts);
+    let mut contact = contact_labels(&poses, &foot_low, feet, nl, dt, traj.fps, opts);
+    // A foot kept as the only support is in contact although its origin moves (it rolls about
+    // its toe).
+    for &i in &kept {
+        contact[i] = 1.0;
+    }
     let mut phase = vec![0.0f32; n * nf * 2];
     let mut touchdowns = Vec::with_capacity(nf);
     for k in 0..nf {
@@ -534,6 +556,9 @@ fn ground_stance_feet(
     }
 }
 
+/// How long the support kept by [`SignalOptions::support_gap_s`] takes to release (s).
+pub const SUPPORT_RELEASE_S: f32 = 0.1;
+
 /// Damped least-squares iterations of leg planting.
 const PLANT_ITERATIONS: usize = 2;
 
@@ -555,21 +580,12 @@ struct Planting<'a> {
 }
 
 impl Planting<'_> {
-    fn plant(
-        &self,
-        pos: &[[f32; 3]],
-        quat: &[[f32; 4]],
-        dof_pos: &mut [f32],
-        poses: &mut [f32],
-        foot_low: &mut [f32],
-        stance: Option<&[f32]>,
-    ) -> Result<()> {
+    /// The DoFs from `foot` up to the root (the leg), in that order.
+    fn leg_chains(&self) -> Vec<Vec<usize>> {
         let m = self.model;
-        let (n, nd, nl, nf) = (pos.len(), m.num_dofs(), m.links.len(), self.feet.len());
         let dof_of_joint: std::collections::HashMap<usize, usize> =
             m.dofs.iter().enumerate().map(|(d, &j)| (j, d)).collect();
-        let chains: Vec<Vec<usize>> = self
-            .feet
+        self.feet
             .iter()
             .map(|&f| {
                 let mut chain = vec![];
@@ -582,7 +598,174 @@ impl Planting<'_> {
                 }
                 chain
             })
-            .collect();
+            .collect()
+    }
+
+    /// Moves link `f`'s origin towards `goal` with its orientation kept at `r0` through the
+    /// DoFs of `chain` (damped least squares, finite-difference Jacobian, joint limits
+    /// respected); `frame` is scratch for one frame's link poses.
+    #[allow(clippy::too_many_arguments)]
+    fn reach(
+        &self,
+        chain: &[usize],
+        root: &[f32; 7],
+        q: &mut [f32],
+        f: usize,
+        goal: [f32; 3],
+        r0: [f32; 4],
+        frame: &mut [f32],
+        iterations: usize,
+    ) -> Result<()> {
+        let m = self.model;
+        let pose = |frame: &[f32]| {
+            let o = f * POSE_DIM;
+            (
+                [frame[o], frame[o + 1], frame[o + 2]],
+                [frame[o + 3], frame[o + 4], frame[o + 5], frame[o + 6]],
+            )
+        };
+        for _ in 0..iterations {
+            self.tree.forward_batch(Some(root), q, frame)?;
+            let (p, r) = pose(frame);
+            let dr = quat_to_rotvec(quat_mul(r0, quat_conj(r)));
+            let e = [
+                goal[0] - p[0],
+                goal[1] - p[1],
+                goal[2] - p[2],
+                dr[0],
+                dr[1],
+                dr[2],
+            ];
+            let eps = 1e-3f32;
+            let mut jac = vec![[0.0f32; 6]; chain.len()];
+            for (i, &d) in chain.iter().enumerate() {
+                let keep = q[d];
+                q[d] = keep + eps;
+                self.tree.forward_batch(Some(root), q, frame)?;
+                q[d] = keep;
+                let (pe, re) = pose(frame);
+                let de = quat_to_rotvec(quat_mul(re, quat_conj(r)));
+                jac[i] = [
+                    (pe[0] - p[0]) / eps,
+                    (pe[1] - p[1]) / eps,
+                    (pe[2] - p[2]) / eps,
+                    de[0] / eps,
+                    de[1] / eps,
+                    de[2] / eps,
+                ];
+            }
+            for (i, dq) in damped_least_squares(&jac, &e, 1e-4).iter().enumerate() {
+                let d = chain[i];
+                let lim = &m.joints[m.dofs[d]].limits;
+                q[d] = (q[d] + dq).clamp(lim.lower as f32, lim.upper as f32);
+            }
+        }
+        Ok(())
+    }
+
+    /// Support continuity (see [`SignalOptions::support_gap_s`]).
+    fn keep_support(
+        &self,
+        pos: &[[f32; 3]],
+        quat: &[[f32; 4]],
+        dof_pos: &mut [f32],
+        poses: &mut [f32],
+        foot_low: &mut [f32],
+    ) -> Result<Vec<usize>> {
+        let m = self.model;
+        let (n, nd, nl, nf) = (pos.len(), m.num_dofs(), m.links.len(), self.feet.len());
+        if nf == 0 || n < 3 {
+            return Ok(vec![]);
+        }
+        let chains = self.leg_chains();
+        let max_run = (self.opts.support_gap_s / self.dt).round() as usize;
+        let release = ((SUPPORT_RELEASE_S / self.dt).round() as usize).max(1);
+        let airborne = |foot_low: &[f32], t: usize| {
+            foot_low[t * nf..(t + 1) * nf]
+                .iter()
+                .all(|&h| h > self.opts.contact_height)
+        };
+        let z_acc = |t: usize| {
+            let t = t.clamp(1, n - 2);
+            (pos[t + 1][2] - 2.0 * pos[t][2] + pos[t - 1][2]) / (self.dt * self.dt)
+        };
+        // (frame, foot, weight) of every correction, found before any is applied.
+        let mut todo: Vec<(usize, usize, f32)> = vec![];
+        let mut t = 1;
+        while t < n {
+            if !airborne(foot_low, t) || airborne(foot_low, t - 1) {
+                t += 1;
+                continue;
+            }
+            let a = t;
+            let mut b = a;
+            while b < n && airborne(foot_low, b) {
+                b += 1;
+            }
+            let acc = (a..b).map(z_acc).sum::<f32>() / (b - a) as f32;
+            if b - a <= max_run && acc > -0.5 * 9.81 {
+                let prev = &foot_low[(a - 1) * nf..a * nf];
+                let k = (0..nf)
+                    .min_by(|&i, &j| prev[i].total_cmp(&prev[j]))
+                    .unwrap_or(0);
+                todo.extend((a..b).map(|t| (t, k, 1.0)));
+                todo.extend(
+                    (b..(b + release).min(n))
+                        .map(|t| (t, k, 1.0 - (t + 1 - b) as f32 / (release + 1) as f32)),
+                );
+            }
+            t = b;
+        }
+        let mut frame = vec![0.0f32; nl * POSE_DIM];
+        let mut root = [0.0f32; 7];
+        let mut kept = vec![];
+        for (t, k, w) in todo {
+            if w >= 1.0 {
+                kept.push(t * nf + k);
+            }
+            let f = self.feet[k];
+            let h = foot_low[t * nf + k];
+            if h <= 0.0 || chains[k].is_empty() {
+                continue;
+            }
+            root[..3].copy_from_slice(&pos[t]);
+            root[3..].copy_from_slice(&quat[t]);
+            let o = (t * nl + f) * POSE_DIM;
+            let p0 = [poses[o], poses[o + 1], poses[o + 2]];
+            let r0 = [poses[o + 3], poses[o + 4], poses[o + 5], poses[o + 6]];
+            let q = &mut dof_pos[t * nd..(t + 1) * nd];
+            let goal = [p0[0], p0[1], p0[2] - w * h];
+            // More iterations than planting: the lowered foot must end on the ground (a
+            // simulator sees a sole 0.3 mm up, two iterations' residual, as no contact).
+            self.reach(&chains[k], &root, q, f, goal, r0, &mut frame, 6)?;
+            self.tree.forward_batch(Some(&root), q, &mut frame)?;
+            let o = t * nl * POSE_DIM;
+            poses[o..o + nl * POSE_DIM].copy_from_slice(&frame);
+            for (j, &g) in self.feet.iter().enumerate() {
+                let o = g * POSE_DIM;
+                let p = [frame[o], frame[o + 1], frame[o + 2]];
+                let r = [frame[o + 3], frame[o + 4], frame[o + 5], frame[o + 6]];
+                foot_low[t * nf + j] = self.foot_points[j]
+                    .iter()
+                    .map(|(c, rad)| p[2] + quat_rotate(r, *c)[2] - rad)
+                    .fold(f32::INFINITY, f32::min);
+            }
+        }
+        Ok(kept)
+    }
+
+    fn plant(
+        &self,
+        pos: &[[f32; 3]],
+        quat: &[[f32; 4]],
+        dof_pos: &mut [f32],
+        poses: &mut [f32],
+        foot_low: &mut [f32],
+        stance: Option<&[f32]>,
+    ) -> Result<()> {
+        let m = self.model;
+        let (n, nd, nl, nf) = (pos.len(), m.num_dofs(), m.links.len(), self.feet.len());
+        let chains = self.leg_chains();
         let band = self.opts.foot_lock_band.max(1e-6);
         let v_slow = self.opts.contact_speed.max(1e-6);
         let frame_pose = |poses: &[f32], t: usize, l: usize| {
@@ -667,43 +850,16 @@ impl Planting<'_> {
                     }
                     continue;
                 }
-                for _ in 0..PLANT_ITERATIONS {
-                    self.tree.forward_batch(Some(&root), q, &mut frame)?;
-                    let (p, r) = frame_pose(&frame, 0, f);
-                    let dr = quat_to_rotvec(quat_mul(r0, quat_conj(r)));
-                    let e = [
-                        goal[0] - p[0],
-                        goal[1] - p[1],
-                        goal[2] - p[2],
-                        dr[0],
-                        dr[1],
-                        dr[2],
-                    ];
-                    let c = &chains[k];
-                    let eps = 1e-3f32;
-                    let mut jac = vec![[0.0f32; 6]; c.len()];
-                    for (i, &d) in c.iter().enumerate() {
-                        let keep = q[d];
-                        q[d] = keep + eps;
-                        self.tree.forward_batch(Some(&root), q, &mut frame)?;
-                        q[d] = keep;
-                        let (pe, re) = frame_pose(&frame, 0, f);
-                        let de = quat_to_rotvec(quat_mul(re, quat_conj(r)));
-                        jac[i] = [
-                            (pe[0] - p[0]) / eps,
-                            (pe[1] - p[1]) / eps,
-                            (pe[2] - p[2]) / eps,
-                            de[0] / eps,
-                            de[1] / eps,
-                            de[2] / eps,
-                        ];
-                    }
-                    for (i, dq) in damped_least_squares(&jac, &e, 1e-4).iter().enumerate() {
-                        let d = c[i];
-                        let lim = &m.joints[m.dofs[d]].limits;
-                        q[d] = (q[d] + dq).clamp(lim.lower as f32, lim.upper as f32);
-                    }
-                }
+                self.reach(
+                    &chains[k],
+                    &root,
+                    q,
+                    f,
+                    goal,
+                    r0,
+                    &mut frame,
+                    PLANT_ITERATIONS,
+                )?;
                 self.tree.forward_batch(Some(&root), q, &mut frame)?;
                 let o = t * nl * POSE_DIM;
                 poses[o..o + nl * POSE_DIM].copy_from_slice(&frame);

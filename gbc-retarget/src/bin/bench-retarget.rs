@@ -13,7 +13,8 @@
 //!   default 250 = 5 s at 50 fps) written to a temporary folder.
 //!
 //! `cargo run --release -p gbc-retarget --bin bench-retarget [robot=h1_2] [frames=250]
-//! [threads=1] [checkpoint=runs/cache/ik/....safetensors]`
+//! [threads=1] [workers=N] [checkpoint=runs/cache/ik/....safetensors]` (`workers`: clips converted
+//! at a time, default one per core; `threads`: torch intra-op threads when `workers=1`)
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -26,7 +27,7 @@ use gbc_core::reference::signals::{SignalOptions, Trajectory, clip_from_trajecto
 use gbc_core::reference::{Manifest, ReferenceDataset};
 use gbc_core::robot::load_robot;
 use gbc_retarget::calibration::{CalibrationConfig, calibrate_cached};
-use gbc_retarget::convert::{ConvertConfig, Converter, finish_clip};
+use gbc_retarget::convert::{ConvertConfig, Converter, finish_clip, par_convert};
 use gbc_retarget::human::skeleton::HumanSkeleton;
 use gbc_retarget::ik::train::{IkConfig, IkModel};
 use gbc_retarget::motion::library;
@@ -48,6 +49,12 @@ fn main() -> Result<()> {
         // (OpenMP spin-waits against the other processes).
         .unwrap_or(1);
     tch::set_num_threads(threads);
+    let workers: usize = args
+        .take_parsed("workers")?
+        .unwrap_or_else(rayon::current_num_threads);
+    if workers < 1 {
+        anyhow::bail!("workers={workers}: at least 1");
+    }
     let toml_path = PathBuf::from(format!("assets/robots/{name}/robot.toml"));
     let robot = load_robot(&toml_path).with_context(|| toml_path.display().to_string())?;
 
@@ -85,11 +92,13 @@ fn main() -> Result<()> {
     );
     let conv = Converter::new(&robot, &model)?;
     let cfg = ConvertConfig::default();
+    // Clips in parallel as `retarget` converts them (`workers=`, default one per core).
     let t = Instant::now();
-    let raws = clips
-        .iter()
-        .map(|c| conv.raw_clip(c, &c.name))
-        .collect::<gbc_retarget::Result<Vec<_>>>()?;
+    let raws = par_convert(&robot, &model, &clips, workers, |c, clip| {
+        c.raw_clip(clip, &clip.name)
+    })?
+    .into_iter()
+    .collect::<gbc_retarget::Result<Vec<_>>>()?;
     let ik_s = t.elapsed().as_secs_f64();
     let fin = conv.finisher();
     let t = Instant::now();

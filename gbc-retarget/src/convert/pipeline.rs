@@ -423,13 +423,24 @@ pub fn run(spec: &RunSpec) -> Result<RunReport> {
         plot: None,
     };
 
-    // Stage 1, in sequence: reading and IK (tch parallelizes inside).
+    // Stage 1: reading and IK, clips in parallel (one network copy per core, see
+    // `par_convert`), results in job order.
     let conv = Converter::new(robot, &model)?;
     let t_ik = Instant::now();
     let bar = gbc_core::logging::progress_bar(pending.len() as u64, "IK");
+    let results = crate::convert::par_convert(
+        robot,
+        &model,
+        &pending,
+        rayon::current_num_threads(),
+        |c, job| {
+            let r = load_motion(&job.source).and_then(|m| c.raw_clip(&m, &job.name));
+            bar.inc(1);
+            r
+        },
+    )?;
     let mut raws: Vec<(Job, RawClip)> = vec![];
-    for job in &pending {
-        let r = load_motion(&job.source).and_then(|m| conv.raw_clip(&m, &job.name));
+    for (job, r) in pending.iter().zip(results) {
         match r {
             Ok(raw) => raws.push((job.clone(), raw)),
             Err(e) => {
@@ -437,7 +448,6 @@ pub fn run(spec: &RunSpec) -> Result<RunReport> {
                 outcomes.push(failed(job, e.to_string()));
             }
         }
-        bar.inc(1);
     }
     bar.finish_and_clear();
     let ik_s = t_ik.elapsed().as_secs_f64();

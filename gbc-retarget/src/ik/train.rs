@@ -125,6 +125,14 @@ impl IkModel {
         }
     }
 
+    /// An independent copy with its own weight storage, for inference on another thread (a
+    /// `tch::Tensor` may move between threads, not be shared by them).
+    pub fn try_clone(&self, robot: &Robot) -> Result<IkModel> {
+        let mut m = IkModel::new(robot, self.calibration.clone(), self.config.clone());
+        m.vs.copy(&self.vs)?;
+        Ok(m)
+    }
+
     /// Joint positions `[B, dof]` for body poses `[B, 22, 3]` (no grad), any `B`.
     ///
     /// Large batches go through in chunks of [`PREDICT_CHUNK`] poses: a chunk's activations
