@@ -1,6 +1,9 @@
 //! Simulator benchmark: single-thread speed of a standing humanoid (and MuJoCo's on the same
 //! machine), batched throughput, memory per world and fixture fidelity. One JSON line per
 //! figure: `{"bench": "sim", "figure": ..., "value": ..., "unit": ..., "robot": ...}`.
+//! Memory per world: `bytes_per_world` (what the backend allocates, plus the components) and
+//! `resident_bytes_per_world` (the growth of the process's resident memory over building and
+//! stepping the batch, divided by the worlds).
 //!
 //! ```text
 //! bench-sim [--robot-toml assets/robots/h1_2/robot.toml] [--urdf PATH] [--fixture PATH]
@@ -251,6 +254,7 @@ fn main() -> Result<()> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads)
         .build()?;
+    let rss0 = resident_bytes();
     let (mut batch, _) = standing(&args, args.worlds, PhysicsOptions::default().decimation)?;
     let control_steps = 10usize;
     let elapsed = pool.install(|| {
@@ -281,6 +285,16 @@ fn main() -> Result<()> {
     );
     let bytes = batch.bytes_per_world + batch.comps.bytes_per_env();
     emit("bytes_per_world", bytes as f64, "B", &robot);
+    // What the worlds hold in memory after stepping, as the kernel counts it: MuJoCo reserves
+    // a large arena per world (in `bytes_per_world`) and touches little of it.
+    if let (Some(a), Some(b)) = (rss0, resident_bytes()) {
+        emit(
+            "resident_bytes_per_world",
+            b.saturating_sub(a) as f64 / args.worlds.max(1) as f64,
+            "B",
+            &robot,
+        );
+    }
 
     for (name, urdf, fixture) in &args.fixtures {
         let model = load_urdf(urdf)?;
@@ -296,4 +310,11 @@ fn main() -> Result<()> {
         emit("fixed_base_step_us", r.step_seconds * 1e6, "us", name);
     }
     Ok(())
+}
+
+/// Resident set size of this process (Linux `/proc/self/statm`, 4 KiB pages), `None` elsewhere.
+fn resident_bytes() -> Option<u64> {
+    let statm = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: u64 = statm.split_whitespace().nth(1)?.parse().ok()?;
+    Some(pages * 4096)
 }
