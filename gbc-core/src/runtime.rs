@@ -33,3 +33,24 @@ pub fn ensure_passive_omp() {
         }
     }
 }
+
+/// Keeps freed memory in the process instead of handing it back to the kernel (glibc only;
+/// elsewhere a no-op).
+///
+/// glibc serves allocations above its mmap threshold (128 KiB, adapting up to 32 MiB) with
+/// fresh `mmap`s and unmaps them on free, and trims the heap top above 128 KiB; libtorch's CPU
+/// allocator has no cache of its own. A training step allocates and frees the same large
+/// activations over and over, so every one came back as new pages the kernel had to fault in
+/// and zero: 18 % of a PPO update of the MMTransformer in the kernel (`perf`, clear_page and
+/// page faults). Here large blocks come from the heap (`M_MMAP_MAX` 0) and the heap is trimmed
+/// only above 2 GiB: the same update 48.7 -> 30.5 s on one thread (measured, 2-core EPYC), at
+/// a higher resident high-water mark (1.8 -> 2.1 GB in that benchmark). Call it first in
+/// `main`, before large allocations; it changes nothing that was already allocated.
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `mallopt` only sets allocator parameters; it is thread-safe in glibc.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}

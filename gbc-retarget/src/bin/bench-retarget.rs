@@ -39,6 +39,7 @@ fn emit(figure: &str, value: f64, unit: &str) {
 }
 
 fn main() -> Result<()> {
+    gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
     let name = args.take_string("robot").unwrap_or_else(|| "h1_2".into());

@@ -85,6 +85,7 @@ fn read_inputs(input: &str) -> Result<Vec<MotionClip>> {
 }
 
 fn main() -> Result<()> {
+    gbc_core::runtime::tune_allocator();
     match run() {
         Ok(code) => std::process::exit(code),
         Err(e) => {

@@ -164,6 +164,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     let args = parse()?;
     seed_torch(0, args.threads);

@@ -14,6 +14,7 @@ use tch::{Device, Kind, Tensor};
 
 fn main() -> anyhow::Result<()> {
     gbc_core::runtime::ensure_passive_omp();
+    gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     let mut cli = CliArgs::parse(std::env::args().skip(1))?;
     let steps = cli

@@ -46,6 +46,7 @@ use tasks::config::{LoadedTask, TaskConfig, load_task, robot_toml};
 
 fn main() -> ExitCode {
     gbc_core::runtime::ensure_passive_omp();
+    gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     match run() {
         Ok(()) => ExitCode::SUCCESS,

@@ -34,6 +34,7 @@ use tch::Tensor;
 
 fn main() -> ExitCode {
     gbc_core::runtime::ensure_passive_omp();
+    gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     match run() {
         Ok(()) => ExitCode::SUCCESS,
