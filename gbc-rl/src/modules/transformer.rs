@@ -272,9 +272,12 @@ impl MultiHeadAttention {
             .forward_mixed(x, bf16)
             .view([-1, l, 3, h, dh])
             .permute([2, 0, 3, 1, 4]);
-        let mut q = qkv.get(0);
-        let k = qkv.get(1);
-        let v = qkv.get(2);
+        // `unbind`, not three `get`s: the backward of each `get` zero-fills a gradient of the
+        // whole `qkv` and copies its slice in; `unbind`'s stacks the three once.
+        let mut parts = qkv.unbind(0).into_iter();
+        let (Some(mut q), Some(k), Some(v)) = (parts.next(), parts.next(), parts.next()) else {
+            unreachable!("qkv has 3 parts along dim 0")
+        };
         let lq = match queries {
             Some(n) => {
                 q = q.narrow(2, 0, n);
