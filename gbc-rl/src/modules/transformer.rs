@@ -191,7 +191,11 @@ impl LayerNorm {
     /// autograd reductions of a plain multiply-add do not.
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let d = self.weight.size()[0];
-        x.layer_norm::<Tensor>([d], None, None, Self::EPS, false) * &self.weight + &self.bias
+        // One fused multiply-add (`bias + ln * weight`) rather than a multiply, then an add.
+        self.bias.addcmul(
+            &x.layer_norm::<Tensor>([d], None, None, Self::EPS, false),
+            &self.weight,
+        )
     }
 }
 
