@@ -182,9 +182,11 @@ pub fn contact_consistency_with(
             link_quat[4 * o + 2],
             link_quat[4 * o + 3],
         ];
-        pts.iter()
-            .map(|(c, r)| (p[2] + quat_rotate(q, *c)[2] - r) as f64)
-            .fold(f64::INFINITY, f64::min)
+        f64::from(gbc_core::reference::signals::lowest_point(
+            [p[0], p[1], p[2]],
+            q,
+            pts,
+        ))
     };
     let (mut max_pen, mut h_label_only, mut h_sim_only) = (0.0f64, vec![], vec![]);
     let mut comps: Components = sim.new_components();

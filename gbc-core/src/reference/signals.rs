@@ -284,12 +284,8 @@ pub fn clip_from_trajectory_with_info(
         })
         .collect();
     let lowest = |link: usize, pts: &[([f32; 3], f32)], t: usize| -> f32 {
-        let o = (t * nl + link) * POSE_DIM;
-        let p = [poses[o], poses[o + 1], poses[o + 2]];
-        let q = [poses[o + 3], poses[o + 4], poses[o + 5], poses[o + 6]];
-        pts.iter()
-            .map(|(c, r)| p[2] + quat_rotate(q, *c)[2] - r)
-            .fold(f32::INFINITY, f32::min)
+        let (p, q) = link_pose(&poses, t * nl + link);
+        lowest_point(p, q, pts)
     };
     let mut foot_low = vec![0.0f32; n * feet.len()];
     for t in 0..n {
@@ -556,6 +552,23 @@ fn ground_stance_feet(
     }
 }
 
+/// Position and orientation of pose slot `i` (`frame * links + link`) of `[.., 7]` poses.
+fn link_pose(poses: &[f32], i: usize) -> ([f32; 3], [f32; 4]) {
+    let o = i * POSE_DIM;
+    (
+        [poses[o], poses[o + 1], poses[o + 2]],
+        [poses[o + 3], poses[o + 4], poses[o + 5], poses[o + 6]],
+    )
+}
+
+/// Height of the lowest of a link's support points `pts` (from [`support_points`]) at pose
+/// `(p, q)`.
+pub fn lowest_point(p: [f32; 3], q: [f32; 4], pts: &[([f32; 3], f32)]) -> f32 {
+    pts.iter()
+        .map(|(c, r)| p[2] + quat_rotate(q, *c)[2] - r)
+        .fold(f32::INFINITY, f32::min)
+}
+
 /// How long the support kept by [`SignalOptions::support_gap_s`] takes to release (s).
 pub const SUPPORT_RELEASE_S: f32 = 0.1;
 
@@ -617,13 +630,7 @@ impl Planting<'_> {
         iterations: usize,
     ) -> Result<()> {
         let m = self.model;
-        let pose = |frame: &[f32]| {
-            let o = f * POSE_DIM;
-            (
-                [frame[o], frame[o + 1], frame[o + 2]],
-                [frame[o + 3], frame[o + 4], frame[o + 5], frame[o + 6]],
-            )
-        };
+        let pose = |frame: &[f32]| link_pose(frame, f);
         for _ in 0..iterations {
             self.tree.forward_batch(Some(root), q, frame)?;
             let (p, r) = pose(frame);
@@ -659,6 +666,28 @@ impl Planting<'_> {
                 let lim = &m.joints[m.dofs[d]].limits;
                 q[d] = (q[d] + dq).clamp(lim.lower as f32, lim.upper as f32);
             }
+        }
+        Ok(())
+    }
+
+    /// Writes frame `t`'s link poses for joint positions `q` into `poses` and its feet's lowest
+    /// points into `foot_low`; `frame` is scratch for one frame's link poses.
+    fn store_frame(
+        &self,
+        t: usize,
+        root: &[f32; 7],
+        q: &[f32],
+        frame: &mut [f32],
+        poses: &mut [f32],
+        foot_low: &mut [f32],
+    ) -> Result<()> {
+        self.tree.forward_batch(Some(root), q, frame)?;
+        let len = frame.len();
+        poses[t * len..(t + 1) * len].copy_from_slice(frame);
+        let nf = self.feet.len();
+        for (j, &g) in self.feet.iter().enumerate() {
+            let (p, r) = link_pose(frame, g);
+            foot_low[t * nf + j] = lowest_point(p, r, &self.foot_points[j]);
         }
         Ok(())
     }
@@ -730,26 +759,13 @@ impl Planting<'_> {
             }
             root[..3].copy_from_slice(&pos[t]);
             root[3..].copy_from_slice(&quat[t]);
-            let o = (t * nl + f) * POSE_DIM;
-            let p0 = [poses[o], poses[o + 1], poses[o + 2]];
-            let r0 = [poses[o + 3], poses[o + 4], poses[o + 5], poses[o + 6]];
+            let (p0, r0) = link_pose(poses, t * nl + f);
             let q = &mut dof_pos[t * nd..(t + 1) * nd];
             let goal = [p0[0], p0[1], p0[2] - w * h];
             // More iterations than planting: the lowered foot must end on the ground (a
             // simulator sees a sole 0.3 mm up, two iterations' residual, as no contact).
             self.reach(&chains[k], &root, q, f, goal, r0, &mut frame, 6)?;
-            self.tree.forward_batch(Some(&root), q, &mut frame)?;
-            let o = t * nl * POSE_DIM;
-            poses[o..o + nl * POSE_DIM].copy_from_slice(&frame);
-            for (j, &g) in self.feet.iter().enumerate() {
-                let o = g * POSE_DIM;
-                let p = [frame[o], frame[o + 1], frame[o + 2]];
-                let r = [frame[o + 3], frame[o + 4], frame[o + 5], frame[o + 6]];
-                foot_low[t * nf + j] = self.foot_points[j]
-                    .iter()
-                    .map(|(c, rad)| p[2] + quat_rotate(r, *c)[2] - rad)
-                    .fold(f32::INFINITY, f32::min);
-            }
+            self.store_frame(t, &root, q, &mut frame, poses, foot_low)?;
         }
         Ok(kept)
     }
@@ -768,17 +784,7 @@ impl Planting<'_> {
         let chains = self.leg_chains();
         let band = self.opts.foot_lock_band.max(1e-6);
         let v_slow = self.opts.contact_speed.max(1e-6);
-        let frame_pose = |poses: &[f32], t: usize, l: usize| {
-            let o = (t * nl + l) * POSE_DIM;
-            let p = [poses[o], poses[o + 1], poses[o + 2]];
-            let q = [poses[o + 3], poses[o + 4], poses[o + 5], poses[o + 6]];
-            (p, q)
-        };
-        let low = |p: [f32; 3], q: [f32; 4], pts: &[([f32; 3], f32)]| {
-            pts.iter()
-                .map(|(c, r)| p[2] + quat_rotate(q, *c)[2] - r)
-                .fold(f32::INFINITY, f32::min)
-        };
+        let frame_pose = |poses: &[f32], t: usize, l: usize| link_pose(poses, t * nl + l);
         // Horizontal speeds from the poses before planting (planting moves feet vertically).
         let speed_xy = |t: usize, f: usize| {
             let (a, b) = if t + 1 < n {
@@ -860,13 +866,7 @@ impl Planting<'_> {
                     &mut frame,
                     PLANT_ITERATIONS,
                 )?;
-                self.tree.forward_batch(Some(&root), q, &mut frame)?;
-                let o = t * nl * POSE_DIM;
-                poses[o..o + nl * POSE_DIM].copy_from_slice(&frame);
-                for (j, &g) in self.feet.iter().enumerate() {
-                    let (p, r) = frame_pose(poses, t, g);
-                    foot_low[t * nf + j] = low(p, r, &self.foot_points[j]);
-                }
+                self.store_frame(t, &root, q, &mut frame, poses, foot_low)?;
                 if w > 0.0 {
                     let (p, _) = frame_pose(poses, t, f);
                     pin[k] = Some([p[0], p[1]]);
