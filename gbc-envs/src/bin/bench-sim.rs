@@ -8,18 +8,29 @@
 //! ```text
 //! bench-sim [--robot-toml assets/robots/h1_2/robot.toml] [--urdf PATH] [--fixture PATH]
 //!           [--mujoco SCRIPT] [--worlds 1024] [--threads 2] [--seconds 10]
-//!           [--backend rapier|mujoco]
+//!           [--backend rapier|mujoco] [--repeats 5] [--no-mujoco] [--no-fixtures]
 //! ```
 //! `--backend mujoco` (needs the `mujoco` feature) times this project's MuJoCo backend instead
 //! of rapier, at its standing setting (4 substeps of 1.25 ms); every line names the backend.
 //! `--urdf` overrides the URDF the robot.toml names (e.g. the mesh URDF in `shared/`);
-//! `--fixture` (repeatable as `ROBOT=URDF=FIXTURE`) adds a fidelity replay; `--mujoco` runs
-//! `SCRIPT --dt 0.005 --armature 0.01` and reports the ratio.
+//! `--fixture` (repeatable as `ROBOT=URDF=FIXTURE`) adds a fidelity replay (`fidelity_rms_rad`,
+//! and MuJoCo's own error on that fixture as `mujoco_fidelity_rms_rad`); `--mujoco` runs
+//! `SCRIPT --dt 0.005 --armature 0.01` after each single-thread timing, twice: on this
+//! simulator's own robot exported to MJCF (the same primitive colliders, gains and limits:
+//! `speed_ratio_vs_mujoco`, the like-for-like headline) and on the script's mesh model
+//! (`speed_ratio_vs_mujoco_mesh`). Timings run `--repeats` times (default 5) in the one
+//! invocation; each figure is the median, its `runs` field lists every run. Where the
+//! repository's `shared/` folder sits beside the checkout, its MuJoCo script and the H1-2 and
+//! G1 dynamics fixtures are the defaults (`--no-mujoco`, `--no-fixtures` leave them out).
 
 use anyhow::{Context, Result, bail};
 use gbc_core::config::parse_toml;
-use gbc_core::physics::{PhysicsBackend, PhysicsOptions, RobotStateBatch};
-use gbc_core::robot::description::{RobotDescription, resolve};
+use gbc_core::physics::{DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
+use gbc_core::robot::RobotModel;
+use gbc_core::robot::description::{
+    ResolvedDescription as ResolvedRobot, RobotDescription, resolve,
+};
+use gbc_core::robot::mjcf::{MjcfBase, MjcfOptions, to_mjcf};
 use gbc_core::robot::urdf::load_urdf;
 use gbc_envs::env::BackendKind;
 use gbc_envs::physics::RapierBackend;
@@ -36,6 +47,9 @@ struct Args {
     worlds: usize,
     threads: usize,
     seconds: f64,
+    repeats: usize,
+    no_mujoco: bool,
+    no_fixtures: bool,
 }
 
 fn parse_args() -> Result<Args> {
@@ -48,6 +62,9 @@ fn parse_args() -> Result<Args> {
         worlds: 1024,
         threads: 2,
         seconds: 10.0,
+        repeats: 5,
+        no_mujoco: false,
+        no_fixtures: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -66,6 +83,9 @@ fn parse_args() -> Result<Args> {
             "--worlds" => a.worlds = val()?.parse().context("--worlds")?,
             "--threads" => a.threads = val()?.parse().context("--threads")?,
             "--seconds" => a.seconds = val()?.parse().context("--seconds")?,
+            "--repeats" => a.repeats = val()?.parse().context("--repeats")?,
+            "--no-mujoco" => a.no_mujoco = true,
+            "--no-fixtures" => a.no_fixtures = true,
             "--fixture" => {
                 let v = val()?;
                 let parts: Vec<&str> = v.splitn(3, '=').collect();
@@ -78,7 +98,42 @@ fn parse_args() -> Result<Args> {
             other => bail!("unknown argument `{other}`"),
         }
     }
+    // The peers of the issue's figures, where the repository's `shared/` data sits beside the
+    // checkout (as here and in CI); a user's machine without it gets this simulator's figures.
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared");
+    let script = shared.join("bench/mujoco_speed.py");
+    if a.mujoco.is_none() && !a.no_mujoco && script.is_file() {
+        a.mujoco = Some(script);
+    }
+    if a.fixtures.is_empty() && !a.no_fixtures {
+        for (robot, urdf) in [
+            ("h1_2", "robots/unitree_h1_2/h1_2_handless.urdf"),
+            ("g1", "robots/unitree_g1/g1_29dof_rev_1_0.urdf"),
+        ] {
+            let fixture = shared.join(format!("fixtures/dynamics/{robot}_fixed_base_pd.json"));
+            if fixture.is_file() {
+                a.fixtures.push((robot.into(), shared.join(urdf), fixture));
+            }
+        }
+    }
     Ok(a)
+}
+
+/// MuJoCo's own error on a fixture at 5 ms with the PD as an implicit actuator (the bar's
+/// reference), as the fixture records it.
+fn mujoco_fixture_rms(fixture: &Path) -> Result<f64> {
+    let text = std::fs::read_to_string(fixture)
+        .with_context(|| format!("reading {}", fixture.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", fixture.display()))?;
+    v["integrator_checks"]["implicitfast_dt5e-3_actuator_pd"]["rms_q_rad"]
+        .as_f64()
+        .with_context(|| {
+            format!(
+                "{}: integrator_checks.implicitfast_dt5e-3_actuator_pd.rms_q_rad missing",
+                fixture.display()
+            )
+        })
 }
 
 static BACKEND: std::sync::OnceLock<&'static str> = std::sync::OnceLock::new();
@@ -91,16 +146,39 @@ fn emit(figure: &str, value: f64, unit: &str, robot: &str) {
     );
 }
 
+/// The median of `runs` as the figure, every run alongside it (`runs`).
+fn emit_runs(figure: &str, runs: &[f64], unit: &str, robot: &str) {
+    let backend = BACKEND.get().copied().unwrap_or("rapier");
+    println!(
+        "{}",
+        serde_json::json!({"bench": "sim", "figure": figure, "value": median(runs), "unit": unit, "robot": robot, "backend": backend, "runs": runs})
+    );
+}
+
+fn median(xs: &[f64]) -> f64 {
+    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
+}
+
 struct Standing {
     sim: Box<dyn PhysicsBackend>,
     bytes_per_world: usize,
     comps: gbc_core::components::Components,
-    q0: Vec<f32>,
     /// Root height at the start.
     z0: f32,
 }
 
-fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, String)> {
+/// The robot of `--robot-toml` (with the URDF of `--urdf` when given), resolved.
+fn load(args: &Args) -> Result<(RobotDescription, RobotModel, ResolvedRobot)> {
     let text = std::fs::read_to_string(&args.robot_toml)
         .with_context(|| format!("reading {}", args.robot_toml.display()))?;
     let desc: RobotDescription = parse_toml(&text, &args.robot_toml)?;
@@ -114,6 +192,35 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
     };
     let model = load_urdf(&urdf)?;
     let res = resolve(&desc, &model, &args.robot_toml)?;
+    Ok((desc, model, res))
+}
+
+/// The simulated robot as MJCF (its primitive colliders, gains and limits), so MuJoCo's script
+/// times the very model this simulator steps: the like-for-like ratio.
+fn export_mjcf(args: &Args) -> Result<PathBuf> {
+    let (desc, model, res) = load(args)?;
+    let pos = [0.0, 0.0, res.default_root_height];
+    let opts = MjcfOptions {
+        base: MjcfBase::Floating {
+            pos,
+            quat: [1.0, 0.0, 0.0, 0.0],
+        },
+        ground_friction: Some(1.0),
+        drives: Some(DofDrive::from_description(&res)),
+        ..MjcfOptions::default()
+    };
+    let xml = to_mjcf(&model, &opts)?;
+    let path = std::env::temp_dir().join(format!(
+        "gbc-bench-sim-{}-{}.xml",
+        std::process::id(),
+        desc.name
+    ));
+    gbc_core::io::atomic_write(&path, xml.as_bytes())?;
+    Ok(path)
+}
+
+fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, String)> {
+    let (desc, model, res) = load(args)?;
     let opts = PhysicsOptions {
         decimation,
         substeps: match args.backend {
@@ -161,17 +268,21 @@ fn standing(args: &Args, worlds: usize, decimation: usize) -> Result<(Standing, 
             sim,
             bytes_per_world,
             comps,
-            q0,
             z0: z,
         },
         desc.name,
     ))
 }
 
-fn run_mujoco(script: &Path) -> Result<serde_json::Value> {
-    let out = std::process::Command::new("python3")
-        .arg(script)
-        .args(["--dt", "0.005", "--armature", "0.01"])
+/// MuJoCo's reference script at its stable 5 ms setting, on its own (mesh) model or `model`.
+fn run_mujoco(script: &Path, model: Option<&Path>) -> Result<serde_json::Value> {
+    let mut cmd = std::process::Command::new("python3");
+    cmd.arg(script)
+        .args(["--dt", "0.005", "--armature", "0.01"]);
+    if let Some(m) = model {
+        cmd.arg("--model").arg(m);
+    }
+    let out = cmd
         .output()
         .with_context(|| format!("running {}", script.display()))?;
     if !out.status.success() {
@@ -198,88 +309,114 @@ fn main() -> Result<()> {
         BackendKind::Mujoco => "mujoco",
     });
 
-    // Single thread, one world, decimation 1: physics steps per second of a standing robot.
+    // Single thread, one world, decimation 1: physics steps per second of a standing robot,
+    // `--repeats` times, each against MuJoCo's script on the same model (like for like) and on
+    // its mesh model, interleaved so both see the same machine.
     let pool1 = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    let (mut st, robot) = standing(&args, 1, 1)?;
-    let dt = st.sim.options().dt;
-    let steps = (args.seconds / dt).round().max(1.0) as usize;
-    let elapsed = pool1.install(|| {
-        // Warm-up (contact settles), then timed.
-        for _ in 0..200 {
-            st.sim.step(&mut st.comps);
-        }
-        let t = Instant::now();
-        for _ in 0..steps {
-            st.sim.step(&mut st.comps);
-        }
-        t.elapsed().as_secs_f64()
-    });
-    if st.comps.invalid[0] != 0 {
-        bail!("standing world diverged");
-    }
-    let z_end = st.comps.root.pos_w[2];
-    if z_end < 0.8 * st.z0 {
-        bail!(
-            "the robot fell while timed (root z {z_end:.3} m from {:.3} m)",
-            st.z0
-        );
-    }
-    let sps = steps as f64 / elapsed;
-    emit("steps_per_s", sps, "1/s", &robot);
-    emit("realtime_factor", sps * dt, "x", &robot);
-    tracing::info!(
-        root_z = st.comps.root.pos_w[2],
-        q0_len = st.q0.len(),
-        "standing after timing"
-    );
-
-    if let Some(script) = &args.mujoco {
-        match run_mujoco(script) {
-            Ok(v) => {
-                let m_sps = v["steps_per_s"].as_f64().unwrap_or(f64::NAN);
-                let m_dt = v["dt"].as_f64().unwrap_or(0.005);
-                emit("mujoco_realtime_factor", m_sps * m_dt, "x", &robot);
-                emit(
-                    "speed_ratio_vs_mujoco",
-                    (sps * dt) / (m_sps * m_dt),
-                    "x",
-                    &robot,
-                );
+    let like_model = match &args.mujoco {
+        Some(_) => Some(export_mjcf(&args)?),
+        None => None,
+    };
+    let (mut sps_runs, mut mj_like, mut mj_mesh) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut robot, mut dt) = (String::new(), 0.005);
+    for repeat in 0..args.repeats.max(1) {
+        let (mut st, name) = standing(&args, 1, 1)?;
+        robot = name;
+        dt = st.sim.options().dt;
+        let steps = (args.seconds / dt).round().max(1.0) as usize;
+        let elapsed = pool1.install(|| {
+            // Warm-up (contact settles), then timed.
+            for _ in 0..200 {
+                st.sim.step(&mut st.comps);
             }
-            Err(e) => tracing::warn!("mujoco reference skipped: {e:#}"),
+            let t = Instant::now();
+            for _ in 0..steps {
+                st.sim.step(&mut st.comps);
+            }
+            t.elapsed().as_secs_f64()
+        });
+        if st.comps.invalid[0] != 0 {
+            bail!("standing world diverged");
+        }
+        let z_end = st.comps.root.pos_w[2];
+        if z_end < 0.8 * st.z0 {
+            bail!(
+                "the robot fell while timed (root z {z_end:.3} m from {:.3} m)",
+                st.z0
+            );
+        }
+        sps_runs.push(steps as f64 / elapsed);
+        tracing::info!(
+            repeat,
+            steps_per_s = steps as f64 / elapsed,
+            root_z = z_end,
+            "standing, timed"
+        );
+        if let Some(script) = &args.mujoco {
+            let rf = |v: serde_json::Value| {
+                v["steps_per_s"].as_f64().unwrap_or(f64::NAN) * v["dt"].as_f64().unwrap_or(0.005)
+            };
+            match run_mujoco(script, like_model.as_deref()) {
+                Ok(v) => mj_like.push(rf(v)),
+                Err(e) => tracing::warn!("mujoco on this simulator's model skipped: {e:#}"),
+            }
+            match run_mujoco(script, None) {
+                Ok(v) => mj_mesh.push(rf(v)),
+                Err(e) => tracing::warn!("mujoco on its mesh model skipped: {e:#}"),
+            }
         }
     }
+    if let Some(p) = &like_model {
+        let _ = std::fs::remove_file(p);
+    }
+    emit_runs("steps_per_s", &sps_runs, "1/s", &robot);
+    let rf_runs: Vec<f64> = sps_runs.iter().map(|s| s * dt).collect();
+    emit_runs("realtime_factor", &rf_runs, "x", &robot);
+    // Ratios per repeat (each against the MuJoCo run beside it), then their median.
+    let ratio = |mj: &[f64]| -> Vec<f64> { rf_runs.iter().zip(mj).map(|(a, b)| a / b).collect() };
+    if !mj_like.is_empty() {
+        emit_runs("mujoco_realtime_factor", &mj_like, "x", &robot);
+        emit_runs("speed_ratio_vs_mujoco", &ratio(&mj_like), "x", &robot);
+    }
+    if !mj_mesh.is_empty() {
+        emit_runs("mujoco_mesh_realtime_factor", &mj_mesh, "x", &robot);
+        emit_runs("speed_ratio_vs_mujoco_mesh", &ratio(&mj_mesh), "x", &robot);
+    }
 
-    // Batched: `worlds` worlds on `threads` threads, default decimation.
+    // Batched: `worlds` worlds on `threads` threads, default decimation, `--repeats` timings.
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.threads)
         .build()?;
     let rss0 = resident_bytes();
     let (mut batch, _) = standing(&args, args.worlds, PhysicsOptions::default().decimation)?;
     let control_steps = 10usize;
-    let elapsed = pool.install(|| {
-        batch.sim.step(&mut batch.comps);
-        let t = Instant::now();
-        for _ in 0..control_steps {
-            batch.sim.step(&mut batch.comps);
-        }
-        t.elapsed().as_secs_f64()
-    });
+    let mut ctrl_runs = Vec::new();
+    pool.install(|| batch.sim.step(&mut batch.comps));
+    for _ in 0..args.repeats.max(1) {
+        let elapsed = pool.install(|| {
+            let t = Instant::now();
+            for _ in 0..control_steps {
+                batch.sim.step(&mut batch.comps);
+            }
+            t.elapsed().as_secs_f64()
+        });
+        ctrl_runs.push((control_steps * args.worlds) as f64 / elapsed);
+    }
     let invalid = batch.comps.invalid.iter().filter(|&&f| f != 0).count();
     if invalid > 0 {
         tracing::warn!(invalid, "worlds diverged in the batched run");
     }
     let dec = batch.sim.options().decimation as f64;
-    let ctrl = (control_steps * args.worlds) as f64 / elapsed;
-    emit(
+    let world_runs: Vec<f64> = ctrl_runs.iter().map(|c| c * dec).collect();
+    emit_runs(
         &format!("world_steps_per_s_{}", args.worlds),
-        ctrl * dec,
+        &world_runs,
         "1/s",
         &robot,
     );
-    emit(
+    emit_runs(
         &format!("control_steps_per_s_{}", args.worlds),
-        ctrl,
+        &ctrl_runs,
         "1/s",
         &robot,
     );
@@ -294,12 +431,25 @@ fn main() -> Result<()> {
             "B",
             &robot,
         );
+        emit(
+            &format!("resident_bytes_{}_worlds", args.worlds),
+            b.saturating_sub(a) as f64,
+            "B",
+            &robot,
+        );
     }
 
     for (name, urdf, fixture) in &args.fixtures {
         let model = load_urdf(urdf)?;
         let r = replay_fixture(args.backend, &model, fixture, 0.005, 1, 2.0)?;
         emit("fidelity_rms_rad", r.rms_rad, "rad", name);
+        match mujoco_fixture_rms(fixture) {
+            Ok(m) => {
+                emit("mujoco_fidelity_rms_rad", m, "rad", name);
+                emit("fidelity_ratio_vs_mujoco", r.rms_rad / m, "x", name);
+            }
+            Err(e) => tracing::warn!("{e:#}"),
+        }
         emit("fidelity_max_abs_rad", r.max_abs_rad, "rad", name);
         emit(
             "fidelity_max_effort_excess",
