@@ -288,26 +288,38 @@ impl PhysicsBackend for MujocoBackend {
                 message: format!("world {bad} out of range ({} worlds)", self.worlds.len()),
             });
         }
-        let p = &comps.params;
+        // Resets run in parallel like the steps (a batch of falls would otherwise be serial
+        // work between two parallel steps); each world takes the last row naming it.
+        let mut row_of = vec![usize::MAX; self.worlds.len()];
         for (r, &i) in ids.iter().enumerate() {
-            let row = ResetRow {
-                root_pos: &state.root_pos[3 * r..3 * r + 3],
-                root_quat: &state.root_quat[4 * r..4 * r + 4],
-                root_lin_vel: &state.root_lin_vel[3 * r..3 * r + 3],
-                root_ang_vel: &state.root_ang_vel[3 * r..3 * r + 3],
-                q: &state.joint_pos[d * r..d * (r + 1)],
-                qd: &state.joint_vel[d * r..d * (r + 1)],
-            };
-            let params = ParamsRow {
-                mass_scale: &p.mass_scale[l * i..l * (i + 1)],
-                payload: p.payload[i],
-                com_offset: &p.com_offset[3 * i..3 * i + 3],
-                friction_scale: p.friction_scale[i],
-                kp_scale: &p.kp_scale[d * i..d * (i + 1)],
-                kd_scale: &p.kd_scale[d * i..d * (i + 1)],
-            };
-            self.worlds[i].reset(&self.layout, &self.model, &row, &params)?;
+            row_of[i] = r;
         }
+        let p = &comps.params;
+        let (layout, model) = (&self.layout, &self.model);
+        self.worlds
+            .par_iter_mut()
+            .enumerate()
+            .filter(|(i, _)| row_of[*i] != usize::MAX)
+            .try_for_each(|(i, w)| {
+                let r = row_of[i];
+                let row = ResetRow {
+                    root_pos: &state.root_pos[3 * r..3 * r + 3],
+                    root_quat: &state.root_quat[4 * r..4 * r + 4],
+                    root_lin_vel: &state.root_lin_vel[3 * r..3 * r + 3],
+                    root_ang_vel: &state.root_ang_vel[3 * r..3 * r + 3],
+                    q: &state.joint_pos[d * r..d * (r + 1)],
+                    qd: &state.joint_vel[d * r..d * (r + 1)],
+                };
+                let params = ParamsRow {
+                    mass_scale: &p.mass_scale[l * i..l * (i + 1)],
+                    payload: p.payload[i],
+                    com_offset: &p.com_offset[3 * i..3 * i + 3],
+                    friction_scale: p.friction_scale[i],
+                    kp_scale: &p.kp_scale[d * i..d * (i + 1)],
+                    kd_scale: &p.kd_scale[d * i..d * (i + 1)],
+                };
+                w.reset(layout, model, &row, &params)
+            })?;
         for &i in ids {
             self.copy_out(i, comps);
         }
