@@ -16,7 +16,8 @@
 //! `/tmp/gbc-bench-py:<workspace>/.libtorch`: `pip install --target /tmp/gbc-bench-py
 //! --no-deps rsl-rl-lib==5.5.1 tensordict==0.15.3 numpy cloudpickle 'pyvers<0.3'` and the torch
 //! 2.13 wheel unpacked in `.libtorch`; a CUDA wheel also needs its CUDA libraries, or stubs of
-//! them, on `LD_LIBRARY_PATH`). `--no-rsl-rl` skips the peer.
+//! them, on `LD_LIBRARY_PATH`: `python3 gbc-rl/src/bin/make_cuda_stubs.py` writes those to
+//! `/tmp/cudastubs`). `--no-rsl-rl` skips the peer.
 
 use std::process::Command;
 use std::time::Instant;
