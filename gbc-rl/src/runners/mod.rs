@@ -386,9 +386,14 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
     }
 
     fn log(&mut self, s: &IterationStats) -> Result<()> {
+        // Before the first episode ends there is no return to average: say so rather than NaN.
+        let mean_return = match s.mean_episode_return {
+            Some(r) => format!("{r:.4}"),
+            None => "n/a (no episode ended yet)".into(),
+        };
         tracing::info!(
             iteration = s.iteration,
-            mean_return = s.mean_episode_return.unwrap_or(f64::NAN),
+            mean_return = %mean_return,
             value_loss = s.update.value_loss,
             surrogate = s.update.surrogate_loss,
             entropy = s.update.entropy,
