@@ -11,12 +11,15 @@ use gbc_core::{CoreError, Result};
 use rayon::prelude::*;
 
 use super::rapier_world::{self, Layout, Sim};
-use super::world::{ParamsRow, ResetRow, RobotWorld, StepInputs};
+use super::rows::{self, ParamsRow, ResetRow, StepInputs};
+use super::world::RobotWorld;
 
 pub struct RapierBackend {
     layout: Layout,
     template: Sim,
     worlds: Vec<RobotWorld>,
+    /// Scratch of `reset_worlds`: the row each world resets to.
+    reset_rows: Vec<usize>,
 }
 
 impl RapierBackend {
@@ -111,6 +114,7 @@ impl PhysicsBackend for RapierBackend {
             layout,
             template,
             worlds,
+            reset_rows: Vec::with_capacity(num_worlds),
         })
     }
 
@@ -150,13 +154,7 @@ impl PhysicsBackend for RapierBackend {
         let layout = &self.layout;
         let c = &*comps;
         self.worlds.par_iter_mut().enumerate().for_each(|(i, w)| {
-            let inp = StepInputs {
-                q_target: &c.targets.pos[d * i..d * (i + 1)],
-                qd_target: &c.targets.vel[d * i..d * (i + 1)],
-                tau_ff: &c.targets.effort[d * i..d * (i + 1)],
-                force: &c.external.force[3 * l * i..3 * l * (i + 1)],
-                torque: &c.external.torque[3 * l * i..3 * l * (i + 1)],
-            };
+            let inp = StepInputs::of(c, i, d, l);
             w.control_step(layout, &inp);
         });
         self.write_outputs(comps);
@@ -169,60 +167,19 @@ impl PhysicsBackend for RapierBackend {
         comps: &mut Components,
     ) -> Result<()> {
         self.check_components(comps)?;
-        let (d, l, k) = (self.layout.dofs.len(), self.layout.num_links, ids.len());
-        let sizes = [
-            (state.root_pos.len(), 3 * k, "root_pos"),
-            (state.root_quat.len(), 4 * k, "root_quat"),
-            (state.root_lin_vel.len(), 3 * k, "root_lin_vel"),
-            (state.root_ang_vel.len(), 3 * k, "root_ang_vel"),
-            (state.joint_pos.len(), d * k, "joint_pos"),
-            (state.joint_vel.len(), d * k, "joint_vel"),
-        ];
-        for (got, want, name) in sizes {
-            if got != want {
-                return Err(CoreError::Invalid {
-                    context: format!("physics reset: state.{name}"),
-                    message: format!("{got} values for {k} worlds, expected {want}"),
-                });
-            }
-        }
-        if let Some(&bad) = ids.iter().find(|&&i| i >= self.worlds.len()) {
-            return Err(CoreError::Invalid {
-                context: "physics reset".into(),
-                message: format!("world {bad} out of range ({} worlds)", self.worlds.len()),
-            });
-        }
+        let (d, l) = (self.layout.dofs.len(), self.layout.num_links);
+        rows::plan_reset(ids, state, d, self.worlds.len(), &mut self.reset_rows)?;
         // Resets run in parallel like the steps (a batch of falls would otherwise be serial
-        // work between two parallel steps); each world takes the last row naming it.
-        let mut row_of = vec![usize::MAX; self.worlds.len()];
-        for (r, &i) in ids.iter().enumerate() {
-            row_of[i] = r;
-        }
-        let p = &comps.params;
+        // work between two parallel steps).
+        let (p, row_of) = (&comps.params, &self.reset_rows);
         let (layout, template) = (&self.layout, &self.template);
         self.worlds
             .par_iter_mut()
             .enumerate()
             .filter(|(i, _)| row_of[*i] != usize::MAX)
             .try_for_each(|(i, w)| {
-                let r = row_of[i];
-                let row = ResetRow {
-                    root_pos: &state.root_pos[3 * r..3 * r + 3],
-                    root_quat: &state.root_quat[4 * r..4 * r + 4],
-                    root_lin_vel: &state.root_lin_vel[3 * r..3 * r + 3],
-                    root_ang_vel: &state.root_ang_vel[3 * r..3 * r + 3],
-                    q: &state.joint_pos[d * r..d * (r + 1)],
-                    qd: &state.joint_vel[d * r..d * (r + 1)],
-                };
-                let params = ParamsRow {
-                    mass_scale: &p.mass_scale[l * i..l * (i + 1)],
-                    payload: p.payload[i],
-                    com_offset: &p.com_offset[3 * i..3 * i + 3],
-                    friction_scale: p.friction_scale[i],
-                    kp_scale: &p.kp_scale[d * i..d * (i + 1)],
-                    kd_scale: &p.kd_scale[d * i..d * (i + 1)],
-                };
-                w.reset(layout, template, &row, &params)
+                let row = ResetRow::of(state, row_of[i], d);
+                w.reset(layout, template, &row, &ParamsRow::of(p, i, d, l))
             })?;
         for &i in ids {
             self.copy_out(i, comps);

@@ -5,6 +5,8 @@
 //!   colliders, joints, ground);
 //! - [`pd`]: the joint PD actuator (implicit damping, explicit stiffness, effort clipping);
 //! - `world`: stepping, exact reset, divergence detection and state read-out of one world;
+//! - `rows`: one world's rows of the batched arrays (step inputs, reset state, parameters),
+//!   shared with the MuJoCo backend;
 //! - [`batch`]: [`RapierBackend`], the batch of worlds.
 
 pub mod batch;
@@ -13,6 +15,7 @@ pub mod fidelity;
 pub mod mujoco;
 pub mod pd;
 pub mod rapier_world;
+mod rows;
 mod world;
 
 pub use batch::RapierBackend;

@@ -6,37 +6,7 @@ use rapier3d::prelude::*;
 
 use super::pd::{self, PdCommand};
 use super::rapier_world::{Layout, Sim, scaled_mass};
-
-/// Inputs of one world for one control step (slices of the component arrays).
-pub(crate) struct StepInputs<'a> {
-    pub q_target: &'a [f32],
-    pub qd_target: &'a [f32],
-    pub tau_ff: &'a [f32],
-    /// `[L, 3]` world-frame force at each link's CoM.
-    pub force: &'a [f32],
-    /// `[L, 3]` world-frame torque.
-    pub torque: &'a [f32],
-}
-
-/// One world's state to reset to (slices of a `RobotStateBatch` row).
-pub(crate) struct ResetRow<'a> {
-    pub root_pos: &'a [f32],
-    pub root_quat: &'a [f32],
-    pub root_lin_vel: &'a [f32],
-    pub root_ang_vel: &'a [f32],
-    pub q: &'a [f32],
-    pub qd: &'a [f32],
-}
-
-/// One world's physical parameters (slices of `PhysicalParams`).
-pub(crate) struct ParamsRow<'a> {
-    pub mass_scale: &'a [f32],
-    pub payload: f32,
-    pub com_offset: &'a [f32],
-    pub friction_scale: f32,
-    pub kp_scale: &'a [f32],
-    pub kd_scale: &'a [f32],
-}
+use super::rows::{ParamsRow, ResetRow, StepInputs};
 
 /// A world's outputs, in the component arrays' per-env layout.
 #[derive(Clone, Debug)]

@@ -10,35 +10,7 @@ use mujoco_rs::prelude::{MjData, MjModel};
 use std::sync::Arc;
 
 use super::layout::{Layout, NBIAS, NGAIN, arr, arr_mut, mj_err};
-
-/// Inputs of one world for one control step (slices of the component arrays).
-pub(crate) struct StepInputs<'a> {
-    pub q_target: &'a [f32],
-    pub qd_target: &'a [f32],
-    pub tau_ff: &'a [f32],
-    pub force: &'a [f32],
-    pub torque: &'a [f32],
-}
-
-/// One row of a reset.
-pub(crate) struct ResetRow<'a> {
-    pub root_pos: &'a [f32],
-    pub root_quat: &'a [f32],
-    pub root_lin_vel: &'a [f32],
-    pub root_ang_vel: &'a [f32],
-    pub q: &'a [f32],
-    pub qd: &'a [f32],
-}
-
-/// The physical parameters of one world.
-pub(crate) struct ParamsRow<'a> {
-    pub mass_scale: &'a [f32],
-    pub payload: f32,
-    pub com_offset: &'a [f32],
-    pub friction_scale: f32,
-    pub kp_scale: &'a [f32],
-    pub kd_scale: &'a [f32],
-}
+use crate::physics::rows::{ParamsRow, ResetRow, StepInputs};
 
 impl ParamsRow<'_> {
     fn is_nominal(&self) -> bool {
