@@ -11,7 +11,7 @@ use gbc_core::{CoreError, Result};
 use rayon::prelude::*;
 
 use super::rapier_world::{self, Layout, Sim};
-use super::rows::{self, ParamsRow, ResetRow, StepInputs};
+use super::rows::{self, StepInputs};
 use super::world::RobotWorld;
 
 pub struct RapierBackend {
@@ -168,19 +168,17 @@ impl PhysicsBackend for RapierBackend {
     ) -> Result<()> {
         self.check_components(comps)?;
         let (d, l) = (self.layout.dofs.len(), self.layout.num_links);
-        rows::plan_reset(ids, state, d, self.worlds.len(), &mut self.reset_rows)?;
-        // Resets run in parallel like the steps (a batch of falls would otherwise be serial
-        // work between two parallel steps).
-        let (p, row_of) = (&comps.params, &self.reset_rows);
         let (layout, template) = (&self.layout, &self.template);
-        self.worlds
-            .par_iter_mut()
-            .enumerate()
-            .filter(|(i, _)| row_of[*i] != usize::MAX)
-            .try_for_each(|(i, w)| {
-                let row = ResetRow::of(state, row_of[i], d);
-                w.reset(layout, template, &row, &ParamsRow::of(p, i, d, l))
-            })?;
+        rows::reset_each(
+            &mut self.worlds,
+            ids,
+            state,
+            &comps.params,
+            d,
+            l,
+            &mut self.reset_rows,
+            |w, row, params| w.reset(layout, template, row, params),
+        )?;
         for &i in ids {
             self.copy_out(i, comps);
         }

@@ -4,6 +4,7 @@
 use gbc_core::components::{Components, PhysicalParams};
 use gbc_core::physics::RobotStateBatch;
 use gbc_core::{CoreError, Result};
+use rayon::prelude::*;
 
 /// Inputs of one world for one control step (slices of the component arrays).
 pub(crate) struct StepInputs<'a> {
@@ -81,7 +82,7 @@ impl<'a> ParamsRow<'a> {
 /// writes into `row_of` the row each world resets to (`usize::MAX`: not reset; a world named
 /// twice takes its last row, as resetting twice in order would). `row_of` is the backend's
 /// scratch, so a reset allocates nothing once it has grown.
-pub(crate) fn plan_reset(
+fn plan_reset(
     ids: &[usize],
     state: &RobotStateBatch,
     d: usize,
@@ -117,6 +118,36 @@ pub(crate) fn plan_reset(
         row_of[i] = r;
     }
     Ok(())
+}
+
+/// Resets worlds `ids` of `worlds` to the rows of `state` with their parameters of `params`
+/// (`d` DoFs, `l` links), after [`plan_reset`]'s checks: `reset` runs for each world named, in
+/// parallel like the steps (a batch of falls would otherwise be serial work between two
+/// parallel steps). `row_of` is the backend's scratch.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn reset_each<W: Send>(
+    worlds: &mut [W],
+    ids: &[usize],
+    state: &RobotStateBatch,
+    params: &PhysicalParams,
+    d: usize,
+    l: usize,
+    row_of: &mut Vec<usize>,
+    reset: impl Fn(&mut W, &ResetRow, &ParamsRow) -> Result<()> + Sync,
+) -> Result<()> {
+    plan_reset(ids, state, d, worlds.len(), row_of)?;
+    let row_of = &*row_of;
+    worlds
+        .par_iter_mut()
+        .enumerate()
+        .filter(|(i, _)| row_of[*i] != usize::MAX)
+        .try_for_each(|(i, w)| {
+            reset(
+                w,
+                &ResetRow::of(state, row_of[i], d),
+                &ParamsRow::of(params, i, d, l),
+            )
+        })
 }
 
 #[cfg(test)]

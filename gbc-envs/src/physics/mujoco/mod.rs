@@ -29,7 +29,7 @@ use rayon::prelude::*;
 use std::path::Path;
 use std::sync::Arc;
 
-use crate::physics::rows::{self, ParamsRow, ResetRow, StepInputs};
+use crate::physics::rows::{self, StepInputs};
 use layout::Layout;
 use world::World;
 
@@ -264,19 +264,17 @@ impl PhysicsBackend for MujocoBackend {
     ) -> Result<()> {
         self.check_components(comps)?;
         let (d, l) = (self.layout.dof_act.len(), self.layout.num_links);
-        rows::plan_reset(ids, state, d, self.worlds.len(), &mut self.reset_rows)?;
-        // Resets run in parallel like the steps (a batch of falls would otherwise be serial
-        // work between two parallel steps).
-        let (p, row_of) = (&comps.params, &self.reset_rows);
         let (layout, model) = (&self.layout, &self.model);
-        self.worlds
-            .par_iter_mut()
-            .enumerate()
-            .filter(|(i, _)| row_of[*i] != usize::MAX)
-            .try_for_each(|(i, w)| {
-                let row = ResetRow::of(state, row_of[i], d);
-                w.reset(layout, model, &row, &ParamsRow::of(p, i, d, l))
-            })?;
+        rows::reset_each(
+            &mut self.worlds,
+            ids,
+            state,
+            &comps.params,
+            d,
+            l,
+            &mut self.reset_rows,
+            |w, row, params| w.reset(layout, model, row, params),
+        )?;
         for &i in ids {
             self.copy_out(i, comps);
         }
