@@ -329,9 +329,86 @@ fn predict_in_chunks_equals_one_pass() {
     tch::manual_seed(3);
     let n = PREDICT_CHUNK * 2 + 37;
     let pose = Tensor::randn([n, 22, 3], (Kind::Float, Device::Cpu)) * 0.3;
-    let chunked = model.predict(&pose);
+    let chunked = model.predict_tch(&pose);
     let one_pass = tch::no_grad(|| model.net.forward(&pose));
     assert_eq!(chunked.size(), vec![n, r.model.num_dofs() as i64]);
     let diff = (&chunked - &one_pass).abs().max().double_value(&[]);
     assert!(diff < 1e-5, "chunked vs one pass: {diff}");
+}
+
+/// The CPU inference path against the tch forward, for each architecture option: the same
+/// function up to float rounding.
+#[test]
+fn cpu_inference_matches_the_tch_forward() {
+    use gbc_retarget::ik::network::{Embedding, NetworkConfig, Pooling};
+    let r = robot("h1_2");
+    let cal = quick_cal(&r);
+    let nets = [
+        NetworkConfig::default(),
+        NetworkConfig {
+            spectral_norm: true,
+            ..NetworkConfig::default()
+        },
+        NetworkConfig {
+            d_model: 64,
+            heads: 8,
+            layers: 3,
+            ffn_ratio: 4,
+            embedding: Embedding::Shared,
+            pooling: Pooling::Mean,
+            spectral_norm: false,
+        },
+    ];
+    for (i, net) in nets.into_iter().enumerate() {
+        tch::manual_seed(10 + i as i64);
+        let cfg = IkConfig {
+            network: net.clone(),
+            ..IkConfig::default()
+        };
+        let model = IkModel::new(&r, cal.clone(), cfg);
+        // Trained weights are not this small: spread them so every term matters.
+        tch::no_grad(|| {
+            for (_, mut v) in model.vs.variables() {
+                let _ = v.g_add_(&(v.randn_like() * 0.2));
+            }
+        });
+        let n = 3 * gbc_retarget::ik::inference::CHUNK as i64 + 5;
+        let pose = Tensor::randn([n, 22, 3], (Kind::Float, Device::Cpu)) * 0.8;
+        let fast = model.predict(&pose);
+        let reference = model.predict_tch(&pose);
+        let scale = reference.abs().max().double_value(&[]);
+        let diff = (&fast - &reference).abs().max().double_value(&[]);
+        assert!(
+            diff < 1e-5 * scale.max(1.0),
+            "{net:?}: max |fast - tch| {diff:e} (outputs up to {scale})"
+        );
+    }
+}
+
+/// Same poses, same bits, whatever the thread count, the batch a pose is in and its place
+/// there (the inference path gives each pose a vector lane of its own).
+#[test]
+fn cpu_inference_is_deterministic_across_threads_and_batches() {
+    let r = robot("h1_2");
+    let model = IkModel::new(&r, quick_cal(&r), IkConfig::default());
+    let ik = model.inference();
+    tch::manual_seed(5);
+    let n = 7 * gbc_retarget::ik::inference::CHUNK + 3;
+    let pose = Tensor::randn([n as i64, 22, 3], (Kind::Float, Device::Cpu)) * 0.5;
+    let p = Vec::<f32>::try_from(pose.view([-1])).expect("f32 poses");
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("thread pool")
+            .install(|| ik.forward(&p))
+    };
+    let one = run(1);
+    assert_eq!(one, run(2), "1 vs 2 threads");
+    assert_eq!(one, run(3), "1 vs 3 threads");
+    let dof = ik.num_dofs();
+    for k in [0, 17, n - 1] {
+        let single = ik.forward(&p[k * 66..(k + 1) * 66]);
+        assert_eq!(single[..], one[k * dof..(k + 1) * dof], "pose {k} alone");
+    }
 }

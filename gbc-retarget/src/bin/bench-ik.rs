@@ -1,17 +1,21 @@
 //! IK network speed and training time (issue figures), one JSON line per figure:
 //!
-//! - `ik_frames_per_s`: batched inference (4,096 poses per call, which `IkModel::predict` runs
-//!   in chunks of 256) on the intra-op threads;
+//! - `ik_frames_per_s`: batched inference, 4,096 poses per call through `IkModel::predict`
+//!   (the CPU inference path, [`gbc_retarget::ik::inference`]) on `threads` threads (default
+//!   2, this machine's cores); the median of 5 timings of 10 calls, each listed in `runs`;
+//! - peer `ik_tch_frames_per_s`: the same calls through libtorch (`IkModel::predict_tch`, the
+//!   network's own tch forward, in chunks of 256, on `threads` intra-op threads), and
+//!   `ik_vs_tch_speed_ratio`;
 //! - `ik_latency_p50_ms`, `ik_latency_p99_ms`: one pose per call (the streaming use), 2,000
-//!   calls after 100 warm-up calls;
+//!   calls after 100 warm-up calls, on one thread;
 //! - peer `optimize_ik_frames_per_s`: per-frame optimisation IK through the same FK
 //!   ([`gbc_retarget::ik::optimize`], 300 Adam iterations per frame, 2,048 frames solved
 //!   together: the shape of GMR-style retargeters, which report 35-70 frames/s on desktop
 //!   CPUs) and `ik_vs_optimize_speed_ratio`;
-//! - `ik_train_s` (with `train=true`, the default): the default training run (library split,
-//!   3,000 steps) and its held-out errors `ik_test_mean_m`, `ik_test_median_m`.
+//! - `ik_train_s` (with `train=true`, the default): the default training run (library split)
+//!   and its held-out errors `ik_test_mean_m`, `ik_test_median_m`.
 //!
-//! `cargo run --release -p gbc-retarget --bin bench-ik [robot=h1_2] [threads=1]
+//! `cargo run --release -p gbc-retarget --bin bench-ik [robot=h1_2] [threads=2]
 //! [checkpoint=PATH] [train=false]`
 
 use std::path::{Path, PathBuf};
@@ -34,14 +38,48 @@ fn emit(figure: &str, value: f64, unit: &str) {
     println!(r#"{{"bench": "ik", "figure": "{figure}", "value": {value:.4}, "unit": "{unit}"}}"#);
 }
 
+/// The median of `runs`, printed with each run.
+fn emit_median(figure: &str, mut runs: Vec<f64>, unit: &str) -> f64 {
+    let listed = runs
+        .iter()
+        .map(|r| format!("{r:.1}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    runs.sort_by(f64::total_cmp);
+    let m = runs[runs.len() / 2];
+    println!(
+        r#"{{"bench": "ik", "figure": "{figure}", "value": {m:.4}, "unit": "{unit}", "runs": [{listed}]}}"#
+    );
+    m
+}
+
+/// Frames per second of `f` on a batch of `n` poses: 5 timings of 10 calls.
+fn frames_per_s(n: i64, f: impl Fn() -> Tensor) -> Vec<f64> {
+    let _ = f();
+    (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            for _ in 0..10 {
+                let q = f();
+                assert_eq!(q.size()[0], n);
+            }
+            (10 * n) as f64 / t.elapsed().as_secs_f64()
+        })
+        .collect()
+}
+
 fn main() -> Result<()> {
     gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
     let name = args.take_string("robot").unwrap_or_else(|| "h1_2".into());
-    let threads: i32 = args.take_parsed("threads")?.unwrap_or(1);
+    let threads: usize = args.take_parsed("threads")?.unwrap_or(2);
     let do_train = args.take_string("train").is_none_or(|v| v != "false");
-    tch::set_num_threads(threads);
+    // The inference path's chunks run on rayon's global pool.
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build_global()
+        .context("thread pool")?;
     let toml_path = PathBuf::from(format!("assets/robots/{name}/robot.toml"));
     let robot = load_robot(&toml_path).with_context(|| toml_path.display().to_string())?;
     let cal = calibrate_cached(
@@ -77,16 +115,22 @@ fn main() -> Result<()> {
     let batch = all
         .repeat([4096 / all.size()[0] + 1, 1, 1])
         .narrow(0, 0, 4096);
-    let _ = model.predict(&batch);
-    let reps = 10;
-    let t = Instant::now();
-    for _ in 0..reps {
-        let q = model.predict(&batch);
-        assert_eq!(q.size()[0], 4096);
-    }
-    let ik_fps = (reps * 4096) as f64 / t.elapsed().as_secs_f64();
-    emit("ik_frames_per_s", ik_fps, "frames/s");
+    let n_batch = batch.size()[0];
+    let ik_fps = emit_median(
+        "ik_frames_per_s",
+        frames_per_s(n_batch, || model.predict(&batch)),
+        "frames/s",
+    );
+    tch::set_num_threads(threads as i32);
+    let tch_fps = emit_median(
+        "ik_tch_frames_per_s",
+        frames_per_s(n_batch, || model.predict_tch(&batch)),
+        "frames/s",
+    );
+    emit("ik_vs_tch_speed_ratio", ik_fps / tch_fps, "x");
 
+    // Streaming: one pose per call, one thread.
+    tch::set_num_threads(1);
     let n = all.size()[0];
     let mut lat = Vec::with_capacity(2000);
     for i in 0..2100 {
@@ -101,6 +145,7 @@ fn main() -> Result<()> {
     emit("ik_latency_p50_ms", percentile(&lat, 50.0), "ms");
     emit("ik_latency_p99_ms", percentile(&lat, 99.0), "ms");
 
+    tch::set_num_threads(threads as i32);
     // Peer: per-frame optimisation of the same objective.
     let set = pose_set(all.narrow(0, 0, n.min(2048)), &cal, &map);
     let t = Instant::now();

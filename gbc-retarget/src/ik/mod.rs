@@ -2,6 +2,7 @@
 //! to robot joint positions, trained through the differentiable robot FK.
 //!
 //! - [`network`]: the Transformer encoder and its config.
+//! - [`inference`]: its forward pass on the CPU without libtorch (what `predict` runs).
 //! - [`losses`]: `L_dist`, `L_limit`, `L_disturb`, `L_sym` and the single-DoF joint loss.
 //! - [`dataset`]: clip frames and random poses with their calibrated targets.
 //! - [`optimize`]: per-frame optimisation IK, the floor of the network's error.
@@ -10,6 +11,7 @@
 
 pub mod curve;
 pub mod dataset;
+pub mod inference;
 pub mod losses;
 pub mod network;
 pub mod optimize;

@@ -88,7 +88,13 @@ impl Linear {
     }
 
     fn forward(&self, x: &Tensor, train: bool) -> Tensor {
-        let w = match &self.u {
+        x.linear(&self.weight(train), Some(&self.bs))
+    }
+
+    /// The weight the forward pass multiplies by: `ws`, or `ws / sigma` with spectral
+    /// normalisation (`train` advances the power iteration).
+    fn weight(&self, train: bool) -> Tensor {
+        match &self.u {
             None => self.ws.shallow_clone(),
             Some(u) => {
                 let (u_new, v) = tch::no_grad(|| {
@@ -107,9 +113,82 @@ impl Linear {
                 let sigma = u_new.dot(&self.ws.mv(&v));
                 &self.ws / sigma.clamp_min(1e-6)
             }
-        };
-        x.linear(&w, Some(&self.bs))
+        }
     }
+
+    fn export(&self) -> LinearWeights {
+        tch::no_grad(|| {
+            let w = self.weight(false); // [out, in]
+            let (out, inp) = w.size2().unwrap_or((0, 0));
+            LinearWeights {
+                inp: inp as usize,
+                out: out as usize,
+                w_t: to_vec(&w.transpose(0, 1)),
+                b: to_vec(&self.bs),
+            }
+        })
+    }
+}
+
+fn to_vec(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.detach().to_kind(Kind::Float).contiguous().flatten(0, -1))
+        .unwrap_or_default()
+}
+
+fn export_ln(ln: &nn::LayerNorm, d: i64) -> LayerNormWeights {
+    let ones = || Tensor::ones([d], (Kind::Float, tch::Device::Cpu));
+    let zeros = || Tensor::zeros([d], (Kind::Float, tch::Device::Cpu));
+    LayerNormWeights {
+        w: to_vec(&ln.ws.as_ref().map_or_else(ones, |t| t.shallow_clone())),
+        b: to_vec(&ln.bs.as_ref().map_or_else(zeros, |t| t.shallow_clone())),
+    }
+}
+
+/// A linear map's weights for [`crate::ik::inference`]: `w_t` is `[inp, out]` row-major (the
+/// transpose of tch's `[out, inp]`), spectral normalisation already applied.
+#[derive(Clone, Debug)]
+pub(crate) struct LinearWeights {
+    pub inp: usize,
+    pub out: usize,
+    pub w_t: Vec<f32>,
+    pub b: Vec<f32>,
+}
+
+/// A LayerNorm's affine parameters (eps is tch's default, [`LAYER_NORM_EPS`]).
+#[derive(Clone, Debug)]
+pub(crate) struct LayerNormWeights {
+    pub w: Vec<f32>,
+    pub b: Vec<f32>,
+}
+
+/// The eps of every LayerNorm here (they are built with tch's default config).
+pub(crate) const LAYER_NORM_EPS: f32 = 1e-5;
+
+#[derive(Clone, Debug)]
+pub(crate) struct BlockWeights {
+    pub ln1: LayerNormWeights,
+    pub qkv: LinearWeights,
+    pub out: LinearWeights,
+    pub ln2: LayerNormWeights,
+    pub ff1: LinearWeights,
+    pub ff2: LinearWeights,
+}
+
+/// Every weight of an [`IkNetwork`] as plain f32 arrays, as the eval-mode forward uses them.
+#[derive(Clone, Debug)]
+pub(crate) struct NetworkWeights {
+    pub d_model: usize,
+    pub heads: usize,
+    pub num_dofs: usize,
+    pub pooling: Pooling,
+    /// Per-joint embedding `[22, 3, d]`, or `None` for the shared `embed`.
+    pub joint_embed: Option<Vec<f32>>,
+    pub embed: LinearWeights,
+    /// `[22, d]`.
+    pub pos: Vec<f32>,
+    pub blocks: Vec<BlockWeights>,
+    pub ln: LayerNormWeights,
+    pub head: LinearWeights,
 }
 
 #[derive(Debug)]
@@ -245,6 +324,34 @@ impl IkNetwork {
 
     pub fn forward(&self, pose: &Tensor) -> Tensor {
         self.forward_t(pose, false)
+    }
+
+    /// The weights as the eval-mode forward uses them, copied out for the CPU inference path.
+    pub(crate) fn export(&self) -> NetworkWeights {
+        let d = self.pos.size()[1];
+        NetworkWeights {
+            d_model: d as usize,
+            heads: self.blocks.first().map_or(1, |b| b.heads as usize),
+            num_dofs: self.num_dofs as usize,
+            pooling: self.pooling,
+            joint_embed: self.joint_embed.as_ref().map(to_vec),
+            embed: self.embed.export(),
+            pos: to_vec(&self.pos),
+            blocks: self
+                .blocks
+                .iter()
+                .map(|b| BlockWeights {
+                    ln1: export_ln(&b.ln1, d),
+                    qkv: b.qkv.export(),
+                    out: b.out.export(),
+                    ln2: export_ln(&b.ln2, d),
+                    ff1: b.ff1.export(),
+                    ff2: b.ff2.export(),
+                })
+                .collect(),
+            ln: export_ln(&self.ln, d),
+            head: self.head.export(),
+        }
     }
 }
 

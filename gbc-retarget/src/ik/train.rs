@@ -11,6 +11,7 @@ use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 use super::dataset::{PoseSet, clip_poses, pose_set, random_poses, with_arm_range_of_motion};
+use super::inference::IkInference;
 use super::losses::{IkLosses, LossWeights};
 use super::network::{IkNetwork, NetworkConfig, num_parameters};
 use super::optimize::{OptimizeConfig, optimize};
@@ -109,7 +110,12 @@ pub struct IkModel {
     pub config: IkConfig,
 }
 
-/// Poses per forward pass in [`IkModel::predict`].
+/// The smallest batch [`IkModel::predict`] runs through [`IkInference`]: it computes
+/// [`crate::ik::inference::CHUNK`] poses at a time, so a single pose costs it a whole chunk
+/// (~0.5 ms on one thread here), where libtorch takes ~0.3 ms.
+pub const INFERENCE_MIN_BATCH: i64 = 8;
+
+/// Poses per forward pass in [`IkModel::predict_tch`].
 pub const PREDICT_CHUNK: i64 = 256;
 
 impl IkModel {
@@ -135,13 +141,31 @@ impl IkModel {
 
     /// Joint positions `[B, dof]` for body poses `[B, 22, 3]` (no grad), any `B`.
     ///
+    /// On the CPU, batches of at least [`INFERENCE_MIN_BATCH`] poses go through [`IkInference`]
+    /// (built from the current weights at each call, well under a millisecond; hold
+    /// [`IkModel::inference`] for many calls); smaller ones, and any batch on a CUDA device,
+    /// through libtorch. The two agree to float rounding.
+    pub fn predict(&self, pose: &Tensor) -> Tensor {
+        if self.vs.device() != Device::Cpu || pose.size()[0] < INFERENCE_MIN_BATCH {
+            return self.predict_tch(pose);
+        }
+        self.inference().predict(pose)
+    }
+
+    /// The CPU inference path with the model's current weights.
+    pub fn inference(&self) -> IkInference {
+        IkInference::new(self.net.export())
+    }
+
+    /// [`IkModel::predict`] through libtorch, on the model's device.
+    ///
     /// Large batches go through in chunks of [`PREDICT_CHUNK`] poses: a chunk's activations
     /// stay in cache, where one pass over 4,096 poses streams ~60 MB of `qkv` through memory
     /// (measured, 1 thread: 12k frames/s at 64-512 poses per chunk, 6.4k at 4,096). The result
     /// does not depend on the chunking.
-    pub fn predict(&self, pose: &Tensor) -> Tensor {
+    pub fn predict_tch(&self, pose: &Tensor) -> Tensor {
         tch::no_grad(|| {
-            let pose = pose.to_kind(Kind::Float);
+            let pose = pose.to_kind(Kind::Float).to_device(self.vs.device());
             if pose.size()[0] <= PREDICT_CHUNK {
                 return self.net.forward(&pose);
             }
