@@ -116,7 +116,7 @@ pub fn ensure_dataset(task: &LoadedTask, robot: &Robot) -> anyhow::Result<Option
     // One intra-op thread: faster than two for the small IK network on a busy 2-core machine.
     let threads = tch::get_num_threads();
     tch::set_num_threads(1);
-    let ik = gbc_retarget::ik::train::IkConfig::default();
+    let ik = gbc_retarget::ik::train::IkConfig::for_robot(robot);
     let report = gbc_retarget::convert::pipeline::run(&gbc_retarget::convert::pipeline::RunSpec {
         robot,
         calibration: &Default::default(),

@@ -66,6 +66,10 @@ pub struct RobotDescription {
     /// Extra paired reference poses for shape calibration: joint-name regex -> angle (rad).
     #[serde(default)]
     pub calibration_poses: Vec<BTreeMap<String, f64>>,
+    /// Training steps of this robot's IK network, where the retargeting default (6,000) falls
+    /// short of it; `retarget train train.steps=N` still overrides it.
+    #[serde(default)]
+    pub ik_train_steps: Option<usize>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

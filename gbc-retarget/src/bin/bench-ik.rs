@@ -12,7 +12,8 @@
 //!   ([`gbc_retarget::ik::optimize`], 300 Adam iterations per frame, 2,048 frames solved
 //!   together: the shape of GMR-style retargeters, which report 35-70 frames/s on desktop
 //!   CPUs) and `ik_vs_optimize_speed_ratio`;
-//! - `ik_train_s` (with `train=true`, the default): the default training run (library split)
+//! - `ik_train_s` (with `train=true`, the default): the default training run for the robot
+//!   (library split, `IkConfig::for_robot`)
 //!   and its held-out errors `ik_test_mean_m`, `ik_test_median_m`.
 //!
 //! `cargo run --release -p gbc-retarget --bin bench-ik [robot=h1_2] [threads=2]
@@ -89,7 +90,7 @@ fn main() -> Result<()> {
     )?;
     let map = MappingIndex::new(&robot)?;
     let losses = IkLosses::new(&robot, Device::Cpu)?;
-    let cfg = IkConfig::default();
+    let cfg = IkConfig::for_robot(&robot);
 
     let (train_clips, test_clips) = library_split(&cfg.train)?;
     let model = match args.take_string("checkpoint") {

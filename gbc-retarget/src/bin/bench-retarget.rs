@@ -72,7 +72,7 @@ fn main() -> Result<()> {
                 &CalibrationConfig::default(),
                 Path::new("runs/cache"),
             )?;
-            IkModel::new(&robot, cal, IkConfig::default())
+            IkModel::new(&robot, cal, IkConfig::for_robot(&robot))
         }
     };
     let skel = HumanSkeleton::default();

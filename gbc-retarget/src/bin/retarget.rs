@@ -124,8 +124,12 @@ fn run() -> Result<i32> {
     let backend = args.take_string("backend");
     // Overrides go onto the full default config, so overriding one field of a section keeps
     // the section's other (pipeline) defaults rather than the field type's own.
-    let mut table = toml::Table::try_from(RetargetConfig::default())
-        .context("serializing the default retarget config")?;
+    let base = RetargetConfig {
+        train: IkConfig::for_robot(&robot).train,
+        ..Default::default()
+    };
+    let mut table =
+        toml::Table::try_from(base).context("serializing the default retarget config")?;
     apply_overrides(&mut table, &args.overrides)?;
     let cfg: RetargetConfig = from_table(table, Path::new("<command line>"))?;
     match stage.as_str() {

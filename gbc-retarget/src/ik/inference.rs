@@ -1,5 +1,6 @@
-//! The IK network's forward pass on the CPU without libtorch: the inference path of
-//! [`crate::ik::train::IkModel::predict`] and of the streaming retargeter.
+//! The IK network's forward pass on the CPU without libtorch: what
+//! [`crate::ik::train::IkModel::predict`] runs for batches (dataset conversion, evaluation);
+//! single poses (streaming) stay on libtorch, see [`crate::ik::train::INFERENCE_MIN_BATCH`].
 //!
 //! Why not libtorch: the network is 22 tokens of width 56, so each of its ~20 operators per
 //! layer is a few microseconds of arithmetic behind the same order of dispatch, allocation and

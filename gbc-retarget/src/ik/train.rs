@@ -100,6 +100,18 @@ pub struct IkConfig {
     pub train: TrainConfig,
 }
 
+impl IkConfig {
+    /// The default config with the robot's own training length (`ik_train_steps` in its
+    /// robot.toml), when it sets one.
+    pub fn for_robot(robot: &Robot) -> Self {
+        let mut c = IkConfig::default();
+        if let Some(steps) = robot.desc.ik_train_steps {
+            c.train.steps = steps;
+        }
+        c
+    }
+}
+
 /// A trained (or freshly initialised) IK network for one robot.
 #[derive(Debug)]
 pub struct IkModel {
