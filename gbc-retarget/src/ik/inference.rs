@@ -24,8 +24,9 @@ use crate::ik::network::{
     BlockWeights, LAYER_NORM_EPS, LayerNormWeights, LinearWeights, NetworkWeights, Pooling,
 };
 
-/// Tokens per pose.
+/// Tokens per pose (even: the attention scores go two keys at a time).
 const T: usize = NUM_BODY_JOINTS;
+const _: () = assert!(T.is_multiple_of(2));
 /// Poses per chunk, one per vector lane: a chunk's activations are `[token][feature]` arrays of
 /// `CHUNK`-wide vectors, so every operation of the network is an operation on whole vectors
 /// whatever its widths (22 tokens, 14 per head, 27 DoF), and each pose's arithmetic is the same
@@ -266,12 +267,19 @@ impl IkInference {
         for hd in 0..heads {
             let (qo, ko, vo) = (hd * dh, d + hd * dh, 2 * d + hd * dh);
             for i in 0..T {
-                for (j, sj) in s.iter_mut().enumerate() {
-                    let mut acc = ZERO;
-                    for c in 0..dh {
-                        mul_acc(&qkv[i * 3 * d + qo + c], &qkv[j * 3 * d + ko + c], &mut acc);
+                // Two keys at a time: each query vector loaded once for both, two
+                // independent accumulation chains.
+                let qi = &qkv[i * 3 * d + qo..i * 3 * d + qo + dh];
+                for (j, sj) in s.chunks_exact_mut(2).enumerate() {
+                    let k0 = &qkv[2 * j * 3 * d + ko..2 * j * 3 * d + ko + dh];
+                    let k1 = &qkv[(2 * j + 1) * 3 * d + ko..(2 * j + 1) * 3 * d + ko + dh];
+                    let (mut a0, mut a1) = (ZERO, ZERO);
+                    for ((q, k0), k1) in qi.iter().zip(k0).zip(k1) {
+                        mul_acc(q, k0, &mut a0);
+                        mul_acc(q, k1, &mut a1);
                     }
-                    *sj = acc;
+                    sj[0] = a0;
+                    sj[1] = a1;
                 }
                 let mut m = s[0];
                 for sj in &s[1..] {
@@ -288,15 +296,29 @@ impl IkInference {
                     }
                 }
                 let inv = sum.map(|v| 1.0 / v);
-                for c in 0..dh {
-                    let mut acc = ZERO;
+                // Two output features at a time (each weight vector loaded once for both);
+                // an odd `dh` ends with one.
+                let mut c = 0;
+                while c < dh {
+                    let two = c + 1 < dh;
+                    let (mut a0, mut a1) = (ZERO, ZERO);
                     for (j, sj) in s.iter().enumerate() {
-                        mul_acc(sj, &qkv[j * 3 * d + vo + c], &mut acc);
+                        let v = &qkv[j * 3 * d + vo + c..];
+                        mul_acc(sj, &v[0], &mut a0);
+                        if two {
+                            mul_acc(sj, &v[1], &mut a1);
+                        }
                     }
-                    let o = &mut ws.att[i * d + qo + c];
+                    let o = &mut ws.att[i * d + qo + c..];
                     for l in 0..CHUNK {
-                        o[l] = acc[l] * inv[l];
+                        o[0][l] = a0[l] * inv[l];
                     }
+                    if two {
+                        for l in 0..CHUNK {
+                            o[1][l] = a1[l] * inv[l];
+                        }
+                    }
+                    c += 2;
                 }
             }
         }
