@@ -40,6 +40,8 @@ const ZERO: V = [0.0; CHUNK];
 pub struct IkInference {
     w: NetworkWeights,
     ffn: usize,
+    /// What this CPU runs, looked up once here rather than per chunk.
+    isa: Isa,
 }
 
 /// The instruction sets a chunk can be compiled for.
@@ -115,7 +117,11 @@ impl Workspace {
 impl IkInference {
     pub(crate) fn new(w: NetworkWeights) -> Self {
         let ffn = w.blocks.first().map_or(0, |b| b.ff1.out);
-        IkInference { w, ffn }
+        IkInference {
+            w,
+            ffn,
+            isa: Isa::detect(),
+        }
     }
 
     pub fn num_dofs(&self) -> usize {
@@ -134,8 +140,7 @@ impl IkInference {
     /// [`IkInference::forward`]; any float kind, CPU).
     pub fn predict(&self, pose: &tch::Tensor) -> tch::Tensor {
         let b = pose.size().first().copied().unwrap_or(0);
-        let flat = pose.to_kind(tch::Kind::Float).contiguous().view([-1]);
-        let p = Vec::<f32>::try_from(&flat).unwrap_or_default();
+        let p = crate::ik::network::to_vec(pose);
         tch::Tensor::from_slice(&self.forward(&p)).view([b, self.w.num_dofs as i64])
     }
 
@@ -157,13 +162,13 @@ impl IkInference {
 
     /// One chunk of at most [`CHUNK`] poses, in the widest vector code the CPU runs.
     fn chunk(&self, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
-        self.chunk_on(Isa::detect(), ws, poses, out)
+        self.chunk_on(self.isa, ws, poses, out)
     }
 
     fn chunk_on(&self, isa: Isa, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
         match isa {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Isa::detect` (or the caller, in tests) saw the CPU's features.
+            // SAFETY: `Isa::detect` (or `Isa::available`, in tests) saw the CPU's features.
             Isa::Avx512 => unsafe { self.chunk_avx512(ws, poses, out) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
@@ -196,9 +201,7 @@ impl IkInference {
         let d = w.d_model;
         let b = poses.len() / (3 * T);
         // Poses into lanes; lanes past `b` stay zero (their results are dropped).
-        for v in ws.pose.iter_mut() {
-            *v = ZERO;
-        }
+        ws.pose.fill(ZERO);
         for (l, p) in poses.chunks_exact(3 * T).enumerate() {
             for (v, &x) in ws.pose.iter_mut().zip(p) {
                 v[l] = x;

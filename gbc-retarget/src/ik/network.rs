@@ -130,7 +130,8 @@ impl Linear {
     }
 }
 
-fn to_vec(t: &Tensor) -> Vec<f32> {
+/// `t`'s values as f32, flattened row-major.
+pub(crate) fn to_vec(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(t.detach().to_kind(Kind::Float).contiguous().flatten(0, -1))
         .unwrap_or_default()
 }

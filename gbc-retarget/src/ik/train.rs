@@ -124,7 +124,7 @@ pub struct IkModel {
 
 /// The smallest batch [`IkModel::predict`] runs through [`IkInference`]: it computes
 /// [`crate::ik::inference::CHUNK`] poses at a time, so a single pose costs it a whole chunk
-/// (~0.5 ms on one thread here), where libtorch takes ~0.3 ms.
+/// (~0.4 ms on one thread here), where libtorch takes ~0.15-0.3 ms.
 pub const INFERENCE_MIN_BATCH: i64 = 8;
 
 /// Poses per forward pass in [`IkModel::predict_tch`].
@@ -198,8 +198,7 @@ impl IkModel {
         let data: Vec<(String, Vec<i64>, Vec<u8>)> = named
             .iter()
             .map(|(n, t)| {
-                let v: Vec<f32> =
-                    Vec::<f32>::try_from(t.to_kind(Kind::Float).flatten(0, -1)).unwrap_or_default();
+                let v = super::network::to_vec(t);
                 let bytes = v.iter().flat_map(|x| x.to_le_bytes()).collect();
                 (n.clone(), t.size(), bytes)
             })
