@@ -222,6 +222,55 @@ impl Components {
     }
 }
 
+// Exact resume: every array is state (the inputs are the managers' last writes, the outputs
+// the backend's last read-out, which the next step's observations are computed from).
+crate::snapshot_fields!(RootState {
+    pos_w,
+    quat_w,
+    lin_vel_w,
+    ang_vel_w,
+    lin_vel_b,
+    ang_vel_b,
+    projected_gravity_b,
+});
+crate::snapshot_fields!(JointState {
+    pos,
+    vel,
+    applied_torque
+});
+crate::snapshot_fields!(JointTargets { pos, vel, effort });
+crate::snapshot_fields!(ExternalWrench { force, torque });
+crate::snapshot_fields!(LinkState {
+    pos_w,
+    quat_w,
+    lin_vel_w,
+    ang_vel_w
+});
+crate::snapshot_fields!(ContactState {
+    force_norm,
+    foot_contact,
+    feet
+});
+crate::snapshot_fields!(PhysicalParams {
+    mass_scale,
+    payload,
+    com_offset,
+    friction_scale,
+    kp_scale,
+    kd_scale,
+});
+// The sizes are config, checked through the arrays' lengths.
+crate::snapshot_fields!(Components {
+    root,
+    joints,
+    targets,
+    external,
+    links,
+    contacts,
+    params,
+    invalid,
+});
+
 #[cfg(test)]
 mod tests {
     use super::*;

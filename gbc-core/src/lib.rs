@@ -7,6 +7,7 @@
 //! - [`kinematics`]: forward kinematics, batched f32 on the CPU and differentiable in tch.
 //! - [`components`], [`physics`], [`vec_env`]: the batched per-environment state, the physics
 //!   backend trait and the `VecEnv` trait the trainer consumes.
+//! - [`snapshot`]: episode state as named arrays, for checkpoints that resume mid-episode.
 
 pub mod components;
 pub mod config;
@@ -19,6 +20,7 @@ pub mod physics;
 pub mod reference;
 pub mod robot;
 pub mod runtime;
+pub mod snapshot;
 pub mod vec_env;
 
 pub use error::{CoreError, Result};

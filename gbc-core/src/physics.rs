@@ -244,4 +244,27 @@ pub trait PhysicsBackend: Send {
 
     /// Writes every world's current state into the output arrays.
     fn write_outputs(&self, comps: &mut Components);
+
+    /// Exact resume: writes everything the worlds carry into the next step (for rapier the
+    /// whole physics world with its contact and warm-start caches, for MuJoCo the integration
+    /// state), so that [`PhysicsBackend::load_worlds`] followed by a step gives the same bits
+    /// as the step would have given. A backend that cannot is an error saying so.
+    fn save_worlds(&self, w: &mut crate::snapshot::SnapshotWriter) -> Result<()> {
+        let _ = w;
+        Err(CoreError::Invalid {
+            context: "physics".into(),
+            message: "this physics backend cannot snapshot its worlds".into(),
+        })
+    }
+
+    /// Restores [`PhysicsBackend::save_worlds`] into worlds built with the same model and
+    /// options; `comps` holds the restored physical parameters of each world.
+    fn load_worlds(
+        &mut self,
+        r: &mut crate::snapshot::SnapshotReader,
+        comps: &Components,
+    ) -> Result<()> {
+        let _ = comps;
+        Err(r.error("", "this physics backend cannot restore worlds"))
+    }
 }

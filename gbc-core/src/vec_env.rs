@@ -230,9 +230,25 @@ pub trait VecEnv {
     /// The training state of the environment that outlives an episode and that a checkpoint
     /// carries so a resumed run goes on where it stopped: curriculum levels (which also drive
     /// the physics modifiers, e.g. the toddler assist), the curriculum terms' counters and the
-    /// global step. Not the worlds themselves: a resumed run starts fresh episodes.
+    /// global step. The episodes themselves are [`VecEnv::save_episodes`].
     fn state_dict(&self) -> Vec<(String, Vec<f64>)> {
         Vec::new()
+    }
+    /// Exact resume: everything the environments carry into the next step (the worlds
+    /// mid-episode, observation histories, timers, random streams). `None`: this environment
+    /// cannot, and a resumed run starts fresh episodes.
+    fn save_episodes(&self) -> Result<Option<crate::snapshot::Snapshot>> {
+        Ok(None)
+    }
+    /// Restores [`VecEnv::save_episodes`] into an environment built from the same config and
+    /// returns the current observations (those the last step returned), so the next step
+    /// continues bit for bit. On an error the environments may be partly restored: reset them.
+    fn load_episodes(&mut self, snapshot: crate::snapshot::Snapshot) -> Result<Observations> {
+        let _ = snapshot;
+        Err(CoreError::Invalid {
+            context: "episode".into(),
+            message: "this environment cannot restore episodes".into(),
+        })
     }
     /// Restores [`VecEnv::state_dict`]; an entry it does not know, or a missing one, is an
     /// error naming it (nothing is changed then).

@@ -319,6 +319,53 @@ impl EnvState {
     }
 }
 
+// Exact resume: what carries over between control steps (sizes and flags are config).
+gbc_core::snapshot_fields!(ActionBuffers {
+    raw,
+    prev,
+    processed
+});
+gbc_core::snapshot_fields!(EpisodeCounters {
+    length,
+    common_step,
+    terminated,
+    truncated
+});
+gbc_core::snapshot_fields!(VelocityCommand {
+    vel,
+    time_left,
+    standing
+});
+gbc_core::snapshot_fields!(ReferenceState {
+    obs,
+    mask,
+    has_reference,
+    frames
+});
+gbc_core::snapshot_fields!(JointHistory { prev_vel, acc });
+gbc_core::snapshot_fields!(FootTimers {
+    air_time,
+    contact_time,
+    last_air_time,
+    first_contact
+});
+gbc_core::snapshot_fields!(RootVelocityKick {
+    lin_vel_w,
+    ang_vel_w,
+    pending
+});
+gbc_core::snapshot_fields!(CurriculumState { values });
+gbc_core::snapshot_fields!(EnvState {
+    actions,
+    episode,
+    commands,
+    reference,
+    joint_history,
+    feet,
+    kicks,
+    curriculum,
+});
+
 #[cfg(test)]
 mod tests {
     use super::*;

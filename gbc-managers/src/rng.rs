@@ -72,9 +72,65 @@ impl EnvRngs {
     }
 }
 
+/// Exact resume: the key (shared by every stream) and each stream's word position.
+impl gbc_core::snapshot::Stateful for EnvRngs {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        let key = self.rngs.first().map(|r| r.get_seed()).unwrap_or([0; 32]);
+        w.bytes("key", &key);
+        let pos: Vec<u64> = self
+            .rngs
+            .iter()
+            .flat_map(|r| {
+                let p = r.get_word_pos();
+                [(p >> 64) as u64, p as u64]
+            })
+            .collect();
+        w.u64s("word_pos", &pos);
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        let key: [u8; 32] = r
+            .bytes("key", Some(32))?
+            .try_into()
+            .map_err(|_| r.error("key", "32 bytes expected"))?;
+        let pos = r.u64s("word_pos", Some(2 * self.rngs.len()))?;
+        for (i, (rng, p)) in self.rngs.iter_mut().zip(pos.chunks_exact(2)).enumerate() {
+            let mut fresh = ChaCha8Rng::from_seed(key);
+            fresh.set_stream(i as u64);
+            fresh.set_word_pos(((p[0] as u128) << 64) | p[1] as u128);
+            *rng = fresh;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_restored_stream_draws_what_the_original_draws_next() {
+        use gbc_core::snapshot::{Snapshot, Stateful};
+        let mut a = EnvRngs::new(3, 7, "events");
+        for e in 0..3 {
+            for _ in 0..=e {
+                a.gaussian(e, 0.0, 1.0);
+            }
+        }
+        let mut snap = Snapshot::new();
+        a.save_state(&mut snap.writer("rng"));
+        let mut b = EnvRngs::new(3, 99, "other");
+        b.load_state(&mut snap.reader("rng")).unwrap();
+        snap.finish().unwrap();
+        for e in 0..3 {
+            for _ in 0..5 {
+                assert_eq!(
+                    a.uniform(e, 0.0, 1.0).to_bits(),
+                    b.uniform(e, 0.0, 1.0).to_bits()
+                );
+            }
+        }
+    }
 
     #[test]
     fn streams_are_per_env_and_reproducible() {

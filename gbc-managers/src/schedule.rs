@@ -34,6 +34,7 @@ use std::sync::Arc;
 use gbc_core::components::Components;
 use gbc_core::physics::{PhysicsBackend, RobotStateBatch};
 use gbc_core::reference::ReferenceDataset;
+use gbc_core::snapshot::{SnapshotReader, SnapshotWriter};
 use gbc_core::{CoreError, Result};
 
 use crate::components::{EnvState, RobotInfo};
@@ -347,6 +348,53 @@ impl Managers {
                 self.state.episode.common_step = s[0].max(0.0) as u64;
             }
         }
+        Ok(())
+    }
+
+    /// Exact resume: everything the managers carry from one control step to the next (the
+    /// per-env state arrays, every manager's buffers, timers and random streams, every term's own
+    /// state). The curriculum's training state is in [`Managers::state_dict`].
+    pub fn save_episodes(&self, w: &mut SnapshotWriter) {
+        w.put("state", &self.state);
+        if let Some(c) = &self.command {
+            w.put("command", c);
+        }
+        w.put("event", &self.event);
+        w.put("termination", &self.termination);
+        w.put("reward", &self.reward);
+        w.put("metrics", &self.metrics);
+        w.put("observation", &self.observation);
+        if let Some(r) = &self.reference {
+            w.put("reference", r);
+        }
+        w.put("physics_modifiers", &self.physics_modifiers);
+        w.put("reset_ids", &self.reset_ids);
+    }
+
+    /// Restores [`Managers::save_episodes`] into managers built from the same config and env
+    /// count (another one is an error naming the first key that does not fit).
+    pub fn load_episodes(&mut self, r: &mut SnapshotReader) -> Result<()> {
+        r.get("state", &mut self.state)?;
+        if let Some(c) = &mut self.command {
+            r.get("command", c)?;
+        }
+        r.get("event", &mut self.event)?;
+        r.get("termination", &mut self.termination)?;
+        r.get("reward", &mut self.reward)?;
+        r.get("metrics", &mut self.metrics)?;
+        r.get("observation", &mut self.observation)?;
+        if let Some(x) = &mut self.reference {
+            r.get("reference", x)?;
+        }
+        r.get("physics_modifiers", &mut self.physics_modifiers)?;
+        // As many as reset in the last step.
+        let n = self.state.num_envs;
+        let ids = r.u64s("reset_ids", None)?;
+        if let Some(&e) = ids.iter().find(|&&e| e as usize >= n) {
+            return Err(r.error("reset_ids", format!("env {e} of {n}")));
+        }
+        self.reset_ids.clear();
+        self.reset_ids.extend(ids.iter().map(|&e| e as usize));
         Ok(())
     }
 

@@ -8,6 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use gbc_core::components::Components;
+use gbc_core::snapshot::{SnapshotReader, SnapshotWriter};
 use gbc_core::{CoreError, Result};
 use regex::Regex;
 use serde::de::DeserializeOwned;
@@ -179,6 +180,13 @@ fn select(
 pub trait RewardTerm: Send {
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]);
     fn reset(&mut self, _env_ids: &[usize]) {}
+    /// Exact resume: the per-env state this term carries from one control step to the next
+    /// (none by default). A term that keeps any writes it here, or a resumed run diverges.
+    fn snapshot(&self, _w: &mut SnapshotWriter) {}
+    /// Restores [`Self::snapshot`].
+    fn restore(&mut self, _r: &mut SnapshotReader) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// A termination term: writes `true` for every env whose episode it ends (`[N]`).
@@ -189,6 +197,13 @@ pub trait TerminationTerm: Send {
         false
     }
     fn reset(&mut self, _env_ids: &[usize]) {}
+    /// Exact resume: the per-env state this term carries from one control step to the next
+    /// (none by default). A term that keeps any writes it here, or a resumed run diverges.
+    fn snapshot(&self, _w: &mut SnapshotWriter) {}
+    /// Restores [`Self::snapshot`].
+    fn restore(&mut self, _r: &mut SnapshotReader) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// An observation term: writes `[N, dim]` into `out`.
@@ -196,6 +211,13 @@ pub trait ObservationTerm: Send {
     fn dim(&self) -> usize;
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]);
     fn reset(&mut self, _env_ids: &[usize]) {}
+    /// Exact resume: the per-env state this term carries from one control step to the next
+    /// (none by default). A term that keeps any writes it here, or a resumed run diverges.
+    fn snapshot(&self, _w: &mut SnapshotWriter) {}
+    /// Restores [`Self::snapshot`].
+    fn restore(&mut self, _r: &mut SnapshotReader) -> Result<()> {
+        Ok(())
+    }
     /// The term's left-right mirror, per output column `(source column, sign)` (see
     /// [`Mirror`]); `None` when it has none (then the env offers no symmetry loss).
     fn mirror(&self, _m: &Mirror) -> Option<Vec<(usize, f32)>> {
@@ -298,6 +320,13 @@ pub struct EventCtx<'a> {
 /// An event term (domain randomization, pushes), applied to the envs `env_ids`.
 pub trait EventTerm: Send {
     fn apply(&mut self, ctx: &mut EventCtx, env_ids: &[usize]);
+    /// Exact resume: the per-env state this term carries from one control step to the next
+    /// (none by default). A term that keeps any writes it here, or a resumed run diverges.
+    fn snapshot(&self, _w: &mut SnapshotWriter) {}
+    /// Restores [`Self::snapshot`].
+    fn restore(&mut self, _r: &mut SnapshotReader) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// What a curriculum term reads: the envs that just finished an episode and their stats.
@@ -335,4 +364,11 @@ pub trait CurriculumTerm: Send {
 pub trait PhysicsModifierTerm: Send {
     fn apply(&mut self, ctx: &TermCtx, force: &mut [f32], torque: &mut [f32]);
     fn reset(&mut self, _env_ids: &[usize]) {}
+    /// Exact resume: the per-env state this term carries from one control step to the next
+    /// (none by default). A term that keeps any writes it here, or a resumed run diverges.
+    fn snapshot(&self, _w: &mut SnapshotWriter) {}
+    /// Restores [`Self::snapshot`].
+    fn restore(&mut self, _r: &mut SnapshotReader) -> Result<()> {
+        Ok(())
+    }
 }

@@ -4,14 +4,18 @@
 //!
 //! Keys: `policy.<name>`, `optimizer.<name>`, `meta.iteration`, `meta.learning_rate`,
 //! `meta.rng_state` (4 x u64 stored as i64), `meta.seed`, `meta.format_version`; optional
+//! `meta.config` (the run's merged config, TOML text as u8),
 //! `env.<name>` (f64: the environment's training state, curriculum levels and counters) and
 //! `amp.<name>` (the AMP discriminator and its optimizer), `aux.<loss>.<name>` (the auxiliary
-//! losses' state: DAgger's LoRA teacher and its optimizer, schedule counters).
+//! losses' state: DAgger's LoRA teacher and its optimizer, schedule counters), `episode.<key>`
+//! (the environments mid-episode, `VecEnv::save_episodes`, plus the runner's episode trackers
+//! under `episode.runner.*`: u64 arrays stored as i64 bit patterns, flags and bytes as u8).
 //! Written atomically: to a temporary file in the same directory, synced, then renamed.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use gbc_core::snapshot::{Array, Snapshot};
 use tch::{Kind, Tensor};
 
 use crate::{Result, RlError};
@@ -34,6 +38,10 @@ pub struct Checkpoint {
     pub amp: BTreeMap<String, Tensor>,
     /// `<loss>.<name>` state of the auxiliary losses.
     pub aux: BTreeMap<String, Tensor>,
+    /// The episodes in flight (empty in files written before they were kept).
+    pub episode: Snapshot,
+    /// The merged config of the run that wrote it (TOML), when the writer gave one.
+    pub config: Option<String>,
 }
 
 /// What to write.
@@ -47,6 +55,8 @@ pub struct CheckpointData<'a> {
     pub env: &'a [(String, Vec<f64>)],
     pub amp: &'a [(String, Tensor)],
     pub aux: &'a [(String, Tensor)],
+    pub episode: Option<&'a Snapshot>,
+    pub config: Option<&'a str>,
 }
 
 /// Writes `path` atomically (temp file + fsync + rename).
@@ -68,6 +78,19 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
     for (n, t) in data.aux {
         tensors.push((format!("aux.{n}"), t.detach().contiguous()));
     }
+    if let Some(snap) = data.episode {
+        for (k, a) in snap.iter() {
+            let t = match a {
+                Array::F32(v) => Tensor::from_slice(v),
+                Array::F64(v) => Tensor::from_slice(v),
+                Array::U64(v) => {
+                    Tensor::from_slice(&v.iter().map(|&x| x as i64).collect::<Vec<_>>())
+                }
+                Array::U8(v) => Tensor::from_slice(v),
+            };
+            tensors.push((format!("episode.{k}"), t));
+        }
+    }
     let rng: Vec<i64> = data.rng_state.iter().map(|&w| w as i64).collect();
     tensors.push((
         "meta.iteration".into(),
@@ -79,6 +102,9 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
     ));
     tensors.push(("meta.rng_state".into(), Tensor::from_slice(&rng)));
     tensors.push(("meta.seed".into(), Tensor::from_slice(&[data.seed as i64])));
+    if let Some(c) = data.config {
+        tensors.push(("meta.config".into(), Tensor::from_slice(c.as_bytes())));
+    }
     tensors.push((
         "meta.format_version".into(),
         Tensor::from_slice(&[FORMAT_VERSION]),
@@ -128,6 +154,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
     let mut env = BTreeMap::new();
     let mut amp = BTreeMap::new();
     let mut aux = BTreeMap::new();
+    let mut episode = Snapshot::new();
     for (k, t) in all {
         if let Some(n) = k.strip_prefix("policy.") {
             policy.insert(n.to_string(), t);
@@ -143,6 +170,23 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
             amp.insert(n.to_string(), t);
         } else if let Some(n) = k.strip_prefix("aux.") {
             aux.insert(n.to_string(), t);
+        } else if let Some(n) = k.strip_prefix("episode.") {
+            let t = t.view([-1]);
+            let wrong = |e: tch::TchError| bad(&k, e.to_string());
+            let a = match t.kind() {
+                Kind::Float => Array::F32(Vec::try_from(&t).map_err(wrong)?),
+                Kind::Double => Array::F64(Vec::try_from(&t).map_err(wrong)?),
+                Kind::Int64 => Array::U64(
+                    Vec::<i64>::try_from(&t)
+                        .map_err(wrong)?
+                        .into_iter()
+                        .map(|x| x as u64)
+                        .collect(),
+                ),
+                Kind::Uint8 => Array::U8(Vec::try_from(&t).map_err(wrong)?),
+                other => return Err(bad(&k, format!("{other:?} values"))),
+            };
+            episode.insert(n, a);
         } else {
             return Err(bad(&k, "unknown key".into()));
         }
@@ -183,6 +227,14 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
         .map_err(|e: tch::TchError| bad("meta.rng_state", e.to_string()))?;
     let rng_state = [rng[0] as u64, rng[1] as u64, rng[2] as u64, rng[3] as u64];
     let seed = get("seed", 1)?.int64_value(&[0]) as u64;
+    let config = match meta.get("config") {
+        None => None,
+        Some(t) => {
+            let b = Vec::<u8>::try_from(t.to_kind(Kind::Uint8).view([-1]))
+                .map_err(|e| bad("meta.config", e.to_string()))?;
+            Some(String::from_utf8(b).map_err(|e| bad("meta.config", e.to_string()))?)
+        }
+    };
     Ok(Checkpoint {
         path: path.to_path_buf(),
         policy,
@@ -194,5 +246,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
         env,
         amp,
         aux,
+        episode,
+        config,
     })
 }

@@ -107,6 +107,56 @@ fn same_seeds_same_training() {
     assert_eq!(a, b);
 }
 
+/// `resume=` continues a run exactly: 3 iterations, a checkpoint, a fresh runner (another
+/// seed, so nothing comes from its own construction) loaded from it, 3 more iterations give the
+/// same bits as 6 iterations in one go: statistics, parameters, the episodes in flight (the
+/// point mass's 32-step episodes straddle the 24-step rollouts, so the checkpoint falls
+/// mid-episode).
+#[test]
+fn resume_continues_the_run_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let figures = |v: Vec<gbc_rl::runners::IterationStats>| {
+        v.into_iter()
+            .map(|s| {
+                (
+                    s.iteration,
+                    s.mean_step_reward.to_bits(),
+                    s.mean_episode_return.map(f64::to_bits),
+                    s.update.value_loss.to_bits(),
+                    s.update.surrogate_loss.to_bits(),
+                    s.update.learning_rate.to_bits(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let mut straight = runner(11, 16, None);
+    let all = figures(straight.learn(6).unwrap());
+
+    let mut first = runner(11, 16, Some(dir.path().to_path_buf()));
+    assert_eq!(figures(first.learn(3).unwrap()), all[..3]);
+    let ck = dir.path().join("model_3.safetensors");
+    let saved = gbc_rl::checkpoint::load(&ck).unwrap();
+    assert!(
+        saved.episode.get("pos").is_some(),
+        "no episodes in the checkpoint"
+    );
+    assert!(saved.episode.get("runner.episode_return").is_some());
+
+    let mut resumed = runner(12, 16, None);
+    resumed.load(&ck).unwrap();
+    assert_eq!(figures(resumed.learn(3).unwrap()), all[3..]);
+    let sa: std::collections::BTreeMap<_, _> = straight.policy.state_dict().into_iter().collect();
+    for (k, t) in resumed.policy.state_dict() {
+        assert!(t.equal(&sa[&k]), "{k} differs from the uninterrupted run");
+    }
+
+    // Another env count: the trainer state resumes, the episodes start afresh (a warning).
+    let mut wider = runner(11, 32, None);
+    wider.load(&ck).unwrap();
+    assert_eq!(wider.iteration(), 3);
+    wider.learn(1).unwrap();
+}
+
 #[test]
 fn checkpoint_round_trip_and_logs() {
     let dir = tempfile::tempdir().unwrap();

@@ -338,3 +338,135 @@ fn stage1_expert_action_hits_the_reference_pose() {
         }
     }
 }
+
+/// Joint targets that wander enough to make the humanoid fall now and then (resets, reference
+/// draws and randomization inside the window), the same on every run.
+fn wandering_actions(step: usize, n: usize, a: usize) -> Tensor {
+    let v: Vec<f32> = (0..n * a)
+        .map(|k| {
+            let x = (k * 7919 + step * 104_729) as f32;
+            0.8 * (x * 0.618_034).sin() * (1.0 + (step as f32 * 0.05).cos())
+        })
+        .collect();
+    Tensor::from_slice(&v).view([n as i64, a as i64])
+}
+
+/// Everything one step returns, as bits.
+fn step_bits(r: &gbc_core::vec_env::StepResult) -> Vec<Vec<u8>> {
+    let mut out: Vec<Tensor> = r
+        .obs
+        .groups
+        .iter()
+        .map(|(_, t)| t.shallow_clone())
+        .collect();
+    if let Some(x) = &r.obs.reference {
+        out.push(x.obs.shallow_clone());
+        out.push(x.mask.shallow_clone());
+    }
+    out.push(r.rewards.shallow_clone());
+    out.push(r.terminated.to_kind(Kind::Uint8));
+    out.push(r.truncated.to_kind(Kind::Uint8));
+    out.iter()
+        .map(|t| {
+            let t = t.contiguous().view([-1]);
+            let mut b = vec![0u8; t.numel() * t.kind().elt_size_in_bytes()];
+            t.to_kind(t.kind()).copy_data_u8(&mut b, t.numel());
+            b
+        })
+        .collect()
+}
+
+/// Exact resume of the environments: 60 steps, a snapshot, 120 more steps; a fresh env restored
+/// from the snapshot gives the same 120 steps bit for bit (observations with their histories and
+/// noise, the reference stream and mask, rewards, terminations), across falls and resets.
+fn episodes_resume_bit_for_bit(task_name: &str, extra: &[&str], falls: bool) {
+    const N: usize = 6;
+    let data = tempfile::tempdir().unwrap();
+    let robot =
+        gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
+    common::write_dataset(&robot, data.path(), 3, 3.0);
+    let mut args = vec![
+        format!("task={task_name}"),
+        format!("env.num_envs={N}"),
+        format!("dataset.path=\"{}\"", data.path().display()),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let cli = CliArgs::parse(args.iter().map(|s| s.to_string())).unwrap();
+    let t = load_task(&cli, task_name).unwrap();
+    let mut a = match tasks::build_env(&t, &robot) {
+        Ok(e) => e,
+        Err(e) if e.to_string().contains("mujoco") && !cfg!(feature = "mujoco") => {
+            eprintln!("{task_name} {extra:?}: skipped, MuJoCo is not built in ({e})");
+            return;
+        }
+        Err(e) => panic!("{e}"),
+    };
+    let na = a.num_actions();
+    a.reset().unwrap();
+    let mut resets = 0;
+    for s in 0..60 {
+        let r = a.step(&wandering_actions(s, N, na)).unwrap();
+        resets += r
+            .terminated
+            .logical_or(&r.truncated)
+            .sum(Kind::Int64)
+            .int64_value(&[]);
+    }
+    let snap = a
+        .save_episodes()
+        .unwrap()
+        .expect("the env snapshots its episodes");
+    let state = a.state_dict();
+    let mut expected = Vec::new();
+    for s in 60..180 {
+        let r = a.step(&wandering_actions(s, N, na)).unwrap();
+        resets += r
+            .terminated
+            .logical_or(&r.truncated)
+            .sum(Kind::Int64)
+            .int64_value(&[]);
+        expected.push(step_bits(&r));
+    }
+    assert!(
+        resets > 0 || !falls,
+        "{task_name}: no episode ended, the resets go untested"
+    );
+    eprintln!("{task_name} {extra:?}: {resets} episodes ended");
+
+    let mut b = tasks::build_env(&t, &robot).unwrap();
+    b.reset().unwrap();
+    b.load_state_dict(&state.into_iter().collect()).unwrap();
+    b.load_episodes(snap.clone()).unwrap();
+    for (k, s) in (60..180).enumerate() {
+        let r = b.step(&wandering_actions(s, N, na)).unwrap();
+        assert!(
+            step_bits(&r) == expected[k],
+            "{task_name} {extra:?}: step {s} differs after the restore"
+        );
+    }
+
+    // A snapshot of another env count is refused, naming the key.
+    let cli = CliArgs::parse(
+        args.iter()
+            .map(|s| s.replace(&format!("env.num_envs={N}"), "env.num_envs=4")),
+    )
+    .unwrap();
+    let t4 = load_task(&cli, task_name).unwrap();
+    let mut c = tasks::build_env(&t4, &robot).unwrap();
+    let e = c.load_episodes(snap).unwrap_err().to_string();
+    assert!(e.contains("episode.") && e.contains("expected"), "{e}");
+}
+
+#[test]
+fn imitation_episodes_resume_bit_for_bit() {
+    episodes_resume_bit_for_bit("h1_2_imitate", &["managers.physics_modifiers=[]"], true);
+    // With the toddler assist (which holds the robot up) and its curriculum level.
+    episodes_resume_bit_for_bit("h1_2_imitate", &[], false);
+}
+
+#[test]
+fn velocity_episodes_resume_bit_for_bit() {
+    episodes_resume_bit_for_bit("h1_2_velocity", &[], true);
+    episodes_resume_bit_for_bit("h1_2_velocity", &["env.backend=\"mujoco\""], true);
+}

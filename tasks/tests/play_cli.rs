@@ -126,6 +126,23 @@ fn plays_a_trained_run_and_explains_bad_checkpoints() {
     assert_eq!(again, j);
     assert!(rapier_len > 0.0);
 
+    // A checkpoint copied away from its run carries its config: no task= needed, same play.
+    let alone = dir.path().join("alone");
+    std::fs::create_dir_all(&alone).unwrap();
+    std::fs::copy(&ck, alone.join("model_1.safetensors")).unwrap();
+    let moved = format!("checkpoint={}", alone.join("model_1.safetensors").display());
+    let carried = json_line(&ok(&bin(
+        "play",
+        &[
+            &moved,
+            backend,
+            "episodes=3",
+            "managers.episode_length_s=0.5",
+        ],
+    )));
+    assert_eq!(carried["play"], "h1_2_velocity");
+    assert_eq!(carried["backends"], j["backends"]);
+
     // A missing checkpoint names the file.
     let missing = run.join("model_999.safetensors");
     let out = bin(

@@ -106,7 +106,7 @@ fn imitation_task_trains_on_a_dataset() {
     common::write_dataset(&robot, &data, 2, 3.0);
     let runs = format!("runs_dir={}", dir.path().join("runs").display());
     let ds = format!("dataset.path=\"{}\"", data.display());
-    let out = train(&[
+    let args = [
         "task=h1_2_imitate",
         "env.num_envs=4",
         "stage.dagger_stage1.max_iterations=2",
@@ -115,9 +115,9 @@ fn imitation_task_trains_on_a_dataset() {
         "algorithm.amp.reward_scale=0.02",
         "runner.num_steps_per_env=8",
         "algorithm.num_mini_batches=2",
-        &ds,
-        &runs,
-    ]);
+        "runner.save_interval=1",
+    ];
+    let out = train(&[args.as_slice(), &[&ds, &runs]].concat());
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -168,6 +168,51 @@ fn imitation_task_trains_on_a_dataset() {
         }
         assert!(d.join("model_2.safetensors").is_file(), "{stage}");
     }
+    // `resume=` from stage 2's first checkpoint skips stage 1 and continues exactly: its one
+    // remaining iteration logs what the uninterrupted run logged (all but the timings), with
+    // the teacher, AMP, the symmetry loss and the episodes in flight restored.
+    let again = format!("runs_dir={}", dir.path().join("resumed").display());
+    let from = format!(
+        "resume={}",
+        run.join("2_dagger_stage2/model_1.safetensors").display()
+    );
+    let out = train(&[args.as_slice(), &[&ds, &again, &from]].concat());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("at iteration 1: 1 iterations to go") && !stdout.contains("stage 1/2"),
+        "{stdout}"
+    );
+    let rerun = std::fs::read_dir(dir.path().join("resumed/h1_2_imitate"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let rows = |p: std::path::PathBuf| -> Vec<Vec<(String, String)>> {
+        let csv = std::fs::read_to_string(p).unwrap();
+        let mut lines = csv.lines();
+        let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+        lines
+            .map(|l| {
+                header
+                    .iter()
+                    .cloned()
+                    .zip(l.split(',').map(String::from))
+                    .filter(|(h, _)| !h.starts_with("Perf/"))
+                    .collect()
+            })
+            .collect()
+    };
+    let original = rows(run.join("2_dagger_stage2/progress.csv"));
+    let resumed = rows(rerun.join("2_dagger_stage2/progress.csv"));
+    assert_eq!(resumed.len(), 1);
+    assert_eq!(resumed[0], original[1], "the resumed iteration differs");
+
     // The exported actor loads in libtorch and maps an observation batch to actions.
     let spec: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("policy.json")).unwrap()).unwrap();

@@ -16,6 +16,7 @@ use gbc_core::components::Components;
 use gbc_core::physics::{DofDrive, PhysicsBackend};
 use gbc_core::reference::ReferenceDataset;
 use gbc_core::robot::Robot;
+use gbc_core::snapshot::{Snapshot, SnapshotReader, SnapshotWriter};
 use gbc_core::vec_env::{
     Extras, ObsGroupSpec, ObservationSpec, Observations, ReferenceObservation, StepResult, VecEnv,
 };
@@ -81,6 +82,12 @@ impl PhysicsBackend for Timed {
     }
     fn write_outputs(&self, comps: &mut Components) {
         self.inner.write_outputs(comps)
+    }
+    fn save_worlds(&self, w: &mut SnapshotWriter) -> Result<()> {
+        self.inner.save_worlds(w)
+    }
+    fn load_worlds(&mut self, r: &mut SnapshotReader, comps: &Components) -> Result<()> {
+        self.inner.load_worlds(r, comps)
     }
 }
 
@@ -333,6 +340,32 @@ impl VecEnv for ManagerBasedRlEnv {
         state: &std::collections::BTreeMap<String, Vec<f64>>,
     ) -> Result<()> {
         self.managers.load_state_dict(state)
+    }
+
+    /// `physics.*` (the backend's worlds), `components.*`, `managers.*`, `amp_rng`.
+    fn save_episodes(&self) -> Result<Option<Snapshot>> {
+        let mut snap = Snapshot::new();
+        self.physics.save_worlds(&mut snap.writer("physics"))?;
+        snap.writer("components").put("", &self.comps);
+        self.managers.save_episodes(&mut snap.writer("managers"));
+        snap.writer("").u64s("amp_rng", &[self.amp_rng]);
+        Ok(Some(snap))
+    }
+
+    fn load_episodes(&mut self, mut snap: Snapshot) -> Result<Observations> {
+        // The components first: the MuJoCo worlds read their physical parameters from them.
+        snap.reader("components").get("", &mut self.comps)?;
+        let comps = &self.comps;
+        let physics = &mut self.physics;
+        let mut r = snap.reader("physics");
+        match self.pool.as_ref() {
+            Some(p) => p.install(|| physics.load_worlds(&mut r, comps))?,
+            None => physics.load_worlds(&mut r, comps)?,
+        }
+        self.managers.load_episodes(&mut snap.reader("managers"))?;
+        self.amp_rng = snap.reader("").u64s("amp_rng", Some(1))?[0];
+        snap.finish()?;
+        Ok(self.observations())
     }
 
     fn amp_dim(&self) -> Option<usize> {

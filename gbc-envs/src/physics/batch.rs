@@ -7,6 +7,7 @@
 use gbc_core::components::Components;
 use gbc_core::physics::{BaseMode, DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::RobotModel;
+use gbc_core::snapshot::{SnapshotReader, SnapshotWriter};
 use gbc_core::{CoreError, Result};
 use rayon::prelude::*;
 
@@ -192,5 +193,14 @@ impl PhysicsBackend for RapierBackend {
         for i in 0..self.worlds.len() {
             self.copy_out(i, comps);
         }
+    }
+
+    fn save_worlds(&self, w: &mut SnapshotWriter) -> Result<()> {
+        rows::save_worlds(w, &self.worlds, RobotWorld::save)
+    }
+
+    fn load_worlds(&mut self, r: &mut SnapshotReader, comps: &Components) -> Result<()> {
+        self.check_components(comps)?;
+        rows::load_worlds(r, &mut self.worlds, |_, w, b| w.load(b))
     }
 }

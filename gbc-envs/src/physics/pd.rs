@@ -13,7 +13,7 @@
 //! off for that step and exactly `+-effort` is applied, so a saturated joint never exceeds it.
 
 /// One DoF's actuator command for one physics step.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PdCommand {
     /// Torque applied explicitly over the step.
     pub explicit: f32,

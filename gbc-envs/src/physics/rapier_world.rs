@@ -70,8 +70,8 @@ pub(crate) struct Layout {
     pub options: PhysicsOptions,
 }
 
-/// The cloneable state of one rapier world.
-#[derive(Clone)]
+/// The cloneable state of one rapier world (serialized whole for exact resume).
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Sim {
     pub gravity: Vector,
     pub params: IntegrationParameters,

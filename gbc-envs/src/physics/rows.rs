@@ -3,6 +3,7 @@
 
 use gbc_core::components::{Components, PhysicalParams};
 use gbc_core::physics::RobotStateBatch;
+use gbc_core::snapshot::{SnapshotReader, SnapshotWriter};
 use gbc_core::{CoreError, Result};
 use rayon::prelude::*;
 
@@ -148,6 +149,61 @@ pub(crate) fn reset_each<W: Send>(
                 &ParamsRow::of(params, i, d, l),
             )
         })
+}
+
+/// Exact resume, both backends: every world's bytes one after the other (`worlds`) and their
+/// lengths (`world_bytes`), each world encoded by `save` in parallel.
+pub(crate) fn save_worlds<W: Sync>(
+    w: &mut SnapshotWriter,
+    worlds: &[W],
+    save: impl Fn(&W) -> std::result::Result<Vec<u8>, String> + Sync,
+) -> Result<()> {
+    let blobs = worlds
+        .par_iter()
+        .map(&save)
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| CoreError::Invalid {
+            context: "physics".into(),
+            message: format!("saving a world: {e}"),
+        })?;
+    let lens: Vec<u64> = blobs.iter().map(|b| b.len() as u64).collect();
+    w.u64s("world_bytes", &lens);
+    w.bytes("worlds", &blobs.concat());
+    Ok(())
+}
+
+/// Restores [`save_worlds`]: `load` decodes world `i` from its bytes, in parallel. An error
+/// names the first world that refused; the worlds before it may be restored already.
+pub(crate) fn load_worlds<W: Send>(
+    r: &mut SnapshotReader,
+    worlds: &mut [W],
+    load: impl Fn(usize, &mut W, &[u8]) -> std::result::Result<(), String> + Sync,
+) -> Result<()> {
+    let lens = r.u64s("world_bytes", Some(worlds.len()))?;
+    let all = r.bytes("worlds", None)?;
+    let total: u64 = lens.iter().sum();
+    if total != all.len() as u64 {
+        return Err(r.error(
+            "worlds",
+            format!("{} bytes, `world_bytes` adds up to {total}", all.len()),
+        ));
+    }
+    let mut blobs = Vec::with_capacity(lens.len());
+    let mut at = 0;
+    for &n in &lens {
+        blobs.push(&all[at..at + n as usize]);
+        at += n as usize;
+    }
+    let res: Vec<std::result::Result<(), String>> = worlds
+        .par_iter_mut()
+        .zip(blobs)
+        .enumerate()
+        .map(|(i, (w, b))| load(i, w, b))
+        .collect();
+    match res.into_iter().enumerate().find(|(_, r)| r.is_err()) {
+        Some((i, Err(e))) => Err(r.error("worlds", format!("world {i}: {e}"))),
+        _ => Ok(()),
+    }
 }
 
 #[cfg(test)]

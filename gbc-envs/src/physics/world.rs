@@ -9,7 +9,7 @@ use super::rapier_world::{Layout, Sim, scaled_mass};
 use super::rows::{ParamsRow, ResetRow, StepInputs};
 
 /// A world's outputs, in the component arrays' per-env layout.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub(crate) struct WorldOutputs {
     pub root_pos: [f32; 3],
     pub root_quat: [f32; 4],
@@ -66,6 +66,37 @@ pub(crate) struct RobotWorld {
     disp: Vec<f32>,
     pub invalid: bool,
     pub out: WorldOutputs,
+}
+
+/// What [`RobotWorld::save`] writes: everything but the pipeline's per-step scratch (a fresh
+/// pipeline steps a restored world to the same bits, as it does after a reset).
+#[derive(serde::Serialize)]
+struct SavedRef<'a> {
+    sim: &'a Sim,
+    kp: &'a [f32],
+    kd: &'a [f32],
+    effort: &'a [f32],
+    cmds: &'a [PdCommand],
+    torque_sum: &'a [f32],
+    contact: &'a [Vec3],
+    disp: &'a [f32],
+    invalid: bool,
+    out: &'a WorldOutputs,
+}
+
+/// [`SavedRef`] read back (postcard encodes a slice and a `Vec` alike).
+#[derive(serde::Deserialize)]
+struct Saved {
+    sim: Sim,
+    kp: Vec<f32>,
+    kd: Vec<f32>,
+    effort: Vec<f32>,
+    cmds: Vec<PdCommand>,
+    torque_sum: Vec<f32>,
+    contact: Vec<Vec3>,
+    disp: Vec<f32>,
+    invalid: bool,
+    out: WorldOutputs,
 }
 
 fn quat_wxyz(q: Quat) -> [f32; 4] {
@@ -303,6 +334,65 @@ impl RobotWorld {
         for (f, &link) in layout.options.feet.iter().enumerate() {
             out.foot_contact[f] = u8::from(out.contact_norm[link] > threshold);
         }
+    }
+
+    /// The world as bytes (postcard), for exact resume.
+    pub fn save(&self) -> std::result::Result<Vec<u8>, String> {
+        postcard::to_allocvec(&SavedRef {
+            sim: &self.sim,
+            kp: &self.kp,
+            kd: &self.kd,
+            effort: &self.effort,
+            cmds: &self.cmds,
+            torque_sum: &self.torque_sum,
+            contact: &self.contact,
+            disp: &self.disp,
+            invalid: self.invalid,
+            out: &self.out,
+        })
+        .map_err(|e| e.to_string())
+    }
+
+    /// Restores [`RobotWorld::save`]; the bytes must be of a world of the same robot and
+    /// options (checked by its body, collider and DoF counts), else nothing changes.
+    pub fn load(&mut self, bytes: &[u8]) -> std::result::Result<(), String> {
+        let s: Saved = postcard::from_bytes(bytes).map_err(|e| format!("not a world: {e}"))?;
+        let same = s.sim.bodies.len() == self.sim.bodies.len()
+            && s.sim.colliders.len() == self.sim.colliders.len()
+            && s.sim.multibody_joints.multibodies().count()
+                == self.sim.multibody_joints.multibodies().count()
+            && s.kp.len() == self.kp.len()
+            && s.kd.len() == self.kd.len()
+            && s.effort.len() == self.effort.len()
+            && s.cmds.len() == self.cmds.len()
+            && s.torque_sum.len() == self.torque_sum.len()
+            && s.contact.len() == self.contact.len()
+            && s.disp.len() == self.disp.len()
+            && s.out.q.len() == self.out.q.len()
+            && s.out.link_pos.len() == self.out.link_pos.len()
+            && s.out.foot_contact.len() == self.out.foot_contact.len();
+        if !same {
+            return Err(format!(
+                "a world of another robot or options ({} bodies, {} DoFs; this one has {}, {})",
+                s.sim.bodies.len(),
+                s.kp.len(),
+                self.sim.bodies.len(),
+                self.kp.len()
+            ));
+        }
+        self.sim = s.sim;
+        self.pipeline = PhysicsPipeline::new();
+        self.ccd = CCDSolver::new();
+        self.kp = s.kp;
+        self.kd = s.kd;
+        self.effort = s.effort;
+        self.cmds = s.cmds;
+        self.torque_sum = s.torque_sum;
+        self.contact = s.contact;
+        self.disp = s.disp;
+        self.invalid = s.invalid;
+        self.out = s.out;
+        Ok(())
     }
 
     /// Puts the world exactly in `row` with parameters `params`: a fresh copy of the template,

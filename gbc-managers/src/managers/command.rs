@@ -87,3 +87,14 @@ impl CommandManager {
         }
     }
 }
+
+/// Exact resume: the resampling streams (the commands and their timers are in `EnvState`).
+impl gbc_core::snapshot::Stateful for CommandManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("rng", &self.rngs);
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        r.get("rng", &mut self.rngs)
+    }
+}

@@ -123,3 +123,26 @@ impl EventManager {
         }
     }
 }
+
+/// Exact resume: the manager's random streams, each interval event's timers and each term's
+/// own state (its random streams).
+impl gbc_core::snapshot::Stateful for EventManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("rng", &self.rngs);
+        for e in &self.entries {
+            let mut s = w.scope(&format!("term.{}", e.name));
+            s.put("time_left", &e.time_left);
+            e.term.snapshot(&mut s);
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        r.get("rng", &mut self.rngs)?;
+        for e in self.entries.iter_mut() {
+            let mut s = r.scope(&format!("term.{}", e.name));
+            s.get("time_left", &mut e.time_left)?;
+            e.term.restore(&mut s)?;
+        }
+        Ok(())
+    }
+}

@@ -90,6 +90,24 @@ impl MetricManager {
     }
 }
 
+/// Exact resume: the last values and each term's own state.
+impl gbc_core::snapshot::Stateful for MetricManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("values", &self.values);
+        for (n, t) in self.names.iter().zip(&self.terms) {
+            t.snapshot(&mut w.scope(&format!("term.{n}")));
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        r.get("values", &mut self.values)?;
+        for (n, t) in self.names.iter().zip(self.terms.iter_mut()) {
+            t.restore(&mut r.scope(&format!("term.{n}")))?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -236,3 +236,47 @@ impl ObservationManager {
         }
     }
 }
+
+/// Exact resume: per group its noise streams and last output, per term its last value, its
+/// history ring (with the ring's head and fill flags) and the term's own state.
+impl gbc_core::snapshot::Stateful for ObservationManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        for g in &self.groups {
+            let mut gw = w.scope(&g.name);
+            gw.put("rng", &g.rngs);
+            gw.put("buf", &g.buf);
+            for s in &g.slots {
+                let mut sw = gw.scope(&s.name);
+                sw.put("value", &s.value);
+                sw.put("ring", &s.ring);
+                sw.put("head", &s.head);
+                sw.put("fill", &s.fill);
+                s.term.snapshot(&mut sw.scope("term"));
+            }
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        for g in self.groups.iter_mut() {
+            let mut gr = r.scope(&g.name);
+            gr.get("rng", &mut g.rngs)?;
+            gr.get("buf", &mut g.buf)?;
+            for s in g.slots.iter_mut() {
+                let mut sr = gr.scope(&s.name);
+                sr.get("value", &mut s.value)?;
+                sr.get("ring", &mut s.ring)?;
+                let mut head = 0usize;
+                sr.get("head", &mut head)?;
+                if head >= s.history.max(1) {
+                    return Err(
+                        sr.error("head", format!("{head} outside a history of {}", s.history))
+                    );
+                }
+                s.head = head;
+                sr.get("fill", &mut s.fill)?;
+                s.term.restore(&mut sr.scope("term"))?;
+            }
+        }
+        Ok(())
+    }
+}

@@ -76,3 +76,19 @@ impl PhysicsModifierManager {
         self.terms.iter_mut().for_each(|t| t.reset(env_ids));
     }
 }
+
+/// Exact resume: each term's own state.
+impl gbc_core::snapshot::Stateful for PhysicsModifierManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        for (n, t) in self.names.iter().zip(&self.terms) {
+            t.snapshot(&mut w.scope(&format!("term.{n}")));
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        for (n, t) in self.names.iter().zip(self.terms.iter_mut()) {
+            t.restore(&mut r.scope(&format!("term.{n}")))?;
+        }
+        Ok(())
+    }
+}

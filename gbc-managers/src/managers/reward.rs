@@ -169,3 +169,32 @@ impl RewardManager {
             .zip(self.non_finite.iter().copied())
     }
 }
+
+/// Exact resume: this step's rewards, the episode sums and the last episode statistics, and
+/// each term's own state under `term.<name>`.
+impl gbc_core::snapshot::Stateful for RewardManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("reward", &self.reward);
+        w.put("step_values", &self.step_values);
+        w.put("episode_sums", &self.episode_sums);
+        w.put("episode_means", &self.episode_means);
+        w.put("episode_normalized", &self.episode_normalized);
+        w.put("non_finite", &self.non_finite);
+        for (n, t) in self.names.iter().zip(&self.terms) {
+            t.snapshot(&mut w.scope(&format!("term.{n}")));
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        r.get("reward", &mut self.reward)?;
+        r.get("step_values", &mut self.step_values)?;
+        r.get("episode_sums", &mut self.episode_sums)?;
+        r.get("episode_means", &mut self.episode_means)?;
+        r.get("episode_normalized", &mut self.episode_normalized)?;
+        r.get("non_finite", &mut self.non_finite)?;
+        for (n, t) in self.names.iter().zip(self.terms.iter_mut()) {
+            t.restore(&mut r.scope(&format!("term.{n}")))?;
+        }
+        Ok(())
+    }
+}

@@ -131,3 +131,29 @@ impl TerminationManager {
         self.num_envs
     }
 }
+
+/// Exact resume: this step's flags and the last reset's counts, and each term's own state.
+impl gbc_core::snapshot::Stateful for TerminationManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("values", &self.values);
+        w.put("terminated", &self.terminated);
+        w.put("truncated", &self.truncated);
+        w.put("episode_counts", &self.episode_counts);
+        w.put("invalid", &self.invalid);
+        for (n, t) in self.names.iter().zip(&self.terms) {
+            t.snapshot(&mut w.scope(&format!("term.{n}")));
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        r.get("values", &mut self.values)?;
+        r.get("terminated", &mut self.terminated)?;
+        r.get("truncated", &mut self.truncated)?;
+        r.get("episode_counts", &mut self.episode_counts)?;
+        r.get("invalid", &mut self.invalid)?;
+        for (n, t) in self.names.iter().zip(self.terms.iter_mut()) {
+            t.restore(&mut r.scope(&format!("term.{n}")))?;
+        }
+        Ok(())
+    }
+}

@@ -85,6 +85,12 @@ pub struct PushBySettingVelocity {
     rngs: EnvRngs,
 }
 impl EventTerm for PushBySettingVelocity {
+    fn snapshot(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("rng", &self.rngs);
+    }
+    fn restore(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        r.get("rng", &mut self.rngs)
+    }
     fn apply(&mut self, ctx: &mut EventCtx, env_ids: &[usize]) {
         let k = &mut ctx.env.kicks;
         for &e in env_ids {
@@ -131,6 +137,12 @@ pub struct RandomizeMassScale {
     rngs: EnvRngs,
 }
 impl EventTerm for RandomizeMassScale {
+    fn snapshot(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("rng", &self.rngs);
+    }
+    fn restore(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        r.get("rng", &mut self.rngs)
+    }
     fn apply(&mut self, ctx: &mut EventCtx, env_ids: &[usize]) {
         let l = ctx.comps.num_links;
         for &e in env_ids {
@@ -148,6 +160,12 @@ pub struct AddPayload {
     rngs: EnvRngs,
 }
 impl EventTerm for AddPayload {
+    fn snapshot(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("rng", &self.rngs);
+    }
+    fn restore(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        r.get("rng", &mut self.rngs)
+    }
     fn apply(&mut self, ctx: &mut EventCtx, env_ids: &[usize]) {
         for &e in env_ids {
             ctx.comps.params.payload[e] = self.rngs.uniform(e, self.range[0], self.range[1]);
@@ -161,6 +179,12 @@ pub struct RandomizeFriction {
     rngs: EnvRngs,
 }
 impl EventTerm for RandomizeFriction {
+    fn snapshot(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("rng", &self.rngs);
+    }
+    fn restore(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        r.get("rng", &mut self.rngs)
+    }
     fn apply(&mut self, ctx: &mut EventCtx, env_ids: &[usize]) {
         for &e in env_ids {
             ctx.comps.params.friction_scale[e] = self.rngs.uniform(e, self.range[0], self.range[1]);
@@ -176,6 +200,12 @@ pub struct RandomizeActuatorGains {
     rngs: EnvRngs,
 }
 impl EventTerm for RandomizeActuatorGains {
+    fn snapshot(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("rng", &self.rngs);
+    }
+    fn restore(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        r.get("rng", &mut self.rngs)
+    }
     fn apply(&mut self, ctx: &mut EventCtx, env_ids: &[usize]) {
         let d = ctx.comps.num_dofs;
         for &e in env_ids {

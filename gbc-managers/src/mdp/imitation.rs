@@ -313,6 +313,14 @@ pub struct DeviationRateL2 {
     valid: Vec<bool>,
 }
 impl RewardTerm for DeviationRateL2 {
+    fn snapshot(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("prev", &self.prev);
+        w.put("valid", &self.valid);
+    }
+    fn restore(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        r.get("prev", &mut self.prev)?;
+        r.get("valid", &mut self.valid)
+    }
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
         let r = &ctx.env.reference;
         let c = self.cols.len();

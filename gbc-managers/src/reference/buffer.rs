@@ -114,6 +114,44 @@ fn map_names(
         .collect()
 }
 
+/// Exact resume: the per-env cursors and root integration cache (the clips are the dataset's);
+/// a clip index this dataset does not have is refused.
+impl gbc_core::snapshot::Stateful for RefDataBuffer {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("clip", &self.clip);
+        w.put("start_s", &self.start_s);
+        w.put("steps", &self.steps);
+        w.put("has_ref", &self.has_ref);
+        w.put("pos", &self.pos);
+        w.put("quat", &self.quat);
+        w.put("yaw", &self.yaw);
+        w.put("prev_vel_w", &self.prev_vel_w);
+        w.put("prev_ang_b", &self.prev_ang_b);
+        w.put("prev_yaw_rate", &self.prev_yaw_rate);
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        let mut clip = self.clip.clone();
+        r.get("clip", &mut clip)?;
+        if let Some(c) = clip.iter().find(|&&c| c as usize >= self.clips.len()) {
+            return Err(r.error(
+                "clip",
+                format!("clip {c}, the dataset has {} clips", self.clips.len()),
+            ));
+        }
+        self.clip = clip;
+        r.get("start_s", &mut self.start_s)?;
+        r.get("steps", &mut self.steps)?;
+        r.get("has_ref", &mut self.has_ref)?;
+        r.get("pos", &mut self.pos)?;
+        r.get("quat", &mut self.quat)?;
+        r.get("yaw", &mut self.yaw)?;
+        r.get("prev_vel_w", &mut self.prev_vel_w)?;
+        r.get("prev_ang_b", &mut self.prev_ang_b)?;
+        r.get("prev_yaw_rate", &mut self.prev_yaw_rate)
+    }
+}
+
 impl RefDataBuffer {
     /// Copies every clip of `dataset` into the buffer in `robot` order. Every DoF, link and foot
     /// of the robot must be in the dataset (by name); extra dataset entries are ignored.

@@ -394,3 +394,30 @@ fn check_noise(noise: Option<NoiseCfg>, b: &BuildCtx) -> Result<()> {
         _ => Ok(()),
     }
 }
+
+/// Exact resume: the assignment and noise streams, each term's last value and the buffer's
+/// per-env cursors (clip, start time, steps, root integration).
+impl gbc_core::snapshot::Stateful for ReferenceObservationManager {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        w.put("assign_rng", &self.assign_rngs);
+        w.put("noise_rng", &self.noise_rngs);
+        for s in &self.slots {
+            w.put(&format!("term.{}.value", s.name), &s.value);
+        }
+        if let Some(b) = &self.buffer {
+            w.put("buffer", b);
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> Result<()> {
+        r.get("assign_rng", &mut self.assign_rngs)?;
+        r.get("noise_rng", &mut self.noise_rngs)?;
+        for s in self.slots.iter_mut() {
+            r.get(&format!("term.{}.value", s.name), &mut s.value)?;
+        }
+        if let Some(b) = &mut self.buffer {
+            r.get("buffer", b)?;
+        }
+        Ok(())
+    }
+}

@@ -248,6 +248,23 @@ pub struct ReferenceFrames {
     filled: RefKeySet,
 }
 
+/// Exact resume: every key's `[N, width]` array under the key's name (unfilled keys are zero
+/// and stay so).
+impl gbc_core::snapshot::Stateful for ReferenceFrames {
+    fn save_state(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        for (k, v) in RefKey::ALL.iter().zip(&self.values) {
+            w.f32s(k.name(), v);
+        }
+    }
+
+    fn load_state(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        for (k, v) in RefKey::ALL.iter().zip(self.values.iter_mut()) {
+            r.f32s_into(k.name(), v)?;
+        }
+        Ok(())
+    }
+}
+
 impl ReferenceFrames {
     /// Zeroed frames (identity quaternions, gravity `[0, 0, -1]`) for `n` envs, `d` DoFs, `l` links, `f` feet.
     pub fn new(n: usize, d: usize, l: usize, f: usize) -> Self {

@@ -296,6 +296,8 @@ impl Amp {
                 .into_iter()
                 .map(|(n, t)| (format!("optimizer.{n}"), t)),
         );
+        let rng: Vec<i64> = self.rng.state().iter().map(|&w| w as i64).collect();
+        v.push(("rng_state".into(), Tensor::from_slice(&rng)));
         v
     }
 
@@ -322,12 +324,27 @@ impl Amp {
                     .map(|n| (n.to_string(), t.shallow_clone()))
             })
             .collect();
+        // The mini-batch stream (absent in checkpoints written before it was kept).
+        let rng = match state.get("rng_state") {
+            None => None,
+            Some(t) => {
+                let w = Vec::<i64>::try_from(t.to_kind(tch::Kind::Int64).view([-1]))?;
+                let s: [u64; 4] = std::array::from_fn(|i| w.get(i).copied().unwrap_or(0) as u64);
+                let r = (w.len() == 4).then(|| TrainerRng::from_state(s)).flatten();
+                Some(r.ok_or_else(|| {
+                    RlError::config("amp.rng_state", "4 words, not all zero, expected")
+                })?)
+            }
+        };
         self.optimizer.load_state_dict(&opt)?;
         tch::no_grad(|| {
             for (src, mut dst) in params {
                 dst.copy_(&src);
             }
         });
+        if let Some(r) = rng {
+            self.rng = r;
+        }
         Ok(())
     }
 }

@@ -80,7 +80,7 @@ impl ReferenceBcConfig {
 /// The cloning loss as a PPO auxiliary term.
 pub struct ReferenceBc {
     pub config: ReferenceBcConfig,
-    /// Updates finished (drives the annealing; restored from the iteration on resume).
+    /// Updates finished (drives the annealing; checkpointed as `aux.reference_bc.updates`).
     pub updates: usize,
     sums: [f64; 2],
     count: usize,

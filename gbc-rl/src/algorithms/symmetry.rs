@@ -1,9 +1,10 @@
 //! The symmetry (mirror) loss: a humanoid's policy should act mirrored when it observes
 //! mirrored, `pi(M_o o) = M_a pi(o)` for the environment's left-right maps `M_o`, `M_a`
 //! ([`SymmetrySpec`]). Per mini-batch the actor's loss gains
-//! `coef * mean_b ||mu(M_o o_b) - M_a mu(o_b)||^2` with the second term held fixed, so the
+//! `coef * mean_{b,i} (mu(M_o o_b) - M_a mu(o_b))_i^2` with the second term held fixed, so the
 //! policy learns on the mirrored batch towards the mirror of its own action (rsl_rl's mirror
-//! loss).
+//! loss, an `MSELoss`: the mean over batch and action dimensions, so its coefficients carry
+//! over).
 
 use gbc_core::vec_env::{Observations, SymmetrySpec};
 use tch::{Kind, Tensor};
@@ -30,7 +31,7 @@ impl SymmetryLoss {
         }
     }
 
-    /// `mean_b ||mu(M_o o_b) - M_a mu(o_b)||^2` (with a graph through the first term).
+    /// `mean_{b,i} (mu(M_o o_b) - M_a mu(o_b))_i^2` (with a graph through the first term).
     pub fn asymmetry(
         &self,
         policy: &dyn ActorCritic,
@@ -40,10 +41,7 @@ impl SymmetryLoss {
         let mirrored = self.spec.mirror_observations(obs)?;
         let pred = policy.distribution(&mirrored)?.mean;
         let target = self.spec.actions.apply(&mean.detach());
-        Ok((pred - target)
-            .square()
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .mean(Kind::Float))
+        Ok((pred - target).square().mean(Kind::Float))
     }
 }
 

@@ -14,6 +14,7 @@
 //! `reference_fraction`), zeros with mask false for the others. With the reference the greedy
 //! policy `a = (g_{t+1} - p) / step_size` tracks exactly; without it one can only chase `g_t`.
 
+use gbc_core::snapshot::Snapshot;
 use gbc_core::vec_env::{
     Extras, ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP, ReferenceObservation,
     StepResult, VecEnv,
@@ -172,6 +173,39 @@ impl VecEnv for PointMass {
     fn reset(&mut self) -> Result<Observations> {
         let n = self.config.num_envs as i64;
         self.resample(&Tensor::ones([n], (Kind::Bool, Device::Cpu)));
+        Ok(self.observations())
+    }
+    /// `rng`, `pos`, `goal`, `t`, `start_distance`.
+    fn save_episodes(&self) -> Result<Option<Snapshot>> {
+        let mut snap = Snapshot::new();
+        let mut w = snap.writer("");
+        w.u64s("rng", &self.rng.state());
+        w.f32s("pos", &Vec::<f32>::try_from(&self.pos.view([-1]))?);
+        w.f32s("goal", &Vec::<f32>::try_from(&self.goal.view([-1]))?);
+        let t: Vec<i64> = Vec::try_from(&self.t)?;
+        w.u64s("t", &t.iter().map(|&x| x as u64).collect::<Vec<_>>());
+        w.f32s(
+            "start_distance",
+            &Vec::<f32>::try_from(&self.start_distance)?,
+        );
+        Ok(Some(snap))
+    }
+    fn load_episodes(&mut self, mut snap: Snapshot) -> Result<Observations> {
+        let n = self.config.num_envs;
+        let mut r = snap.reader("");
+        let words = r.u64s("rng", Some(4))?;
+        let rng = TrainerRng::from_state([words[0], words[1], words[2], words[3]])
+            .ok_or_else(|| r.error("rng", "all-zero random state"))?;
+        let pos = r.f32s("pos", Some(2 * n))?;
+        let goal = r.f32s("goal", Some(2 * n))?;
+        let t = r.u64s("t", Some(n))?;
+        let d = r.f32s("start_distance", Some(n))?;
+        snap.finish()?;
+        self.rng = rng;
+        self.pos = Tensor::from_slice(&pos).view([n as i64, 2]);
+        self.goal = Tensor::from_slice(&goal).view([n as i64, 2]);
+        self.t = Tensor::from_slice(&t.iter().map(|&x| x as i64).collect::<Vec<_>>());
+        self.start_distance = Tensor::from_slice(&d);
         Ok(self.observations())
     }
     fn step(&mut self, actions: &Tensor) -> Result<StepResult> {

@@ -189,13 +189,22 @@ impl LoraTeacher {
 }
 
 impl LoraTeacher {
-    /// The adapters (`adapter.<name>`) and their optimizer (`optimizer.<name>`).
+    /// The network (`net.<name>`), the adapters (`adapter.<name>`) and their optimizer
+    /// (`optimizer.<name>`).
     pub fn state_dict(&self) -> Vec<(String, Tensor)> {
+        // The whole network too (`net.<name>`: the frozen prior with its adapters), so that a
+        // stage-2 checkpoint resumes without the stage-1 one.
         let mut v: Vec<(String, Tensor)> = self
-            .adapters
-            .iter()
-            .map(|(n, t)| (format!("adapter.{n}"), t.shallow_clone()))
+            .net
+            .state_dict()
+            .into_iter()
+            .map(|(n, t)| (format!("net.{n}"), t))
             .collect();
+        v.extend(
+            self.adapters
+                .iter()
+                .map(|(n, t)| (format!("adapter.{n}"), t.shallow_clone())),
+        );
         v.extend(
             self.optimizer
                 .state_dict()
@@ -231,6 +240,17 @@ impl LoraTeacher {
                     .map(|n| (n.to_string(), t.shallow_clone()))
             })
             .collect();
+        let net: std::collections::BTreeMap<String, Tensor> = state
+            .iter()
+            .filter_map(|(k, t)| {
+                k.strip_prefix("net.")
+                    .map(|n| (n.to_string(), t.shallow_clone()))
+            })
+            .collect();
+        // Checkpoints written before the network was kept have adapters only.
+        if !net.is_empty() {
+            self.net.load_state_dict(&net)?;
+        }
         self.optimizer.load_state_dict(&opt)?;
         tch::no_grad(|| {
             for (s, (_, p)) in src.iter().zip(&self.adapters) {

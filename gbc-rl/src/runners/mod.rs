@@ -5,6 +5,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use gbc_core::snapshot::Snapshot;
 use gbc_core::vec_env::{Observations, VecEnv, check_finite};
 use tch::{Device, Kind, Tensor};
 
@@ -132,6 +133,8 @@ pub struct OnPolicyRunner<E: VecEnv, P: ActorCritic> {
     auxiliary: Vec<Box<dyn AuxiliaryLoss>>,
     /// AMP discriminator and the motion-prior state of the current observation.
     amp: Option<(crate::algorithms::Amp, Tensor)>,
+    /// The run's merged config, written into every checkpoint (`meta.config`).
+    checkpoint_config: Option<String>,
 }
 
 impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
@@ -207,7 +210,14 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             config,
             auxiliary,
             amp,
+            checkpoint_config: None,
         })
+    }
+
+    /// The run's merged config (TOML) that every checkpoint carries from now on, so a checkpoint
+    /// alone says how it was trained.
+    pub fn set_checkpoint_config(&mut self, toml: impl Into<String>) {
+        self.checkpoint_config = Some(toml.into());
     }
 
     /// Adds an auxiliary actor loss to every PPO update from now on (DAgger stage 2, symmetry).
@@ -424,7 +434,7 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
     }
 
     /// Writes a checkpoint (atomically): the trainer's state, the environment's training state
-    /// (curriculum levels and counters) and the AMP discriminator.
+    /// (curriculum levels and counters), the AMP discriminator and the episodes in flight.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let amp = self
             .amp
@@ -452,16 +462,97 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                             .map(move |(k, t)| (format!("{name}.{k}"), t))
                     })
                     .collect::<Vec<_>>(),
+                episode: self.episode_snapshot()?.as_ref(),
+                config: self.checkpoint_config.as_deref(),
             },
         )
     }
 
+    /// The environments mid-episode plus this runner's episode trackers (`runner.*`); `None`
+    /// when the environment cannot snapshot its episodes.
+    fn episode_snapshot(&self) -> Result<Option<Snapshot>> {
+        let Some(mut snap) = self.env.save_episodes()? else {
+            return Ok(None);
+        };
+        let mut w = snap.writer("runner");
+        w.f32s(
+            "episode_return",
+            &Vec::<f32>::try_from(&self.episode_return)?,
+        );
+        w.f32s(
+            "episode_length",
+            &Vec::<f32>::try_from(&self.episode_length)?,
+        );
+        w.f64s(
+            "recent_returns",
+            &self.recent_returns.iter().copied().collect::<Vec<_>>(),
+        );
+        w.f64s(
+            "recent_lengths",
+            &self.recent_lengths.iter().copied().collect::<Vec<_>>(),
+        );
+        Ok(Some(snap))
+    }
+
+    /// Continues the checkpoint's episodes: the worlds, the managers' state and this runner's
+    /// trackers. When they do not fit this run (another env count or config), the run starts
+    /// fresh episodes instead, with a warning that says why.
+    fn resume_episodes(&mut self, path: &Path, mut snap: Snapshot) -> Result<()> {
+        if snap.is_empty() {
+            if self.env.save_episodes()?.is_some() {
+                tracing::warn!(
+                    "{}: no episodes in the checkpoint; the run starts fresh episodes",
+                    path.display()
+                );
+            }
+            return Ok(());
+        }
+        let n = self.env.num_envs();
+        let mut r = snap.reader("runner");
+        let trackers = (|| -> gbc_core::Result<_> {
+            Ok((
+                r.f32s("episode_return", Some(n))?,
+                r.f32s("episode_length", Some(n))?,
+                r.f64s("recent_returns", None)?,
+                r.f64s("recent_lengths", None)?,
+            ))
+        })();
+        let restored = trackers.and_then(|t| Ok((t, self.env.load_episodes(snap)?)));
+        match restored {
+            Ok(((ret, len, rr, rl), obs)) => {
+                self.episode_return = Tensor::from_slice(&ret);
+                self.episode_length = Tensor::from_slice(&len);
+                self.recent_returns = rr.into();
+                self.recent_lengths = rl.into();
+                self.obs = obs;
+            }
+            Err(e) => {
+                tracing::warn!(
+                    "{}: the checkpoint's episodes do not fit this run ({e}); it starts fresh \
+                     episodes",
+                    path.display()
+                );
+                self.obs = self.env.reset()?;
+                self.episode_return = Tensor::zeros([n as i64], (Kind::Float, Device::Cpu));
+                self.episode_length = self.episode_return.copy();
+            }
+        }
+        if let Some((_, prev)) = &mut self.amp {
+            *prev = self.env.amp_states().ok_or_else(|| {
+                RlError::config("amp", "the environment stopped providing AMP states")
+            })?;
+        }
+        Ok(())
+    }
+
     /// Restores policy, normalizers, optimizer, learning rate, iteration, random stream, the
-    /// environment's training state (curriculum levels and counters; the worlds start fresh
-    /// episodes) and the AMP discriminator. A checkpoint written before the environment state
-    /// was kept loads with a warning.
+    /// environment's training state (curriculum levels and counters), the AMP discriminator and
+    /// the episodes in flight, so that the run continues exactly as if it had not stopped. A
+    /// checkpoint written before the environment state or the episodes were kept loads with a
+    /// warning.
     pub fn load(&mut self, path: impl AsRef<Path>) -> Result<()> {
-        let ck = checkpoint::load(path.as_ref())?;
+        let mut ck = checkpoint::load(path.as_ref())?;
+        let episode = std::mem::take(&mut ck.episode);
         let wrap = |e: RlError| match e {
             RlError::Config { field, message } => RlError::Checkpoint {
                 path: ck.path.clone(),
@@ -537,6 +628,6 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         self.ppo.learning_rate = ck.learning_rate;
         self.iteration = ck.iteration;
         self.rng = rng;
-        Ok(())
+        self.resume_episodes(&ck.path, episode)
     }
 }

@@ -292,10 +292,23 @@ fn load_config(
                 .map(|d| d.join("config.toml"))
                 .filter(|p| p.is_file())
         });
+    // A checkpoint moved away from its run folder carries its config (`meta.config`).
+    let carried = match (&run_cfg, cli.task.as_deref()) {
+        (None, None) => gbc_rl::checkpoint::load(checkpoint)?.config,
+        _ => None,
+    };
     let (mut table, source) = match &run_cfg {
         Some(p) => {
             tracing::info!("config of the run: {}", p.display());
             (config::read_table(p)?, p.clone())
+        }
+        None if carried.is_some() => {
+            let text = carried.unwrap_or_default();
+            let table: toml::Table = text.parse().with_context(|| {
+                format!("{}: meta.config is not a TOML table", checkpoint.display())
+            })?;
+            tracing::info!("config of the run: the one in {}", checkpoint.display());
+            (table, checkpoint.to_path_buf())
         }
         None => {
             let Some(name) = cli.task.as_deref() else {

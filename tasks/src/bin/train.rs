@@ -13,8 +13,10 @@
 //! A stage after the first starts from the previous stage's policy. Each stage writes
 //! progress.csv, TensorBoard events, checkpoints and PNG plots (one sub-folder per stage when
 //! there are several); the final actor is exported to TorchScript (`policy.pt`).
-//! `resume=PATH` continues the first stage from a checkpoint; `prior=PATH` gives
-//! `dagger_stage2` its prior when it is the first stage. `train plot=DIR` only redraws the PNG
+//! `resume=PATH` continues a run exactly (trainer, curricula and the episodes in flight) up to
+//! the stage's iteration count: the stage the checkpoint's folder names (`2_dagger_stage2/`),
+//! else the first; the stages before it are skipped. `prior=PATH` gives `dagger_stage2` its
+//! prior when it is the first stage. `train plot=DIR` only redraws the PNG
 //! plots of a run or stage folder from its `progress.csv` (a run stopped before its stage
 //! ended has none).
 
@@ -63,6 +65,23 @@ fn copy_state(policy: &dyn ActorCritic) -> StateDict {
         .into_iter()
         .map(|(n, t)| (n, t.detach().copy()))
         .collect()
+}
+
+/// The index of the stage a checkpoint at `path` belongs to: its folder is `<k>_<stage>` (a
+/// run of several stages) with that stage at position `k - 1` of `stages`; 0 otherwise.
+fn resumed_stage(path: &Path, stages: &[String]) -> usize {
+    let folder = path
+        .parent()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    folder
+        .split_once('_')
+        .and_then(|(k, name)| {
+            let k: usize = k.parse().ok()?;
+            (k >= 1 && stages.get(k - 1).map(String::as_str) == Some(name)).then_some(k - 1)
+        })
+        .unwrap_or(0)
 }
 
 fn run() -> anyhow::Result<()> {
@@ -125,11 +144,37 @@ fn run() -> anyhow::Result<()> {
         None => None,
     };
     let stages = cfg.train.stages.clone();
+    // A resumed run continues the stage its checkpoint belongs to (the stage folder
+    // `<k>_<stage>` it sits in; the first stage otherwise) and skips those before it.
+    let first = match &resume {
+        Some(r) => resumed_stage(r, &stages),
+        None => 0,
+    };
+    if first > 0 && prior.is_none() {
+        // The stage-2 teacher's frozen weights come back from the checkpoint (`aux.dagger.
+        // teacher.net.*`); the checkpoint's own policy only stands in for pi_D until then.
+        let r = resume
+            .as_ref()
+            .map(gbc_rl::checkpoint::load)
+            .transpose()?;
+        if let Some(ck) = r {
+            if stages[first] == "dagger_stage2"
+                && !ck.aux.keys().any(|k| k.starts_with("dagger.teacher.net."))
+            {
+                anyhow::bail!(
+                    "{}: this stage-2 checkpoint predates the teacher's weights in checkpoints: \
+                     pass prior=PATH/model_N.safetensors (the stage-1 policy) as well",
+                    ck.path.display()
+                );
+            }
+            prior = Some(ck.policy);
+        }
+    }
     let mut summary = Vec::new();
     // The last stage's observation spec, action count and seed: what the export rebuilds the
     // policy for (its weights are `prior` after the loop).
     let mut last_stage: Option<(gbc_core::vec_env::ObservationSpec, usize, u64)> = None;
-    for (k, stage) in stages.iter().enumerate() {
+    for (k, stage) in stages.iter().enumerate().skip(first) {
         let st = stage_task(&task, stage)?;
         let scfg = &st.config;
         let iterations = scfg
@@ -192,6 +237,7 @@ fn run() -> anyhow::Result<()> {
             ..scfg.runner.clone()
         };
         let mut runner = OnPolicyRunner::new(env, policy, scfg.algorithm.clone(), runner_cfg)?;
+        runner.set_checkpoint_config(merged.clone());
         if let Some(t) = teacher {
             runner.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
         }
@@ -206,13 +252,25 @@ fn run() -> anyhow::Result<()> {
                 ReferenceBc::new(b).with_context(|| format!("stage.{stage}.reference_bc"))?;
             runner.add_auxiliary_loss(Box::new(term));
         }
-        if k == 0
+        let mut iterations = iterations;
+        if k == first
             && let Some(r) = &resume
         {
+            let saved = gbc_rl::checkpoint::load(r)?.config;
+            if saved.as_deref().is_some_and(|c| c != merged) {
+                tracing::warn!(
+                    "{}: the checkpoint was trained with another config than this run's (its \
+                     `meta.config` differs); the resumed run follows this one",
+                    r.display()
+                );
+            }
             runner.load(r)?;
-            tracing::info!(
-                iteration = runner.iteration(),
-                "resumed from {}",
+            // The run goes on to the stage's iteration count, as if it had not stopped (raise
+            // `max_iterations` to train further).
+            let done = runner.iteration();
+            iterations = iterations.saturating_sub(done);
+            println!(
+                "resumed `{stage}` from {} at iteration {done}: {iterations} iterations to go",
                 r.display()
             );
         }

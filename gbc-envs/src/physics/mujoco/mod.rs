@@ -23,6 +23,7 @@ pub use mujoco_rs;
 use gbc_core::components::Components;
 use gbc_core::physics::{DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::RobotModel;
+use gbc_core::snapshot::{SnapshotReader, SnapshotWriter};
 use gbc_core::{CoreError, Result};
 use mujoco_rs::prelude::{MjData, MjModel};
 use rayon::prelude::*;
@@ -288,5 +289,25 @@ impl PhysicsBackend for MujocoBackend {
         for i in 0..self.worlds.len() {
             self.copy_out(i, comps);
         }
+    }
+
+    fn save_worlds(&self, w: &mut SnapshotWriter) -> Result<()> {
+        rows::save_worlds(w, &self.worlds, World::save)
+    }
+
+    /// The physical parameters of world `i` are `comps.params`' row `i` (what its last reset
+    /// applied: the reset events write them just before the reset).
+    fn load_worlds(&mut self, r: &mut SnapshotReader, comps: &Components) -> Result<()> {
+        self.check_components(comps)?;
+        let (d, l) = (self.layout.dof_act.len(), self.layout.num_links);
+        let (layout, model) = (&self.layout, &self.model);
+        rows::load_worlds(r, &mut self.worlds, |i, w, b| {
+            w.load(
+                layout,
+                model,
+                &rows::ParamsRow::of(&comps.params, i, d, l),
+                b,
+            )
+        })
     }
 }

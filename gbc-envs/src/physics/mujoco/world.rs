@@ -43,7 +43,7 @@ impl ParamsRow<'_> {
 }
 
 /// The state of one world in component-array layout (f32).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct Outputs {
     pub root_pos: [f32; 3],
     pub root_quat: [f32; 4],
@@ -251,6 +251,95 @@ impl World {
         self.scratch = std::mem::replace(&mut self.out, out);
     }
 
+    /// The world as bytes (postcard) for exact resume: MuJoCo's integration state (positions,
+    /// velocities, actuator and warm-start state, applied forces, time), the torque accumulated
+    /// over the last control step, the invalid flag and the last read-out.
+    pub fn save(&self) -> std::result::Result<Vec<u8>, String> {
+        let m = self.model.ffi() as *const mjModel;
+        let d = self.data.ffi() as *const mjData;
+        let sig = c::mjtState::mjSTATE_INTEGRATION as i32;
+        // SAFETY: valid model and its data; the buffer has mj_stateSize entries.
+        let n = unsafe { c::mj_stateSize(m, sig) } as usize;
+        let mut state = vec![0.0f64; n];
+        unsafe { c::mj_getState(m, d, state.as_mut_ptr(), sig) };
+        postcard::to_allocvec(&(&state, &self.tau_acc, self.invalid, &self.out))
+            .map_err(|e| e.to_string())
+    }
+
+    /// Restores [`World::save`] with the world's physical parameters `params` (a model copy is
+    /// made as at reset when they are not nominal).
+    pub fn load(
+        &mut self,
+        lay: &Layout,
+        shared: &Arc<MjModel>,
+        params: &ParamsRow,
+        bytes: &[u8],
+    ) -> std::result::Result<(), String> {
+        type Saved = (Vec<f64>, Vec<f64>, bool, Outputs);
+        let (state, tau_acc, invalid, out): Saved =
+            postcard::from_bytes(bytes).map_err(|e| format!("not a world: {e}"))?;
+        params.validate()?;
+        if tau_acc.len() != self.tau_acc.len()
+            || out.q.len() != self.out.q.len()
+            || out.link_pos.len() != self.out.link_pos.len()
+            || out.foot_contact.len() != self.out.foot_contact.len()
+        {
+            return Err(format!(
+                "a world of another robot ({} DoFs, this one has {})",
+                tau_acc.len(),
+                self.tau_acc.len()
+            ));
+        }
+        let sig = c::mjtState::mjSTATE_INTEGRATION as i32;
+        // SAFETY: valid model.
+        let n = unsafe { c::mj_stateSize(shared.ffi(), sig) } as usize;
+        if state.len() != n {
+            return Err(format!("{} state values, this model has {n}", state.len()));
+        }
+        self.set_params(lay, shared, params)
+            .map_err(|e| e.to_string())?;
+        let (m, d) = self.raw();
+        // SAFETY: valid model and data, `state` of the model's state size; then the same
+        // read-out kinematics as at the end of a control step.
+        unsafe {
+            c::mj_setState(m, d, state.as_ptr(), sig);
+            c::mj_kinematics(m, d);
+            c::mj_comPos(m, d);
+            c::mj_comVel(m, d);
+        }
+        self.tau_acc = tau_acc;
+        self.invalid = invalid;
+        self.out = out;
+        Ok(())
+    }
+
+    /// The gains and, when the parameters are not nominal, this world's own model copy (a new
+    /// `mjData` when the model changes).
+    fn set_params(
+        &mut self,
+        lay: &Layout,
+        shared: &Arc<MjModel>,
+        params: &ParamsRow,
+    ) -> Result<()> {
+        let d = lay.dof_act.len();
+        for i in 0..d {
+            self.kp[i] = lay.drives[i].stiffness * params.kp_scale[i] as f64;
+            self.kd[i] = lay.drives[i].damping * params.kd_scale[i] as f64;
+            self.gain[i] = mjcf::actuator_gain(self.kp[i]);
+        }
+        let model = if params.is_nominal() {
+            shared.clone()
+        } else {
+            Arc::new(self.randomized_model(lay, shared, params)?)
+        };
+        if !Arc::ptr_eq(&model, &self.model) {
+            self.data = MjData::try_new(model.clone())
+                .map_err(|e| mj_err("MuJoCo reset: mj_makeData", e))?;
+            self.model = model;
+        }
+        Ok(())
+    }
+
     /// Puts the world exactly in `row` with the physical parameters `params`.
     pub fn reset(
         &mut self,
@@ -276,21 +365,7 @@ impl World {
             return Err(bad("non-finite value in the reset state".into()));
         }
         let d = lay.dof_act.len();
-        for i in 0..d {
-            self.kp[i] = lay.drives[i].stiffness * params.kp_scale[i] as f64;
-            self.kd[i] = lay.drives[i].damping * params.kd_scale[i] as f64;
-            self.gain[i] = mjcf::actuator_gain(self.kp[i]);
-        }
-        let model = if params.is_nominal() {
-            shared.clone()
-        } else {
-            Arc::new(self.randomized_model(lay, shared, params)?)
-        };
-        if !Arc::ptr_eq(&model, &self.model) {
-            self.data = MjData::try_new(model.clone())
-                .map_err(|e| mj_err("MuJoCo reset: mj_makeData", e))?;
-            self.model = model;
-        }
+        self.set_params(lay, shared, params)?;
         let (m, dp) = self.raw();
         // SAFETY: valid model and data; sizes from the model.
         unsafe { c::mj_resetData(m, dp) };
