@@ -7,9 +7,14 @@
 //! `meta.config` (the run's merged config, TOML text as u8),
 //! `env.<name>` (f64: the environment's training state, curriculum levels and counters) and
 //! `amp.<name>` (the AMP discriminator and its optimizer), `aux.<loss>.<name>` (the auxiliary
-//! losses' state: DAgger's LoRA teacher and its optimizer, schedule counters), `episode.<key>`
-//! (the environments mid-episode, `VecEnv::save_episodes`, plus the runner's episode trackers
-//! under `episode.runner.*`: u64 arrays stored as i64 bit patterns, flags and bytes as u8).
+//! losses' state: DAgger's LoRA teacher and its optimizer, schedule counters).
+//!
+//! The episodes in flight go to a second file beside it, `episodes_<N>.safetensors` for
+//! `model_<N>.safetensors` ([`episodes_path`], [`save_episodes`]): `episode.<key>` (the
+//! environments mid-episode, `VecEnv::save_episodes`, plus the runner's episode trackers under
+//! `episode.runner.*`; u64 arrays stored as i64 bit patterns, flags and bytes as u8),
+//! `meta.iteration`, `meta.format_version`. Apart because they are large (~110 kB per rapier
+//! world) and only the newest is needed to resume: the runner keeps the last one.
 //! Written atomically: to a temporary file in the same directory, synced, then renamed.
 
 use std::collections::BTreeMap;
@@ -38,8 +43,6 @@ pub struct Checkpoint {
     pub amp: BTreeMap<String, Tensor>,
     /// `<loss>.<name>` state of the auxiliary losses.
     pub aux: BTreeMap<String, Tensor>,
-    /// The episodes in flight (empty in files written before they were kept).
-    pub episode: Snapshot,
     /// The merged config of the run that wrote it (TOML), when the writer gave one.
     pub config: Option<String>,
 }
@@ -55,7 +58,6 @@ pub struct CheckpointData<'a> {
     pub env: &'a [(String, Vec<f64>)],
     pub amp: &'a [(String, Tensor)],
     pub aux: &'a [(String, Tensor)],
-    pub episode: Option<&'a Snapshot>,
     pub config: Option<&'a str>,
 }
 
@@ -78,19 +80,6 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
     for (n, t) in data.aux {
         tensors.push((format!("aux.{n}"), t.detach().contiguous()));
     }
-    if let Some(snap) = data.episode {
-        for (k, a) in snap.iter() {
-            let t = match a {
-                Array::F32(v) => Tensor::from_slice(v),
-                Array::F64(v) => Tensor::from_slice(v),
-                Array::U64(v) => {
-                    Tensor::from_slice(&v.iter().map(|&x| x as i64).collect::<Vec<_>>())
-                }
-                Array::U8(v) => Tensor::from_slice(v),
-            };
-            tensors.push((format!("episode.{k}"), t));
-        }
-    }
     let rng: Vec<i64> = data.rng_state.iter().map(|&w| w as i64).collect();
     tensors.push((
         "meta.iteration".into(),
@@ -110,6 +99,11 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
         Tensor::from_slice(&[FORMAT_VERSION]),
     ));
 
+    write_atomic(path, &tensors)
+}
+
+/// `tensors` to `path` as safetensors: a temporary file in the same directory, synced, renamed.
+fn write_atomic(path: &Path, tensors: &[(String, Tensor)]) -> Result<()> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -121,7 +115,7 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
         .unwrap_or_else(|| "checkpoint".into());
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let write = || -> Result<()> {
-        Tensor::write_safetensors(&tensors, &tmp)?;
+        Tensor::write_safetensors(tensors, &tmp)?;
         let f = std::fs::File::open(&tmp).map_err(|e| RlError::io(&tmp, e))?;
         f.sync_all().map_err(|e| RlError::io(&tmp, e))?;
         std::fs::rename(&tmp, path).map_err(|e| RlError::io(path, e))
@@ -131,6 +125,96 @@ pub fn save(path: impl AsRef<Path>, data: &CheckpointData<'_>) -> Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     r
+}
+
+/// The episodes file beside the checkpoint `model`: `episodes_<N>.safetensors` for
+/// `model_<N>.safetensors`, `episodes_<name>` for any other file name.
+pub fn episodes_path(model: &Path) -> PathBuf {
+    let name = model
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let rest = name.strip_prefix("model_").unwrap_or(&name);
+    model.with_file_name(format!("episodes_{rest}"))
+}
+
+/// Writes the episodes in flight at `iteration` to `path` (atomically).
+pub fn save_episodes(path: impl AsRef<Path>, iteration: usize, snap: &Snapshot) -> Result<()> {
+    let mut tensors: Vec<(String, Tensor)> = snap
+        .iter()
+        .map(|(k, a)| {
+            let t = match a {
+                Array::F32(v) => Tensor::from_slice(v),
+                Array::F64(v) => Tensor::from_slice(v),
+                Array::U64(v) => {
+                    Tensor::from_slice(&v.iter().map(|&x| x as i64).collect::<Vec<_>>())
+                }
+                Array::U8(v) => Tensor::from_slice(v),
+            };
+            (format!("episode.{k}"), t)
+        })
+        .collect();
+    tensors.push((
+        "meta.iteration".into(),
+        Tensor::from_slice(&[iteration as i64]),
+    ));
+    tensors.push((
+        "meta.format_version".into(),
+        Tensor::from_slice(&[FORMAT_VERSION]),
+    ));
+    write_atomic(path.as_ref(), &tensors)
+}
+
+/// Reads [`save_episodes`]: the iteration and the snapshot.
+pub fn load_episodes(path: impl AsRef<Path>) -> Result<(usize, Snapshot)> {
+    let path = path.as_ref();
+    let bad = |field: &str, message: String| RlError::Checkpoint {
+        path: path.to_path_buf(),
+        field: field.into(),
+        message,
+    };
+    let all = Tensor::read_safetensors(path).map_err(|e| bad("file", e.to_string()))?;
+    let mut snap = Snapshot::new();
+    let (mut iteration, mut version) = (None, None);
+    for (k, t) in all {
+        let t = t.view([-1]);
+        let wrong = |e: tch::TchError| bad(&k, e.to_string());
+        if k == "meta.iteration" && t.numel() == 1 {
+            iteration = Some(t.int64_value(&[0]));
+        } else if k == "meta.format_version" && t.numel() == 1 {
+            version = Some(t.int64_value(&[0]));
+        } else if let Some(n) = k.strip_prefix("episode.") {
+            let a = match t.kind() {
+                Kind::Float => Array::F32(Vec::try_from(&t).map_err(wrong)?),
+                Kind::Double => Array::F64(Vec::try_from(&t).map_err(wrong)?),
+                Kind::Int64 => Array::U64(
+                    Vec::<i64>::try_from(&t)
+                        .map_err(wrong)?
+                        .into_iter()
+                        .map(|x| x as u64)
+                        .collect(),
+                ),
+                Kind::Uint8 => Array::U8(Vec::try_from(&t).map_err(wrong)?),
+                other => return Err(bad(&k, format!("{other:?} values"))),
+            };
+            snap.insert(n, a);
+        } else {
+            return Err(bad(&k, "unknown key".into()));
+        }
+    }
+    match version {
+        Some(FORMAT_VERSION) => {}
+        v => {
+            return Err(bad(
+                "meta.format_version",
+                format!("{v:?}, this build reads {FORMAT_VERSION}"),
+            ));
+        }
+    }
+    let iteration = iteration
+        .filter(|&i| i >= 0)
+        .ok_or_else(|| bad("meta.iteration", "missing or negative".into()))?;
+    Ok((iteration as usize, snap))
 }
 
 /// Reads a checkpoint written by [`save`].
@@ -154,7 +238,6 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
     let mut env = BTreeMap::new();
     let mut amp = BTreeMap::new();
     let mut aux = BTreeMap::new();
-    let mut episode = Snapshot::new();
     for (k, t) in all {
         if let Some(n) = k.strip_prefix("policy.") {
             policy.insert(n.to_string(), t);
@@ -170,23 +253,6 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
             amp.insert(n.to_string(), t);
         } else if let Some(n) = k.strip_prefix("aux.") {
             aux.insert(n.to_string(), t);
-        } else if let Some(n) = k.strip_prefix("episode.") {
-            let t = t.view([-1]);
-            let wrong = |e: tch::TchError| bad(&k, e.to_string());
-            let a = match t.kind() {
-                Kind::Float => Array::F32(Vec::try_from(&t).map_err(wrong)?),
-                Kind::Double => Array::F64(Vec::try_from(&t).map_err(wrong)?),
-                Kind::Int64 => Array::U64(
-                    Vec::<i64>::try_from(&t)
-                        .map_err(wrong)?
-                        .into_iter()
-                        .map(|x| x as u64)
-                        .collect(),
-                ),
-                Kind::Uint8 => Array::U8(Vec::try_from(&t).map_err(wrong)?),
-                other => return Err(bad(&k, format!("{other:?} values"))),
-            };
-            episode.insert(n, a);
         } else {
             return Err(bad(&k, "unknown key".into()));
         }
@@ -246,7 +312,6 @@ pub fn load(path: impl AsRef<Path>) -> Result<Checkpoint> {
         env,
         amp,
         aux,
-        episode,
         config,
     })
 }

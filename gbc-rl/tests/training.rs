@@ -133,14 +133,19 @@ fn resume_continues_the_run_exactly() {
     let all = figures(straight.learn(6).unwrap());
 
     let mut first = runner(11, 16, Some(dir.path().to_path_buf()));
+    first.config.save_interval = 1;
     assert_eq!(figures(first.learn(3).unwrap()), all[..3]);
     let ck = dir.path().join("model_3.safetensors");
-    let saved = gbc_rl::checkpoint::load(&ck).unwrap();
-    assert!(
-        saved.episode.get("pos").is_some(),
-        "no episodes in the checkpoint"
-    );
-    assert!(saved.episode.get("runner.episode_return").is_some());
+    // Every iteration's model; the episodes of the newest only (`keep_episodes` = 1).
+    for it in 1..=3 {
+        assert!(dir.path().join(format!("model_{it}.safetensors")).is_file());
+        let ep = dir.path().join(format!("episodes_{it}.safetensors"));
+        assert_eq!(ep.is_file(), it == 3, "{}", ep.display());
+    }
+    let (at, saved) =
+        gbc_rl::checkpoint::load_episodes(gbc_rl::checkpoint::episodes_path(&ck)).unwrap();
+    assert_eq!(at, 3);
+    assert!(saved.get("pos").is_some() && saved.get("runner.episode_return").is_some());
 
     let mut resumed = runner(12, 16, None);
     resumed.load(&ck).unwrap();

@@ -116,6 +116,7 @@ fn imitation_task_trains_on_a_dataset() {
         "runner.num_steps_per_env=8",
         "algorithm.num_mini_batches=2",
         "runner.save_interval=1",
+        "runner.keep_episodes=2",
     ];
     let out = train(&[args.as_slice(), &[&ds, &runs]].concat());
     let stdout = String::from_utf8_lossy(&out.stdout);

@@ -34,6 +34,10 @@ pub struct RunnerConfig {
     pub episode_window: usize,
     /// Show an indicatif progress bar (hidden anyway when stderr is not a terminal). Default true.
     pub progress: bool,
+    /// How many of the newest checkpoints in `log_dir` keep their episodes file
+    /// (`episodes_<N>.safetensors`, what `resume=` continues the episodes from; ~110 kB per
+    /// rapier world); older ones are deleted. 0: none is written. Default 1.
+    pub keep_episodes: usize,
 }
 
 impl Default for RunnerConfig {
@@ -45,6 +49,7 @@ impl Default for RunnerConfig {
             log_dir: None,
             episode_window: 100,
             progress: true,
+            keep_episodes: 1,
         }
     }
 }
@@ -426,16 +431,58 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         Ok(())
     }
 
+    /// `model_<it>.safetensors`, and `episodes_<it>.safetensors` for the newest
+    /// [`RunnerConfig::keep_episodes`] of them.
     fn save_to_log_dir(&self) -> Result<()> {
-        if let Some(dir) = &self.config.log_dir {
-            self.save(dir.join(format!("model_{}.safetensors", self.iteration)))?;
+        let Some(dir) = &self.config.log_dir else {
+            return Ok(());
+        };
+        let model = dir.join(format!("model_{}.safetensors", self.iteration));
+        self.save_model(&model)?;
+        if self.config.keep_episodes == 0 {
+            return Ok(());
+        }
+        self.save_episodes(&model)?;
+        // Older episodes files beyond the newest `keep_episodes`.
+        let mut old: Vec<(usize, PathBuf)> = std::fs::read_dir(dir)
+            .map_err(|e| RlError::io(dir, e))?
+            .flatten()
+            .filter_map(|e| {
+                let name = e.file_name().to_string_lossy().into_owned();
+                let it = name
+                    .strip_prefix("episodes_")?
+                    .strip_suffix(".safetensors")?
+                    .parse()
+                    .ok()?;
+                Some((it, e.path()))
+            })
+            .collect();
+        old.sort();
+        let n = old.len().saturating_sub(self.config.keep_episodes);
+        for (_, p) in &old[..n] {
+            std::fs::remove_file(p).map_err(|e| RlError::io(p, e))?;
+        }
+        Ok(())
+    }
+
+    /// The episodes in flight beside the checkpoint `model` ([`checkpoint::episodes_path`]);
+    /// nothing when the environment cannot snapshot them.
+    fn save_episodes(&self, model: &Path) -> Result<()> {
+        if let Some(snap) = self.episode_snapshot()? {
+            checkpoint::save_episodes(checkpoint::episodes_path(model), self.iteration, &snap)?;
         }
         Ok(())
     }
 
     /// Writes a checkpoint (atomically): the trainer's state, the environment's training state
-    /// (curriculum levels and counters), the AMP discriminator and the episodes in flight.
+    /// (curriculum levels and counters) and the AMP discriminator, and beside it the episodes in
+    /// flight ([`checkpoint::episodes_path`]).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
+        self.save_model(path.as_ref())?;
+        self.save_episodes(path.as_ref())
+    }
+
+    fn save_model(&self, path: &Path) -> Result<()> {
         let amp = self
             .amp
             .as_ref()
@@ -462,7 +509,6 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                             .map(move |(k, t)| (format!("{name}.{k}"), t))
                     })
                     .collect::<Vec<_>>(),
-                episode: self.episode_snapshot()?.as_ref(),
                 config: self.checkpoint_config.as_deref(),
             },
         )
@@ -497,16 +543,27 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
     /// Continues the checkpoint's episodes: the worlds, the managers' state and this runner's
     /// trackers. When they do not fit this run (another env count or config), the run starts
     /// fresh episodes instead, with a warning that says why.
-    fn resume_episodes(&mut self, path: &Path, mut snap: Snapshot) -> Result<()> {
-        if snap.is_empty() {
+    fn resume_episodes(&mut self, path: &Path, iteration: usize) -> Result<()> {
+        let file = checkpoint::episodes_path(path);
+        if !file.is_file() {
             if self.env.save_episodes()?.is_some() {
                 tracing::warn!(
-                    "{}: no episodes in the checkpoint; the run starts fresh episodes",
-                    path.display()
+                    "no {} beside the checkpoint (only the newest checkpoints keep one): the \
+                     run starts fresh episodes",
+                    file.display()
                 );
             }
             return Ok(());
         }
+        let (at, mut snap) = checkpoint::load_episodes(&file)?;
+        if at != iteration {
+            return Err(RlError::Checkpoint {
+                path: file,
+                field: "meta.iteration".into(),
+                message: format!("episodes of iteration {at}, the checkpoint is of {iteration}"),
+            });
+        }
+        let path = file.as_path();
         let n = self.env.num_envs();
         let mut r = snap.reader("runner");
         let trackers = (|| -> gbc_core::Result<_> {
@@ -551,8 +608,7 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
     /// checkpoint written before the environment state or the episodes were kept loads with a
     /// warning.
     pub fn load(&mut self, path: impl AsRef<Path>) -> Result<()> {
-        let mut ck = checkpoint::load(path.as_ref())?;
-        let episode = std::mem::take(&mut ck.episode);
+        let ck = checkpoint::load(path.as_ref())?;
         let wrap = |e: RlError| match e {
             RlError::Config { field, message } => RlError::Checkpoint {
                 path: ck.path.clone(),
@@ -628,6 +684,6 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         self.ppo.learning_rate = ck.learning_rate;
         self.iteration = ck.iteration;
         self.rng = rng;
-        self.resume_episodes(&ck.path, episode)
+        self.resume_episodes(&ck.path, ck.iteration)
     }
 }

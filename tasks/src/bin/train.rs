@@ -153,10 +153,7 @@ fn run() -> anyhow::Result<()> {
     if first > 0 && prior.is_none() {
         // The stage-2 teacher's frozen weights come back from the checkpoint (`aux.dagger.
         // teacher.net.*`); the checkpoint's own policy only stands in for pi_D until then.
-        let r = resume
-            .as_ref()
-            .map(gbc_rl::checkpoint::load)
-            .transpose()?;
+        let r = resume.as_ref().map(gbc_rl::checkpoint::load).transpose()?;
         if let Some(ck) = r {
             if stages[first] == "dagger_stage2"
                 && !ck.aux.keys().any(|k| k.starts_with("dagger.teacher.net."))
