@@ -125,6 +125,39 @@ fn same_seeds_same_training() {
     assert_eq!(run(), run());
 }
 
+/// `resume=` with the MMTransformer and the reference stream (half the episodes have one, so the
+/// key-padding mask varies): 2 iterations, a checkpoint, 2 more in a fresh runner give the bits
+/// of 4 in one go.
+#[test]
+fn resume_continues_the_mm_transformer_run_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let figures = |v: Vec<gbc_rl::runners::IterationStats>| {
+        v.into_iter()
+            .map(|s| {
+                (
+                    s.mean_step_reward.to_bits(),
+                    s.update.value_loss.to_bits(),
+                    s.update.surrogate_loss.to_bits(),
+                    s.update.learning_rate.to_bits(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let mut straight = runner(9, 32, None);
+    let all = figures(straight.learn(4).unwrap());
+    let mut first = runner(9, 32, Some(dir.path().to_path_buf()));
+    assert_eq!(figures(first.learn(2).unwrap()), all[..2]);
+    let mut resumed = runner(10, 32, None);
+    resumed
+        .load(dir.path().join("model_2.safetensors"))
+        .unwrap();
+    assert_eq!(figures(resumed.learn(2).unwrap()), all[2..]);
+    let sa: BTreeMap<_, _> = straight.policy.state_dict().into_iter().collect();
+    for (k, t) in resumed.policy.state_dict() {
+        assert!(t.equal(&sa[&k]), "{k} differs from the uninterrupted run");
+    }
+}
+
 #[test]
 fn checkpoints_round_trip_through_the_runner() {
     let dir = tempfile::tempdir().unwrap();

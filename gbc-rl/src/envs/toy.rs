@@ -177,35 +177,28 @@ impl VecEnv for PointMass {
     }
     /// `rng`, `pos`, `goal`, `t`, `start_distance`.
     fn save_episodes(&self) -> Result<Option<Snapshot>> {
-        let mut snap = Snapshot::new();
-        let mut w = snap.writer("");
-        w.u64s("rng", &self.rng.state());
-        w.f32s("pos", &Vec::<f32>::try_from(&self.pos.view([-1]))?);
-        w.f32s("goal", &Vec::<f32>::try_from(&self.goal.view([-1]))?);
-        let t: Vec<i64> = Vec::try_from(&self.t)?;
-        w.u64s("t", &t.iter().map(|&x| x as u64).collect::<Vec<_>>());
-        w.f32s(
-            "start_distance",
-            &Vec::<f32>::try_from(&self.start_distance)?,
-        );
-        Ok(Some(snap))
+        save_state(
+            &self.rng,
+            &[
+                ("pos", &self.pos),
+                ("goal", &self.goal),
+                ("t", &self.t),
+                ("start_distance", &self.start_distance),
+            ],
+        )
+        .map(Some)
     }
-    fn load_episodes(&mut self, mut snap: Snapshot) -> Result<Observations> {
-        let n = self.config.num_envs;
-        let mut r = snap.reader("");
-        let words = r.u64s("rng", Some(4))?;
-        let rng = TrainerRng::from_state([words[0], words[1], words[2], words[3]])
-            .ok_or_else(|| r.error("rng", "all-zero random state"))?;
-        let pos = r.f32s("pos", Some(2 * n))?;
-        let goal = r.f32s("goal", Some(2 * n))?;
-        let t = r.u64s("t", Some(n))?;
-        let d = r.f32s("start_distance", Some(n))?;
-        snap.finish()?;
-        self.rng = rng;
-        self.pos = Tensor::from_slice(&pos).view([n as i64, 2]);
-        self.goal = Tensor::from_slice(&goal).view([n as i64, 2]);
-        self.t = Tensor::from_slice(&t.iter().map(|&x| x as i64).collect::<Vec<_>>());
-        self.start_distance = Tensor::from_slice(&d);
+    fn load_episodes(&mut self, snap: Snapshot) -> Result<Observations> {
+        load_state(
+            snap,
+            &mut self.rng,
+            &mut [
+                ("pos", &mut self.pos),
+                ("goal", &mut self.goal),
+                ("t", &mut self.t),
+                ("start_distance", &mut self.start_distance),
+            ],
+        )?;
         Ok(self.observations())
     }
     fn step(&mut self, actions: &Tensor) -> Result<StepResult> {
@@ -344,6 +337,35 @@ impl VecEnv for PointMassTracking {
         self.resample(&Tensor::ones([n], (Kind::Bool, Device::Cpu)));
         Ok(self.observations())
     }
+    fn save_episodes(&self) -> Result<Option<Snapshot>> {
+        save_state(
+            &self.rng,
+            &[
+                ("pos", &self.pos),
+                ("centre", &self.centre),
+                ("phase", &self.phase),
+                ("omega", &self.omega),
+                ("has_reference", &self.has_reference),
+                ("t", &self.t),
+            ],
+        )
+        .map(Some)
+    }
+    fn load_episodes(&mut self, snap: Snapshot) -> Result<Observations> {
+        load_state(
+            snap,
+            &mut self.rng,
+            &mut [
+                ("pos", &mut self.pos),
+                ("centre", &mut self.centre),
+                ("phase", &mut self.phase),
+                ("omega", &mut self.omega),
+                ("has_reference", &mut self.has_reference),
+                ("t", &mut self.t),
+            ],
+        )?;
+        Ok(self.observations())
+    }
     fn step(&mut self, actions: &Tensor) -> Result<StepResult> {
         check_actions(actions, self.config.num_envs)?;
         let arena2 = 2.0 * self.config.arena;
@@ -397,4 +419,60 @@ pub fn evaluate_episode<E: VecEnv>(
         Ok(())
     })?;
     Ok(total.mean(Kind::Float).double_value(&[]))
+}
+
+/// Exact resume of a toy env: its random stream (`rng`) and its state tensors by name (f32 as
+/// f32, int64 as u64 bit patterns, bool as u8).
+fn save_state(rng: &TrainerRng, tensors: &[(&str, &Tensor)]) -> Result<Snapshot> {
+    let mut snap = Snapshot::new();
+    let mut w = snap.writer("");
+    w.u64s("rng", &rng.state());
+    for (name, t) in tensors {
+        let t = t.contiguous().view([-1]);
+        match t.kind() {
+            Kind::Float => w.f32s(name, &Vec::<f32>::try_from(&t)?),
+            Kind::Int64 => w.u64s(
+                name,
+                &Vec::<i64>::try_from(&t)?
+                    .into_iter()
+                    .map(|x| x as u64)
+                    .collect::<Vec<_>>(),
+            ),
+            _ => w.bytes(name, &Vec::<u8>::try_from(&t.to_kind(Kind::Uint8))?),
+        }
+    }
+    Ok(snap)
+}
+
+/// Restores [`save_state`] into tensors of the same shapes and kinds.
+fn load_state(
+    mut snap: Snapshot,
+    rng: &mut TrainerRng,
+    tensors: &mut [(&str, &mut Tensor)],
+) -> Result<()> {
+    let mut r = snap.reader("");
+    let words = r.u64s("rng", Some(4))?;
+    let restored_rng = TrainerRng::from_state([words[0], words[1], words[2], words[3]])
+        .ok_or_else(|| r.error("rng", "all-zero random state"))?;
+    let mut restored = Vec::with_capacity(tensors.len());
+    for (name, t) in tensors.iter() {
+        let (shape, n) = (t.size(), t.numel());
+        let flat = match t.kind() {
+            Kind::Float => Tensor::from_slice(&r.f32s(name, Some(n))?),
+            Kind::Int64 => Tensor::from_slice(
+                &r.u64s(name, Some(n))?
+                    .into_iter()
+                    .map(|x| x as i64)
+                    .collect::<Vec<_>>(),
+            ),
+            k => Tensor::from_slice(&r.bytes(name, Some(n))?).to_kind(k),
+        };
+        restored.push(flat.view(shape.as_slice()));
+    }
+    snap.finish()?;
+    *rng = restored_rng;
+    for ((_, t), v) in tensors.iter_mut().zip(restored) {
+        **t = v;
+    }
+    Ok(())
 }
