@@ -61,6 +61,11 @@ pub struct TaskConfig {
     /// Per-stage settings (`[stage.dagger_stage1]`, ...) of the stages `train.stages` lists.
     #[serde(default)]
     pub stage: std::collections::BTreeMap<String, StageSection>,
+    /// Compute profiles: `[profiles.NAME]` maps dotted key paths to values, applied when
+    /// `train.profile = "NAME"` (before the command line's overrides, which win). The config as
+    /// written is the `cpu2` profile (an empty table).
+    #[serde(default)]
+    pub profiles: std::collections::BTreeMap<String, toml::Table>,
 }
 
 /// The known training stages.
@@ -226,12 +231,74 @@ pub fn load_task(cli: &CliArgs, default_task: &str) -> Result<LoadedTask> {
     })?;
     let mut table = config::load_with_inherits(&source, &resolve)?;
     config::apply_overrides(&mut table, &cli.overrides)?;
+    if apply_profile(&mut table, &source)? {
+        // The command line wins over the profile.
+        config::apply_overrides(&mut table, &cli.overrides)?;
+    }
     let config: TaskConfig = config::from_table(table.clone(), &source)?;
     Ok(LoadedTask {
         config,
         table,
         source,
     })
+}
+
+/// Applies `[profiles.<train.profile>]` to `table`; true when it changed anything. A profile
+/// the config does not define is an error naming the ones it does.
+fn apply_profile(table: &mut toml::Table, source: &Path) -> Result<bool> {
+    let name = table
+        .get("train")
+        .and_then(|t| t.get("profile"))
+        .and_then(|p| p.as_str())
+        .unwrap_or_default()
+        .to_string();
+    let profiles = table.get("profiles").and_then(|p| p.as_table());
+    let Some(profiles) = profiles else {
+        return Ok(false);
+    };
+    let err = |field: String, message: String| CoreError::Config {
+        path: source.to_path_buf(),
+        field,
+        message,
+    };
+    let keys = match profiles.get(&name) {
+        Some(toml::Value::Table(t)) => t.clone(),
+        Some(_) => {
+            return Err(err(
+                format!("profiles.{name}"),
+                "must be a table of key paths".into(),
+            ));
+        }
+        None => {
+            let names: Vec<&str> = profiles.keys().map(String::as_str).collect();
+            let hint = config::closest(&name, names.iter().copied())
+                .map(|c| format!(" (did you mean `{c}`?)"))
+                .unwrap_or_default();
+            return Err(err(
+                "train.profile".into(),
+                format!(
+                    "no profile `{name}`{hint}; the config defines {}",
+                    names.join(", ")
+                ),
+            ));
+        }
+    };
+    for (key, value) in &keys {
+        let raw = format!("profiles.{name}.\"{key}\"");
+        let path: Vec<String> = key.split('.').map(str::to_string).collect();
+        if path.iter().any(|p| p.is_empty()) {
+            return Err(err(raw, "empty segment in the key path".into()));
+        }
+        config::apply_overrides(
+            table,
+            &[config::Override {
+                path,
+                value: value.clone(),
+                raw,
+            }],
+        )?;
+    }
+    Ok(!keys.is_empty())
 }
 
 /// The config a stage runs with: the task's merged table with the stage's `overrides` and
@@ -407,6 +474,45 @@ mod tests {
         assert_eq!(s2.config.env.base, gbc_envs::env::BaseKind::Floating);
         let m2 = s2.config.managers(&s2.source).unwrap();
         assert_eq!(w(&m2, "tracking_lin_vel"), Some(1.0));
+    }
+
+    #[test]
+    fn the_full_profile_scales_up_and_the_command_line_wins() {
+        let t = load_task(&cli(&["task=h1_2_imitate", "train.profile=full"]), "x").unwrap();
+        let c = &t.config;
+        assert_eq!(c.env.num_envs, 4096);
+        assert_eq!(c.train.device, "cuda");
+        assert_eq!(c.policy.class, "mm_transformer");
+        assert_eq!(c.stage["dagger_stage2"].max_iterations, Some(3000));
+        // The profile as written is the file; an explicit key beats the profile.
+        let t = load_task(
+            &cli(&[
+                "task=h1_2_imitate",
+                "train.profile=full",
+                "env.num_envs=256",
+            ]),
+            "x",
+        )
+        .unwrap();
+        assert_eq!(t.config.env.num_envs, 256);
+        let cpu = load_task(&cli(&["task=h1_2_imitate"]), "x").unwrap();
+        assert_eq!(
+            (cpu.config.env.num_envs, cpu.config.train.device.as_str()),
+            (64, "cpu")
+        );
+        let v = load_task(&cli(&["task=h1_2_velocity", "train.profile=full"]), "x").unwrap();
+        assert_eq!(
+            (v.config.env.num_envs, v.config.train.max_iterations),
+            (4096, 3000)
+        );
+        let Err(e) = load_task(&cli(&["task=h1_2_imitate", "train.profile=fulll"]), "x") else {
+            panic!("an unknown profile loaded");
+        };
+        let e = e.to_string();
+        assert!(
+            e.contains("train.profile") && e.contains("did you mean `full`"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -253,3 +253,36 @@ fn imitation_task_trains_on_a_dataset() {
         .unwrap_or_else(|| panic!("no amp_similarity in {j}"));
     assert!((0.0..=1.0).contains(&sim), "{sim}");
 }
+
+/// `train.profile=full` (the paper's scale) trains the MMTransformer through both DAgger
+/// stages; here shrunk back by explicit keys, which win over the profile.
+#[test]
+fn the_full_profile_trains_the_mm_transformer() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let robot =
+        gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
+    common::write_dataset(&robot, &data, 2, 2.0);
+    let runs = format!("runs_dir={}", dir.path().join("runs").display());
+    let ds = format!("dataset.path=\"{}\"", data.display());
+    let out = train(&[
+        "task=h1_2_imitate",
+        "train.profile=full",
+        "train.device=cpu",
+        "env.num_envs=4",
+        "stage.dagger_stage1.max_iterations=1",
+        "stage.dagger_stage2.max_iterations=1",
+        "runner.num_steps_per_env=8",
+        "algorithm.num_mini_batches=2",
+        &ds,
+        &runs,
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("class = \"mm_transformer\""), "{stdout}");
+    assert!(stdout.contains("dagger_stage2: 1 iterations"), "{stdout}");
+}
