@@ -246,10 +246,10 @@ crate::snapshot_fields!(LinkState {
     lin_vel_w,
     ang_vel_w
 });
+// `feet` (the foot link indices) is config.
 crate::snapshot_fields!(ContactState {
     force_norm,
-    foot_contact,
-    feet
+    foot_contact
 });
 crate::snapshot_fields!(PhysicalParams {
     mass_scale,

@@ -245,6 +245,11 @@ pub trait PhysicsBackend: Send {
     /// Writes every world's current state into the output arrays.
     fn write_outputs(&self, comps: &mut Components);
 
+    /// Whether [`PhysicsBackend::save_worlds`] works (false by default).
+    fn can_save_worlds(&self) -> bool {
+        false
+    }
+
     /// Exact resume: writes everything the worlds carry into the next step (for rapier the
     /// whole physics world with its contact and warm-start caches, for MuJoCo the integration
     /// state), so that [`PhysicsBackend::load_worlds`] followed by a step gives the same bits

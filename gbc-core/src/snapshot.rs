@@ -226,7 +226,8 @@ impl SnapshotReader<'_> {
         Ok(v)
     }
 
-    /// Fills `into` (same length) from the f32 array `name`; non-finite values are refused.
+    /// Fills `into` (same length) from the f32 array `name` (non-finite values included: they
+    /// can be state).
     pub fn f32s_into(&mut self, name: &str, into: &mut [f32]) -> Result<()> {
         let v = self.f32s(name, Some(into.len()))?;
         into.copy_from_slice(&v);
@@ -448,7 +449,8 @@ impl<const N: usize> Field for [f32; N] {
     }
 }
 
-/// `(name, value)` lists (per-term statistics): the values as one array, the names checked.
+/// `(name, value)` lists (per-term statistics): the values as one array, in this config's name
+/// order (the length is checked, the names are not stored).
 impl Field for Vec<(String, f32)> {
     fn save(&self, w: &mut SnapshotWriter) {
         w.f32s("", &self.iter().map(|(_, v)| *v).collect::<Vec<_>>());

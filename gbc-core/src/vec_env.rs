@@ -240,6 +240,10 @@ pub trait VecEnv {
     fn save_episodes(&self) -> Result<Option<crate::snapshot::Snapshot>> {
         Ok(None)
     }
+    /// Whether [`VecEnv::save_episodes`] gives `Some` (cheap; false by default).
+    fn can_save_episodes(&self) -> bool {
+        false
+    }
     /// Restores [`VecEnv::save_episodes`] into an environment built from the same config and
     /// returns the current observations (those the last step returned), so the next step
     /// continues bit for bit. On an error the environments may be partly restored: reset them.

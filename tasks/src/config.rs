@@ -252,8 +252,9 @@ fn apply_profile(table: &mut toml::Table, source: &Path) -> Result<bool> {
         .and_then(|p| p.as_str())
         .unwrap_or_default()
         .to_string();
-    let profiles = table.get("profiles").and_then(|p| p.as_table());
-    let Some(profiles) = profiles else {
+    // Applied once: the merged config a run saves has the profile's values, not the tables
+    // (loading it again must not apply them over the command line's).
+    let Some(toml::Value::Table(profiles)) = table.remove("profiles") else {
         return Ok(false);
     };
     let err = |field: String, message: String| CoreError::Config {
@@ -285,6 +286,12 @@ fn apply_profile(table: &mut toml::Table, source: &Path) -> Result<bool> {
     };
     for (key, value) in &keys {
         let raw = format!("profiles.{name}.\"{key}\"");
+        if value.is_table() {
+            return Err(err(
+                raw,
+                "a profile maps key paths to values (`\"env.num_envs\" = 4096`), not tables".into(),
+            ));
+        }
         let path: Vec<String> = key.split('.').map(str::to_string).collect();
         if path.iter().any(|p| p.is_empty()) {
             return Err(err(raw, "empty segment in the key path".into()));

@@ -83,6 +83,9 @@ impl PhysicsBackend for Timed {
     fn write_outputs(&self, comps: &mut Components) {
         self.inner.write_outputs(comps)
     }
+    fn can_save_worlds(&self) -> bool {
+        self.inner.can_save_worlds()
+    }
     fn save_worlds(&self, w: &mut SnapshotWriter) -> Result<()> {
         self.inner.save_worlds(w)
     }
@@ -343,7 +346,14 @@ impl VecEnv for ManagerBasedRlEnv {
     }
 
     /// `physics.*` (the backend's worlds), `components.*`, `managers.*`, `amp_rng`.
+    fn can_save_episodes(&self) -> bool {
+        self.physics.can_save_worlds()
+    }
+
     fn save_episodes(&self) -> Result<Option<Snapshot>> {
+        if !self.physics.can_save_worlds() {
+            return Ok(None);
+        }
         let mut snap = Snapshot::new();
         self.physics.save_worlds(&mut snap.writer("physics"))?;
         snap.writer("components").put("", &self.comps);

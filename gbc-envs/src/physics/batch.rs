@@ -195,6 +195,10 @@ impl PhysicsBackend for RapierBackend {
         }
     }
 
+    fn can_save_worlds(&self) -> bool {
+        true
+    }
+
     fn save_worlds(&self, w: &mut SnapshotWriter) -> Result<()> {
         rows::save_worlds(w, &self.worlds, RobotWorld::save)
     }

@@ -173,7 +173,7 @@ pub(crate) fn save_worlds<W: Sync>(
 }
 
 /// Restores [`save_worlds`]: `load` decodes world `i` from its bytes, in parallel. An error
-/// names the first world that refused; the worlds before it may be restored already.
+/// names the first world that refused; any of the others may be restored already.
 pub(crate) fn load_worlds<W: Send>(
     r: &mut SnapshotReader,
     worlds: &mut [W],
@@ -181,18 +181,27 @@ pub(crate) fn load_worlds<W: Send>(
 ) -> Result<()> {
     let lens = r.u64s("world_bytes", Some(worlds.len()))?;
     let all = r.bytes("worlds", None)?;
-    let total: u64 = lens.iter().sum();
-    if total != all.len() as u64 {
+    let mut blobs = Vec::with_capacity(lens.len());
+    let mut at = 0usize;
+    for &n in &lens {
+        let piece = usize::try_from(n)
+            .ok()
+            .and_then(|n| at.checked_add(n))
+            .and_then(|end| all.get(at..end).map(|p| (end, p)));
+        let Some((end, p)) = piece else {
+            return Err(r.error(
+                "world_bytes",
+                format!("the lengths overrun the {} bytes of `worlds`", all.len()),
+            ));
+        };
+        blobs.push(p);
+        at = end;
+    }
+    if at != all.len() {
         return Err(r.error(
             "worlds",
-            format!("{} bytes, `world_bytes` adds up to {total}", all.len()),
+            format!("{} bytes, `world_bytes` adds up to {at}", all.len()),
         ));
-    }
-    let mut blobs = Vec::with_capacity(lens.len());
-    let mut at = 0;
-    for &n in &lens {
-        blobs.push(&all[at..at + n as usize]);
-        at += n as usize;
     }
     let res: Vec<std::result::Result<(), String>> = worlds
         .par_iter_mut()

@@ -354,10 +354,14 @@ impl RobotWorld {
     }
 
     /// Restores [`RobotWorld::save`]; the bytes must be of a world of the same robot and
-    /// options (checked by its body, collider and DoF counts), else nothing changes.
+    /// options (checked by gravity, time step, solver iterations and the body, collider and DoF
+    /// counts), else nothing changes.
     pub fn load(&mut self, bytes: &[u8]) -> std::result::Result<(), String> {
         let s: Saved = postcard::from_bytes(bytes).map_err(|e| format!("not a world: {e}"))?;
-        let same = s.sim.bodies.len() == self.sim.bodies.len()
+        let same = s.sim.gravity == self.sim.gravity
+            && s.sim.params.dt == self.sim.params.dt
+            && s.sim.params.num_solver_iterations == self.sim.params.num_solver_iterations
+            && s.sim.bodies.len() == self.sim.bodies.len()
             && s.sim.colliders.len() == self.sim.colliders.len()
             && s.sim.multibody_joints.multibodies().count()
                 == self.sim.multibody_joints.multibodies().count()
@@ -373,7 +377,8 @@ impl RobotWorld {
             && s.out.foot_contact.len() == self.out.foot_contact.len();
         if !same {
             return Err(format!(
-                "a world of another robot or options ({} bodies, {} DoFs; this one has {}, {})",
+                "a world of another robot or physics options ({} bodies, {} DoFs; this one has \
+                 {}, {}; or another gravity, time step or solver iterations)",
                 s.sim.bodies.len(),
                 s.kp.len(),
                 self.sim.bodies.len(),

@@ -176,6 +176,9 @@ impl VecEnv for PointMass {
         Ok(self.observations())
     }
     /// `rng`, `pos`, `goal`, `t`, `start_distance`.
+    fn can_save_episodes(&self) -> bool {
+        true
+    }
     fn save_episodes(&self) -> Result<Option<Snapshot>> {
         save_state(
             &self.rng,
@@ -336,6 +339,9 @@ impl VecEnv for PointMassTracking {
         let n = self.config.num_envs as i64;
         self.resample(&Tensor::ones([n], (Kind::Bool, Device::Cpu)));
         Ok(self.observations())
+    }
+    fn can_save_episodes(&self) -> bool {
+        true
     }
     fn save_episodes(&self) -> Result<Option<Snapshot>> {
         save_state(

@@ -214,7 +214,8 @@ impl LoraTeacher {
         v
     }
 
-    /// Restores [`LoraTeacher::state_dict`]; shapes are checked before anything changes.
+    /// Restores [`LoraTeacher::state_dict`]; the adapters' shapes are checked before anything
+    /// changes (the network and the optimizer state load after).
     pub fn load_state_dict(
         &mut self,
         state: &std::collections::BTreeMap<String, Tensor>,

@@ -34,9 +34,10 @@ pub struct RunnerConfig {
     pub episode_window: usize,
     /// Show an indicatif progress bar (hidden anyway when stderr is not a terminal). Default true.
     pub progress: bool,
-    /// How many of the newest checkpoints in `log_dir` keep their episodes file
+    /// How many of the newest periodic checkpoints in `log_dir` keep their episodes file
     /// (`episodes_<N>.safetensors`, what `resume=` continues the episodes from; ~110 kB per
-    /// rapier world); older ones are deleted. 0: none is written. Default 1.
+    /// rapier world); older ones are deleted. 0: the periodic saves write none (an explicit
+    /// [`OnPolicyRunner::save`] always does). Default 1.
     pub keep_episodes: usize,
 }
 
@@ -443,7 +444,8 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             return Ok(());
         }
         self.save_episodes(&model)?;
-        // Older episodes files beyond the newest `keep_episodes`.
+        // Older episodes files beyond the newest `keep_episodes`: only those of earlier
+        // iterations than this one (a folder may hold later ones from before a resume).
         let mut old: Vec<(usize, PathBuf)> = std::fs::read_dir(dir)
             .map_err(|e| RlError::io(dir, e))?
             .flatten()
@@ -454,11 +456,11 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                     .strip_suffix(".safetensors")?
                     .parse()
                     .ok()?;
-                Some((it, e.path()))
+                (it < self.iteration).then(|| (it, e.path()))
             })
             .collect();
         old.sort();
-        let n = old.len().saturating_sub(self.config.keep_episodes);
+        let n = (old.len() + 1).saturating_sub(self.config.keep_episodes);
         for (_, p) in &old[..n] {
             std::fs::remove_file(p).map_err(|e| RlError::io(p, e))?;
         }
@@ -543,10 +545,15 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
     /// Continues the checkpoint's episodes: the worlds, the managers' state and this runner's
     /// trackers. When they do not fit this run (another env count or config), the run starts
     /// fresh episodes instead, with a warning that says why.
-    fn resume_episodes(&mut self, path: &Path, iteration: usize) -> Result<()> {
+    fn resume_episodes(
+        &mut self,
+        path: &Path,
+        iteration: usize,
+        env_state: &BTreeMap<String, Vec<f64>>,
+    ) -> Result<()> {
         let file = checkpoint::episodes_path(path);
         if !file.is_file() {
-            if self.env.save_episodes()?.is_some() {
+            if self.env.can_save_episodes() {
                 tracing::warn!(
                     "no {} beside the checkpoint (only the newest checkpoints keep one): the \
                      run starts fresh episodes",
@@ -590,6 +597,11 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
                     path.display()
                 );
                 self.obs = self.env.reset()?;
+                // The reset ran the curricula over the partly restored episodes: back to the
+                // checkpoint's levels and counters.
+                if !env_state.is_empty() {
+                    self.env.load_state_dict(env_state)?;
+                }
                 self.episode_return = Tensor::zeros([n as i64], (Kind::Float, Device::Cpu));
                 self.episode_length = self.episode_return.copy();
             }
@@ -684,6 +696,6 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         self.ppo.learning_rate = ck.learning_rate;
         self.iteration = ck.iteration;
         self.rng = rng;
-        self.resume_episodes(&ck.path, ck.iteration)
+        self.resume_episodes(&ck.path, ck.iteration, &ck.env)
     }
 }

@@ -291,6 +291,10 @@ impl PhysicsBackend for MujocoBackend {
         }
     }
 
+    fn can_save_worlds(&self) -> bool {
+        true
+    }
+
     fn save_worlds(&self, w: &mut SnapshotWriter) -> Result<()> {
         rows::save_worlds(w, &self.worlds, World::save)
     }
