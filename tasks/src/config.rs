@@ -292,20 +292,36 @@ fn apply_profile(table: &mut toml::Table, source: &Path) -> Result<bool> {
                 "a profile maps key paths to values (`\"env.num_envs\" = 4096`), not tables".into(),
             ));
         }
-        let path: Vec<String> = key.split('.').map(str::to_string).collect();
-        if path.iter().any(|p| p.is_empty()) {
-            return Err(err(raw, "empty segment in the key path".into()));
-        }
-        config::apply_overrides(
-            table,
-            &[config::Override {
-                path,
-                value: value.clone(),
-                raw,
-            }],
-        )?;
+        set_key_path(table, key, value, raw, source)?;
     }
     Ok(!keys.is_empty())
+}
+
+/// Sets the dotted key path `key` of `table` to `value` (a stage's `overrides`, a profile's
+/// keys); errors name `raw` in `source`.
+fn set_key_path(
+    table: &mut toml::Table,
+    key: &str,
+    value: &toml::Value,
+    raw: String,
+    source: &Path,
+) -> Result<()> {
+    let err = |message: String| CoreError::Config {
+        path: source.to_path_buf(),
+        field: raw.clone(),
+        message,
+    };
+    let path: Vec<String> = key.split('.').map(str::to_string).collect();
+    if path.iter().any(|p| p.is_empty()) {
+        return Err(err("empty segment in the key path".into()));
+    }
+    config::Override {
+        path,
+        value: value.clone(),
+        raw: raw.clone(),
+    }
+    .apply(table)
+    .map_err(|e| err(e.to_string()))
 }
 
 /// The config a stage runs with: the task's merged table with the stage's `overrides` and
@@ -326,17 +342,7 @@ pub fn stage_task(task: &LoadedTask, stage: &str) -> Result<LoadedTask> {
     let mut table = task.table.clone();
     for (key, value) in &sec.overrides {
         let raw = format!("stage.{stage}.overrides.\"{key}\"");
-        let path: Vec<String> = key.split('.').map(str::to_string).collect();
-        if path.iter().any(|p| p.is_empty()) {
-            return Err(err(raw, "empty segment in the key path".into()));
-        }
-        config::Override {
-            path,
-            value: value.clone(),
-            raw: raw.clone(),
-        }
-        .apply(&mut table)
-        .map_err(|e| err(raw, e.to_string()))?;
+        set_key_path(&mut table, key, value, raw, &task.source)?;
     }
     if !sec.reward_weights.is_empty() {
         let rewards = table

@@ -175,10 +175,10 @@ impl VecEnv for PointMass {
         self.resample(&Tensor::ones([n], (Kind::Bool, Device::Cpu)));
         Ok(self.observations())
     }
-    /// `rng`, `pos`, `goal`, `t`, `start_distance`.
     fn can_save_episodes(&self) -> bool {
         true
     }
+    /// `rng`, `pos`, `goal`, `t`, `start_distance`.
     fn save_episodes(&self) -> Result<Option<Snapshot>> {
         save_state(
             &self.rng,
