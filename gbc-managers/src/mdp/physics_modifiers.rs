@@ -2,6 +2,8 @@
 
 use serde::Deserialize;
 
+use gbc_core::math::quat_rotate;
+
 use crate::components::LevelId;
 use crate::reference::RefKey;
 use crate::registry::Registry;
@@ -14,6 +16,9 @@ pub fn register(r: &mut Registry<dyn PhysicsModifierTerm>) {
             ("damping", p.damping),
             ("h_max", p.h_max),
             ("f_max", p.f_max),
+            ("upright_stiffness", p.upright_stiffness),
+            ("upright_damping", p.upright_damping),
+            ("torque_max", p.torque_max),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(b.error(&format!("params.{name}"), format!("{v} must be >= 0")));
@@ -59,9 +64,19 @@ struct ToddlerParams {
     /// Link the force acts on (default: the torso link, else the root link 0).
     #[serde(default)]
     link: Option<String>,
-    /// Curriculum level scaling `k` and `h_max` (annealed by `fall_rate_anneal`).
+    /// Curriculum level scaling `k` and `h_max` (annealed by `fall_rate_anneal`), and the
+    /// upright torque.
     #[serde(default)]
     level: Option<String>,
+    /// `k_r` (N m/rad) of the upright torque; 0 (default) turns it off.
+    #[serde(default)]
+    upright_stiffness: f32,
+    /// `c_r` (N m s/rad) of the upright torque.
+    #[serde(default)]
+    upright_damping: f32,
+    /// Bound on the upright torque's norm (N m).
+    #[serde(default)]
+    torque_max: f32,
 }
 
 /// The toddler assist (paper IV): an upward force on the torso/root while it is below the
@@ -71,13 +86,20 @@ struct ToddlerParams {
 /// has a reference and the default root height otherwise, `h` and `dh/dt` the root's world z
 /// and z velocity. The backend holds the force over the control step's substeps, so it is a
 /// zero-order hold of this law at the control rate.
+///
+/// Optionally also an upright torque on the same link, always on:
+/// `tau = s (k_r theta - c_r w_perp)`, bounded in norm by `torque_max`, where `theta` is the
+/// rotation vector turning the root's up axis onto the reference root's (world z without a
+/// reference) and `w_perp` the root's angular velocity without its spin about its own up axis.
+/// Unlike the height spring it keeps the robot from tipping without carrying its weight, so
+/// the feet keep the load that friction needs to push the body along.
 pub struct ToddlerAssist {
     p: ToddlerParams,
     link: usize,
     level: Option<LevelId>,
 }
 impl PhysicsModifierTerm for ToddlerAssist {
-    fn apply(&mut self, ctx: &TermCtx, force: &mut [f32], _torque: &mut [f32]) {
+    fn apply(&mut self, ctx: &TermCtx, force: &mut [f32], torque: &mut [f32]) {
         let s = self
             .level
             .map_or(1.0, |l| ctx.env.curriculum.get(l))
@@ -93,6 +115,27 @@ impl PhysicsModifierTerm for ToddlerAssist {
             } else {
                 ctx.robot.default_root_height
             };
+            if self.p.upright_stiffness > 0.0 || self.p.upright_damping > 0.0 {
+                let up_ref = if r.mask.get(e).copied().unwrap_or(false) && !r.frames.is_empty() {
+                    let q = r.frames.row(RefKey::RootQuatW, e);
+                    quat_rotate([q[0], q[1], q[2], q[3]], [0.0, 0.0, 1.0])
+                } else {
+                    [0.0, 0.0, 1.0]
+                };
+                let t = upright_torque(
+                    &ctx.comps.root.quat_w[4 * e..4 * e + 4],
+                    &ctx.comps.root.ang_vel_w[3 * e..3 * e + 3],
+                    up_ref,
+                    s * self.p.upright_stiffness,
+                    s * self.p.upright_damping,
+                    self.p.torque_max,
+                );
+                if t.iter().all(|v| v.is_finite()) {
+                    for (k, v) in t.iter().enumerate() {
+                        torque[(e * l + self.link) * 3 + k] += v;
+                    }
+                }
+            }
             let below = h - (h_ref + self.p.offset);
             if below >= 0.0 || below.is_nan() {
                 continue; // above the threshold (or NaN state): no assist
@@ -103,6 +146,54 @@ impl PhysicsModifierTerm for ToddlerAssist {
             }
         }
     }
+}
+
+/// `k theta - c w_perp`, bounded in norm by `max` (see [`ToddlerAssist`]); `quat` is the root's
+/// `[w, x, y, z]`, `ang_vel` its world angular velocity, `up_ref` the target up axis.
+fn upright_torque(
+    quat: &[f32],
+    ang_vel: &[f32],
+    up_ref: [f32; 3],
+    k: f32,
+    c: f32,
+    max: f32,
+) -> [f32; 3] {
+    let u = quat_rotate([quat[0], quat[1], quat[2], quat[3]], [0.0, 0.0, 1.0]);
+    let axis = cross(u, up_ref);
+    let sin = norm(axis);
+    let cos = dot(u, up_ref);
+    let angle = sin.atan2(cos);
+    // Near upside down the axis is ill-defined; any horizontal axis turns it back.
+    let theta = if sin > 1e-6 {
+        axis.map(|a| a / sin * angle)
+    } else if cos < 0.0 {
+        [angle, 0.0, 0.0]
+    } else {
+        [0.0; 3]
+    };
+    let spin = dot([ang_vel[0], ang_vel[1], ang_vel[2]], u);
+    let w_perp = [0, 1, 2].map(|i| ang_vel[i] - spin * u[i]);
+    let t = [0, 1, 2].map(|i| k * theta[i] - c * w_perp[i]);
+    let n = norm(t);
+    if n > max && n > 0.0 {
+        t.map(|v| v * max / n)
+    } else {
+        t
+    }
+}
+
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn norm(a: [f32; 3]) -> f32 {
+    dot(a, a).sqrt()
 }
 
 #[cfg(test)]
@@ -153,5 +244,70 @@ mod tests {
         force.fill(0.0);
         t.apply(&fx.ctx(), &mut force, &mut torque);
         assert!((force[2 * 9 + 2] - 100.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn upright_torque_turns_the_root_back_and_ignores_spin() {
+        let a = 0.2f32;
+        // Root rolled by +a about world x: the torque is -k a about x.
+        let q = [(a / 2.0).cos(), (a / 2.0).sin(), 0.0, 0.0];
+        let t = upright_torque(&q, &[0.0; 3], [0.0, 0.0, 1.0], 100.0, 10.0, 1e3);
+        assert!(
+            (t[0] + 20.0).abs() < 1e-4 && t[1].abs() < 1e-5 && t[2].abs() < 1e-5,
+            "{t:?}"
+        );
+        // Upright, spinning about its own up axis: nothing; rolling at 1 rad/s: -c about x.
+        let id = [1.0, 0.0, 0.0, 0.0];
+        let t = upright_torque(&id, &[0.0, 0.0, 3.0], [0.0, 0.0, 1.0], 100.0, 10.0, 1e3);
+        assert_eq!(t, [0.0; 3]);
+        let t = upright_torque(&id, &[1.0, 0.0, 3.0], [0.0, 0.0, 1.0], 100.0, 10.0, 1e3);
+        assert!((t[0] + 10.0).abs() < 1e-5 && t[2].abs() < 1e-5, "{t:?}");
+        // The target is the reference's up axis: rolled like the reference, no torque.
+        let up = quat_rotate(q, [0.0, 0.0, 1.0]);
+        let t = upright_torque(&q, &[0.0; 3], up, 100.0, 10.0, 1e3);
+        assert!(norm(t) < 1e-4, "{t:?}");
+        // Bounded in norm, direction kept.
+        let t = upright_torque(&q, &[0.0; 3], [0.0, 0.0, 1.0], 100.0, 10.0, 5.0);
+        assert!((t[0] + 5.0).abs() < 1e-5, "{t:?}");
+        // Upside down: still a finite torque that turns it.
+        let t = upright_torque(
+            &[0.0, 1.0, 0.0, 0.0],
+            &[0.0; 3],
+            [0.0, 0.0, 1.0],
+            100.0,
+            0.0,
+            1e3,
+        );
+        assert!(t.iter().all(|v| v.is_finite()) && norm(t) > 300.0, "{t:?}");
+    }
+
+    #[test]
+    fn upright_torque_goes_to_the_assist_link_scaled_by_the_level() {
+        let mut fx = Fixture::new(2, 2, 3);
+        let mut reg = Registry::new("physics modifier");
+        register(&mut reg);
+        let lvl = fx.curriculum.declare("assist", 1.0);
+        let p = "stiffness = 0.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\nlevel = \"assist\"\n\
+                 upright_stiffness = 100.0\nupright_damping = 0.0\ntorque_max = 1000.0";
+        let mut t = reg
+            .build("toddler_assist", &table(p), &mut fx.build())
+            .unwrap();
+        fx.env.curriculum = fx.curriculum.clone();
+        let a = 0.2f32;
+        fx.comps.root.quat_w[4..8].copy_from_slice(&[(a / 2.0).cos(), 0.0, (a / 2.0).sin(), 0.0]);
+        fx.comps.root.pos_w[2] = 1.0;
+        fx.comps.root.pos_w[5] = 1.0;
+        let mut force = vec![0.0; 2 * 3 * 3];
+        let mut torque = vec![0.0; 2 * 3 * 3];
+        fx.env.curriculum.set(lvl, 0.5);
+        t.apply(&fx.ctx(), &mut force, &mut torque);
+        assert!(force.iter().all(|&f| f == 0.0));
+        // Env 1 pitched by +a about y: -0.5 * 100 * a about y, on link 0 (the torso default).
+        assert!((torque[9 + 1] + 10.0).abs() < 1e-4, "{torque:?}");
+        assert_eq!(
+            torque.iter().filter(|&&v| v.abs() > 1e-6).count(),
+            1,
+            "{torque:?}"
+        );
     }
 }
