@@ -203,6 +203,14 @@ fn replays_the_reference_through_the_pd_drives() {
     assert_eq!(m["success_rate"].as_f64(), Some(1.0), "{m}");
     let idx = m["metrics"]["joint_pos_index_per_joint"].as_f64().unwrap();
     assert!(idx > 0.9, "PD replay per-joint index {idx}: {m}");
+    // The synthetic gait's root walks at 0.4 m/s; the welded robot's root does not move.
+    let t = &m["travel"];
+    let v_ref = t["reference_speed_m_s"].as_f64().unwrap();
+    assert!((0.35..=0.41).contains(&v_ref), "{t}");
+    let ratio = t["path_ratio"].as_f64().unwrap();
+    assert!((0.0..0.05).contains(&ratio), "{t}");
+    let err = t["final_position_error_m"].as_f64().unwrap();
+    assert!((0.3..0.45).contains(&err), "{t}");
     let out = bin(
         "play",
         &[

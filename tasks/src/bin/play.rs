@@ -38,6 +38,7 @@ use gbc_core::config::{self, CliArgs, Override};
 use gbc_core::robot::description::load_robot;
 use gbc_core::vec_env::VecEnv;
 use gbc_envs::env::BackendKind;
+use gbc_managers::reference::RefKey;
 use gbc_rl::modules::actor_critic::ActorCritic;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -74,6 +75,25 @@ struct Metrics {
     /// The task's `managers.metrics` (e.g. the paper's sigma-0.4 tracking indices), mean over
     /// all played steps of the per-step mean over the envs with a reference.
     metrics: BTreeMap<String, f64>,
+    /// Whether the robot covers the ground its reference covers, over the counted episodes of
+    /// envs with a reference; absent without one.
+    travel: Option<Travel>,
+}
+
+/// Horizontal path lengths of the root and of the reference root (re-integrated from each
+/// episode's reset pose), summed over episodes. The per-step velocity index punishes the
+/// sway and bob of a gait that walks at the right speed; this tells walking from standing.
+#[derive(Debug, serde::Serialize)]
+struct Travel {
+    /// Sum of the root's path over the sum of the reference root's (1: walks as far).
+    path_ratio: f64,
+    /// The root's mean horizontal speed (m/s).
+    root_speed_m_s: f64,
+    /// The reference root's mean horizontal speed (m/s).
+    reference_speed_m_s: f64,
+    /// Mean horizontal distance between the root and the reference root at the episodes' last
+    /// step (m).
+    final_position_error_m: f64,
 }
 
 fn take_str(cli: &mut CliArgs, key: &str) -> Result<Option<String>> {
@@ -428,7 +448,6 @@ impl Player {
         match self {
             Player::Policy(p) => Ok(tch::no_grad(|| p.act_inference(obs))?),
             Player::Reference { lead_s } => {
-                use gbc_managers::reference::RefKey;
                 let m = env.managers();
                 let r = &m.state.reference;
                 if r.frames.is_empty() || !r.frames.filled().contains(RefKey::DofPos) {
@@ -497,6 +516,31 @@ fn evaluate(
     let mut metric_sums: BTreeMap<String, (f64, usize)> = BTreeMap::new();
     let mut amp_prev = env.amp_states();
     let mut amp_transitions: Vec<tch::Tensor> = Vec::new();
+    // Per env: the root's and the reference root's last xy and path lengths this episode.
+    let follows = |env: &gbc_envs::env::ManagerBasedRlEnv| {
+        let r = &env.managers().state.reference;
+        !r.frames.is_empty() && r.frames.filled().contains(RefKey::RootPosW)
+    };
+    let xy = |env: &gbc_envs::env::ManagerBasedRlEnv, e: usize| -> ([f32; 2], [f32; 2]) {
+        let p = &env.components().root.pos_w[3 * e..3 * e + 2];
+        let pr = env
+            .managers()
+            .state
+            .reference
+            .frames
+            .row(RefKey::RootPosW, e);
+        ([p[0], p[1]], [pr[0], pr[1]])
+    };
+    let track_travel = follows(env);
+    let mut last: Vec<([f32; 2], [f32; 2])> = if track_travel {
+        (0..n).map(|e| xy(env, e)).collect()
+    } else {
+        Vec::new()
+    };
+    let mut path = vec![(0.0f64, 0.0f64); n];
+    let mut had_ref = env.managers().state.reference.has_reference.clone();
+    let (mut tot_path, mut tot_path_ref, mut tot_final, mut travel_eps) = (0.0, 0.0, 0.0, 0usize);
+    let mut travel_steps = 0usize;
     while counted < episodes {
         if steps >= cap {
             bail!(
@@ -536,6 +580,22 @@ fn evaluate(
                 sums[e * nt + t] += v as f64;
             }
         }
+        // The step's own end pose: a finished env has been reset already, so its last pose is
+        // the one before this step (one control step of travel short).
+        let dist = |a: [f32; 2], b: [f32; 2]| ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64);
+        let mut ended: Vec<Option<f64>> = vec![None; n];
+        if track_travel {
+            for e in 0..n {
+                let now = xy(env, e);
+                if term[e] || trunc[e] {
+                    ended[e] = Some(dist(last[e].0, last[e].1));
+                } else {
+                    path[e].0 += dist(now.0, last[e].0);
+                    path[e].1 += dist(now.1, last[e].1);
+                }
+                last[e] = now;
+            }
+        }
         for e in 0..n {
             len[e] += 1;
             ret[e] += reward[e] as f64;
@@ -543,6 +603,15 @@ fn evaluate(
                 continue;
             }
             if done_count[e] < quota[e] {
+                if let Some(f) = ended[e]
+                    && had_ref[e]
+                {
+                    tot_path += path[e].0;
+                    tot_path_ref += path[e].1;
+                    tot_final += f;
+                    travel_eps += 1;
+                    travel_steps += len[e];
+                }
                 done_count[e] += 1;
                 counted += 1;
                 tot_len += len[e];
@@ -556,6 +625,14 @@ fn evaluate(
             len[e] = 0;
             ret[e] = 0.0;
             sums[e * nt..(e + 1) * nt].fill(0.0);
+            path[e] = (0.0, 0.0);
+            had_ref[e] = m
+                .state
+                .reference
+                .has_reference
+                .get(e)
+                .copied()
+                .unwrap_or(false);
         }
     }
     bar.finish_and_clear();
@@ -598,6 +675,15 @@ fn evaluate(
             }
             m
         },
+        travel: (travel_eps > 0 && tot_path_ref > 0.0).then(|| {
+            let t = travel_steps as f64 * control_dt;
+            Travel {
+                path_ratio: tot_path / tot_path_ref,
+                root_speed_m_s: tot_path / t,
+                reference_speed_m_s: tot_path_ref / t,
+                final_position_error_m: tot_final / travel_eps as f64,
+            }
+        }),
     })
 }
 
@@ -624,6 +710,21 @@ fn print_table(results: &[(BackendKind, Metrics)]) {
             results.iter().map(|r| r.1.mean_episode_return).collect(),
         ),
     ];
+    if results.iter().all(|r| r.1.travel.is_some()) {
+        let t = |f: fn(&Travel) -> f64| -> Vec<f64> {
+            results
+                .iter()
+                .map(|r| r.1.travel.as_ref().map_or(f64::NAN, f))
+                .collect()
+        };
+        rows.push(("path ratio (root / reference)".into(), t(|t| t.path_ratio)));
+        rows.push(("root speed (m/s)".into(), t(|t| t.root_speed_m_s)));
+        rows.push(("reference speed (m/s)".into(), t(|t| t.reference_speed_m_s)));
+        rows.push((
+            "final position error (m)".into(),
+            t(|t| t.final_position_error_m),
+        ));
+    }
     if let Some((_, first)) = results.first() {
         for name in first.metrics.keys() {
             rows.push((
