@@ -19,6 +19,9 @@ pub fn register(r: &mut Registry<dyn PhysicsModifierTerm>) {
             ("upright_stiffness", p.upright_stiffness),
             ("upright_damping", p.upright_damping),
             ("torque_max", p.torque_max),
+            ("guide_stiffness", p.guide_stiffness),
+            ("guide_damping", p.guide_damping),
+            ("guide_f_max", p.guide_f_max),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(b.error(&format!("params.{name}"), format!("{v} must be >= 0")));
@@ -77,6 +80,15 @@ struct ToddlerParams {
     /// Bound on the upright torque's norm (N m).
     #[serde(default)]
     torque_max: f32,
+    /// `k_g` (N/m) of the horizontal guide toward the reference root; 0 (default) turns it off.
+    #[serde(default)]
+    guide_stiffness: f32,
+    /// `c_g` (N s/m) of the guide, on the horizontal velocity error to the reference root.
+    #[serde(default)]
+    guide_damping: f32,
+    /// Bound on the guide force's norm (N).
+    #[serde(default)]
+    guide_f_max: f32,
 }
 
 /// The toddler assist (paper IV): an upward force on the torso/root while it is below the
@@ -93,6 +105,12 @@ struct ToddlerParams {
 /// reference) and `w_perp` the root's angular velocity without its spin about its own up axis.
 /// Unlike the height spring it keeps the robot from tipping without carrying its weight, so
 /// the feet keep the load that friction needs to push the body along.
+///
+/// And optionally a horizontal guide, a hand that leads the toddler along, on envs with a
+/// reference: `F_xy = s (k_g (p_ref - p) + c_g (v_ref - v))`, bounded in norm by `guide_f_max`,
+/// with `p_ref`, `v_ref` the reference root's position (re-integrated from the episode's reset
+/// pose) and velocity in the env's world. Neither the spring nor the torque moves a robot that
+/// stands while its reference walks; this does, and it fades with the level.
 pub struct ToddlerAssist {
     p: ToddlerParams,
     link: usize,
@@ -134,6 +152,26 @@ impl PhysicsModifierTerm for ToddlerAssist {
                     for (k, v) in t.iter().enumerate() {
                         torque[(e * l + self.link) * 3 + k] += v;
                     }
+                }
+            }
+            if (self.p.guide_stiffness > 0.0 || self.p.guide_damping > 0.0)
+                && r.mask.get(e).copied().unwrap_or(false)
+                && !r.frames.is_empty()
+            {
+                let p = &ctx.comps.root.pos_w[3 * e..3 * e + 2];
+                let v = &ctx.comps.root.lin_vel_w[3 * e..3 * e + 2];
+                let pr = r.frames.row(RefKey::RootPosW, e);
+                let vr = r.frames.row(RefKey::RootLinVelW, e);
+                let f = guide_force(
+                    [pr[0] - p[0], pr[1] - p[1]],
+                    [vr[0] - v[0], vr[1] - v[1]],
+                    s * self.p.guide_stiffness,
+                    s * self.p.guide_damping,
+                    self.p.guide_f_max,
+                );
+                if f.iter().all(|v| v.is_finite()) {
+                    force[(e * l + self.link) * 3] += f[0];
+                    force[(e * l + self.link) * 3 + 1] += f[1];
                 }
             }
             let below = h - (h_ref + self.p.offset);
@@ -179,6 +217,17 @@ fn upright_torque(
         t.map(|v| v * max / n)
     } else {
         t
+    }
+}
+
+/// `k dp + c dv`, bounded in norm by `max` (see [`ToddlerAssist`]).
+fn guide_force(dp: [f32; 2], dv: [f32; 2], k: f32, c: f32, max: f32) -> [f32; 2] {
+    let f = [k * dp[0] + c * dv[0], k * dp[1] + c * dv[1]];
+    let n = f[0].hypot(f[1]);
+    if n > max && n > 0.0 {
+        f.map(|v| v * max / n)
+    } else {
+        f
     }
 }
 
@@ -282,6 +331,18 @@ mod tests {
     }
 
     #[test]
+    fn guide_force_leads_toward_the_reference_root_bounded() {
+        let f = guide_force([0.1, 0.0], [0.0, 0.5], 1000.0, 100.0, 1e3);
+        assert_eq!(f, [100.0, 50.0]);
+        let f = guide_force([3.0, 4.0], [0.0, 0.0], 1000.0, 100.0, 50.0);
+        assert!(
+            (f[0] - 30.0).abs() < 1e-4 && (f[1] - 40.0).abs() < 1e-4,
+            "{f:?}"
+        );
+        assert_eq!(guide_force([0.0; 2], [0.0; 2], 1.0, 1.0, 0.0), [0.0; 2]);
+    }
+
+    #[test]
     fn upright_torque_goes_to_the_assist_link_scaled_by_the_level() {
         let mut fx = Fixture::new(2, 2, 3);
         let mut reg = Registry::new("physics modifier");
@@ -308,6 +369,39 @@ mod tests {
             torque.iter().filter(|&&v| v.abs() > 1e-6).count(),
             1,
             "{torque:?}"
+        );
+    }
+
+    #[test]
+    fn guide_acts_only_on_envs_with_a_reference() {
+        let mut fx = Fixture::new(2, 2, 3);
+        let mut reg = Registry::new("physics modifier");
+        register(&mut reg);
+        let lvl = fx.curriculum.declare("assist", 1.0);
+        let p = "stiffness = 0.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\nlevel = \"assist\"\n\
+                 guide_stiffness = 1000.0\nguide_damping = 100.0\nguide_f_max = 500.0";
+        let mut t = reg
+            .build("toddler_assist", &table(p), &mut fx.build())
+            .unwrap();
+        fx.env.curriculum = fx.curriculum.clone();
+        fx.env.curriculum.set(lvl, 0.5);
+        let mut ef = fx.env.reference.frames.clone();
+        for e in 0..2 {
+            fx.comps.root.pos_w[3 * e + 2] = 1.0;
+            ef.row_mut(RefKey::RootHeight, e)[0] = 1.0;
+            ef.row_mut(RefKey::RootPosW, e)[..2].copy_from_slice(&[0.2, 0.0]);
+            ef.row_mut(RefKey::RootLinVelW, e)[..2].copy_from_slice(&[0.0, 1.0]);
+        }
+        fx.env.reference.frames = ef;
+        fx.env.reference.mask[1] = true;
+        let mut force = vec![0.0; 2 * 3 * 3];
+        let mut torque = vec![0.0; 2 * 3 * 3];
+        t.apply(&fx.ctx(), &mut force, &mut torque);
+        // Env 1: 0.5 * (1000 * 0.2, 100 * 1.0) on link 0; env 0 has no reference.
+        assert_eq!(&force[9..12], &[100.0, 50.0, 0.0]);
+        assert!(
+            force[..9].iter().chain(&torque).all(|&f| f == 0.0),
+            "{force:?}"
         );
     }
 }
