@@ -27,6 +27,19 @@ pub fn register(r: &mut Registry<dyn PhysicsModifierTerm>) {
                 return Err(b.error(&format!("params.{name}"), format!("{v} must be >= 0")));
             }
         }
+        // A bound of 0 would silently clamp a configured torque or guide to nothing.
+        if (p.upright_stiffness > 0.0 || p.upright_damping > 0.0) && p.torque_max <= 0.0 {
+            return Err(b.error(
+                "params.torque_max",
+                "must be > 0 when upright_stiffness or upright_damping is set",
+            ));
+        }
+        if (p.guide_stiffness > 0.0 || p.guide_damping > 0.0) && p.guide_f_max <= 0.0 {
+            return Err(b.error(
+                "params.guide_f_max",
+                "must be > 0 when guide_stiffness or guide_damping is set",
+            ));
+        }
         if !p.offset.is_finite() {
             return Err(b.error("params.offset", "must be finite"));
         }
@@ -67,8 +80,8 @@ struct ToddlerParams {
     /// Link the force acts on (default: the torso link, else the root link 0).
     #[serde(default)]
     link: Option<String>,
-    /// Curriculum level scaling `k` and `h_max` (annealed by `fall_rate_anneal`), and the
-    /// upright torque.
+    /// Curriculum level scaling `k` and `h_max` (annealed by `fall_rate_anneal`) and the gains
+    /// of the upright torque and the guide.
     #[serde(default)]
     level: Option<String>,
     /// `k_r` (N m/rad) of the upright torque; 0 (default) turns it off.
@@ -128,13 +141,14 @@ impl PhysicsModifierTerm for ToddlerAssist {
         for e in 0..ctx.num_envs() {
             let h = ctx.comps.root.pos_w[3 * e + 2];
             let vz = ctx.comps.root.lin_vel_w[3 * e + 2];
-            let h_ref = if r.mask.get(e).copied().unwrap_or(false) && !r.frames.is_empty() {
+            let has_ref = r.mask.get(e).copied().unwrap_or(false) && !r.frames.is_empty();
+            let h_ref = if has_ref {
                 r.frames.row(RefKey::RootHeight, e)[0]
             } else {
                 ctx.robot.default_root_height
             };
             if self.p.upright_stiffness > 0.0 || self.p.upright_damping > 0.0 {
-                let up_ref = if r.mask.get(e).copied().unwrap_or(false) && !r.frames.is_empty() {
+                let up_ref = if has_ref {
                     let q = r.frames.row(RefKey::RootQuatW, e);
                     quat_rotate([q[0], q[1], q[2], q[3]], [0.0, 0.0, 1.0])
                 } else {
@@ -154,10 +168,7 @@ impl PhysicsModifierTerm for ToddlerAssist {
                     }
                 }
             }
-            if (self.p.guide_stiffness > 0.0 || self.p.guide_damping > 0.0)
-                && r.mask.get(e).copied().unwrap_or(false)
-                && !r.frames.is_empty()
-            {
+            if (self.p.guide_stiffness > 0.0 || self.p.guide_damping > 0.0) && has_ref {
                 let p = &ctx.comps.root.pos_w[3 * e..3 * e + 2];
                 let v = &ctx.comps.root.lin_vel_w[3 * e..3 * e + 2];
                 let pr = r.frames.row(RefKey::RootPosW, e);
@@ -370,6 +381,33 @@ mod tests {
             1,
             "{torque:?}"
         );
+    }
+
+    #[test]
+    fn a_torque_or_guide_without_its_bound_is_refused_by_name() {
+        let mut fx = Fixture::new(1, 2, 3);
+        let mut reg = Registry::new("physics modifier");
+        register(&mut reg);
+        let base = "stiffness = 0.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\n";
+        for (extra, field) in [
+            ("upright_stiffness = 100.0", "params.torque_max"),
+            ("guide_damping = 100.0", "params.guide_f_max"),
+            (
+                "guide_stiffness = -1.0\nguide_f_max = 1.0",
+                "params.guide_stiffness",
+            ),
+        ] {
+            let err = reg
+                .build(
+                    "toddler_assist",
+                    &table(&format!("{base}{extra}")),
+                    &mut fx.build(),
+                )
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default();
+            assert!(err.contains(field), "{extra}: {err}");
+        }
     }
 
     #[test]
