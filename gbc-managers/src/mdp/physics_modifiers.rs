@@ -2,7 +2,8 @@
 
 use serde::Deserialize;
 
-use gbc_core::math::quat_rotate;
+use gbc_core::math::{quat_from_glam, quat_to_glam, quat_to_rotvec};
+use glam::{Quat, Vec2, Vec3};
 
 use crate::components::LevelId;
 use crate::reference::RefKey;
@@ -150,9 +151,9 @@ impl PhysicsModifierTerm for ToddlerAssist {
             if self.p.upright_stiffness > 0.0 || self.p.upright_damping > 0.0 {
                 let up_ref = if has_ref {
                     let q = r.frames.row(RefKey::RootQuatW, e);
-                    quat_rotate([q[0], q[1], q[2], q[3]], [0.0, 0.0, 1.0])
+                    quat_to_glam([q[0], q[1], q[2], q[3]]) * Vec3::Z
                 } else {
-                    [0.0, 0.0, 1.0]
+                    Vec3::Z
                 };
                 let t = upright_torque(
                     &ctx.comps.root.quat_w[4 * e..4 * e + 4],
@@ -162,27 +163,26 @@ impl PhysicsModifierTerm for ToddlerAssist {
                     s * self.p.upright_damping,
                     self.p.torque_max,
                 );
-                if t.iter().all(|v| v.is_finite()) {
-                    for (k, v) in t.iter().enumerate() {
-                        torque[(e * l + self.link) * 3 + k] += v;
+                if t.is_finite() {
+                    let i = (e * l + self.link) * 3;
+                    for (o, v) in torque[i..i + 3].iter_mut().zip(t.to_array()) {
+                        *o += v;
                     }
                 }
             }
             if (self.p.guide_stiffness > 0.0 || self.p.guide_damping > 0.0) && has_ref {
-                let p = &ctx.comps.root.pos_w[3 * e..3 * e + 2];
-                let v = &ctx.comps.root.lin_vel_w[3 * e..3 * e + 2];
-                let pr = r.frames.row(RefKey::RootPosW, e);
-                let vr = r.frames.row(RefKey::RootLinVelW, e);
+                let xy = |v: &[f32]| Vec2::from_slice(&v[..2]);
                 let f = guide_force(
-                    [pr[0] - p[0], pr[1] - p[1]],
-                    [vr[0] - v[0], vr[1] - v[1]],
+                    xy(r.frames.row(RefKey::RootPosW, e)) - xy(&ctx.comps.root.pos_w[3 * e..]),
+                    xy(r.frames.row(RefKey::RootLinVelW, e))
+                        - xy(&ctx.comps.root.lin_vel_w[3 * e..]),
                     s * self.p.guide_stiffness,
                     s * self.p.guide_damping,
                     self.p.guide_f_max,
                 );
-                if f.iter().all(|v| v.is_finite()) {
-                    force[(e * l + self.link) * 3] += f[0];
-                    force[(e * l + self.link) * 3 + 1] += f[1];
+                if f.is_finite() {
+                    force[(e * l + self.link) * 3] += f.x;
+                    force[(e * l + self.link) * 3 + 1] += f.y;
                 }
             }
             let below = h - (h_ref + self.p.offset);
@@ -199,61 +199,20 @@ impl PhysicsModifierTerm for ToddlerAssist {
 
 /// `k theta - c w_perp`, bounded in norm by `max` (see [`ToddlerAssist`]); `quat` is the root's
 /// `[w, x, y, z]`, `ang_vel` its world angular velocity, `up_ref` the target up axis.
-fn upright_torque(
-    quat: &[f32],
-    ang_vel: &[f32],
-    up_ref: [f32; 3],
-    k: f32,
-    c: f32,
-    max: f32,
-) -> [f32; 3] {
-    let u = quat_rotate([quat[0], quat[1], quat[2], quat[3]], [0.0, 0.0, 1.0]);
-    let axis = cross(u, up_ref);
-    let sin = norm(axis);
-    let cos = dot(u, up_ref);
-    let angle = sin.atan2(cos);
-    // Near upside down the axis is ill-defined; any horizontal axis turns it back.
-    let theta = if sin > 1e-6 {
-        axis.map(|a| a / sin * angle)
-    } else if cos < 0.0 {
-        [angle, 0.0, 0.0]
-    } else {
-        [0.0; 3]
-    };
-    let spin = dot([ang_vel[0], ang_vel[1], ang_vel[2]], u);
-    let w_perp = [0, 1, 2].map(|i| ang_vel[i] - spin * u[i]);
-    let t = [0, 1, 2].map(|i| k * theta[i] - c * w_perp[i]);
-    let n = norm(t);
-    if n > max && n > 0.0 {
-        t.map(|v| v * max / n)
-    } else {
-        t
-    }
+fn upright_torque(quat: &[f32], ang_vel: &[f32], up_ref: Vec3, k: f32, c: f32, max: f32) -> Vec3 {
+    let u = quat_to_glam([quat[0], quat[1], quat[2], quat[3]]) * Vec3::Z;
+    // `from_rotation_arc` picks some horizontal axis when upside down.
+    let theta = Vec3::from(quat_to_rotvec(quat_from_glam(Quat::from_rotation_arc(
+        u, up_ref,
+    ))));
+    let w = Vec3::from_slice(ang_vel);
+    let w_perp = w - w.dot(u) * u;
+    (k * theta - c * w_perp).clamp_length_max(max)
 }
 
 /// `k dp + c dv`, bounded in norm by `max` (see [`ToddlerAssist`]).
-fn guide_force(dp: [f32; 2], dv: [f32; 2], k: f32, c: f32, max: f32) -> [f32; 2] {
-    let f = [k * dp[0] + c * dv[0], k * dp[1] + c * dv[1]];
-    let n = f[0].hypot(f[1]);
-    if n > max && n > 0.0 {
-        f.map(|v| v * max / n)
-    } else {
-        f
-    }
-}
-
-fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn norm(a: [f32; 3]) -> f32 {
-    dot(a, a).sqrt()
+fn guide_force(dp: Vec2, dv: Vec2, k: f32, c: f32, max: f32) -> Vec2 {
+    (k * dp + c * dv).clamp_length_max(max)
 }
 
 #[cfg(test)]
@@ -261,17 +220,23 @@ mod tests {
     use super::*;
     use crate::testing::{Fixture, table};
 
-    #[test]
-    fn toddler_force_known_answers() {
-        let mut fx = Fixture::new(6, 2, 3);
+    /// The assist built from `params` with its level `assist` declared at 1.0.
+    fn build_leveled(fx: &mut Fixture, params: &str) -> (Box<dyn PhysicsModifierTerm>, LevelId) {
         let mut reg = Registry::new("physics modifier");
         register(&mut reg);
         let lvl = fx.curriculum.declare("assist", 1.0);
-        let p = "stiffness = 1000.0\ndamping = 50.0\noffset = -0.1\nh_max = 0.2\nf_max = 300.0\nlevel = \"assist\"";
-        let mut t = reg
-            .build("toddler_assist", &table(p), &mut fx.build())
+        let t = reg
+            .build("toddler_assist", &table(params), &mut fx.build())
             .unwrap();
         fx.env.curriculum = fx.curriculum.clone();
+        (t, lvl)
+    }
+
+    #[test]
+    fn toddler_force_known_answers() {
+        let mut fx = Fixture::new(6, 2, 3);
+        let p = "stiffness = 1000.0\ndamping = 50.0\noffset = -0.1\nh_max = 0.2\nf_max = 300.0\nlevel = \"assist\"";
+        let (mut t, lvl) = build_leveled(&mut fx, p);
         // default_root_height 1.0: threshold 0.9. (h, dh/dt) per env.
         let hv = [
             (1.0, -1.0),
@@ -311,60 +276,50 @@ mod tests {
         let a = 0.2f32;
         // Root rolled by +a about world x: the torque is -k a about x.
         let q = [(a / 2.0).cos(), (a / 2.0).sin(), 0.0, 0.0];
-        let t = upright_torque(&q, &[0.0; 3], [0.0, 0.0, 1.0], 100.0, 10.0, 1e3);
+        let t = upright_torque(&q, &[0.0; 3], Vec3::Z, 100.0, 10.0, 1e3);
         assert!(
             (t[0] + 20.0).abs() < 1e-4 && t[1].abs() < 1e-5 && t[2].abs() < 1e-5,
             "{t:?}"
         );
         // Upright, spinning about its own up axis: nothing; rolling at 1 rad/s: -c about x.
         let id = [1.0, 0.0, 0.0, 0.0];
-        let t = upright_torque(&id, &[0.0, 0.0, 3.0], [0.0, 0.0, 1.0], 100.0, 10.0, 1e3);
-        assert_eq!(t, [0.0; 3]);
-        let t = upright_torque(&id, &[1.0, 0.0, 3.0], [0.0, 0.0, 1.0], 100.0, 10.0, 1e3);
+        let t = upright_torque(&id, &[0.0, 0.0, 3.0], Vec3::Z, 100.0, 10.0, 1e3);
+        assert_eq!(t, Vec3::ZERO);
+        let t = upright_torque(&id, &[1.0, 0.0, 3.0], Vec3::Z, 100.0, 10.0, 1e3);
         assert!((t[0] + 10.0).abs() < 1e-5 && t[2].abs() < 1e-5, "{t:?}");
         // The target is the reference's up axis: rolled like the reference, no torque.
-        let up = quat_rotate(q, [0.0, 0.0, 1.0]);
+        let up = quat_to_glam(q) * Vec3::Z;
         let t = upright_torque(&q, &[0.0; 3], up, 100.0, 10.0, 1e3);
-        assert!(norm(t) < 1e-4, "{t:?}");
+        assert!(t.length() < 1e-4, "{t:?}");
         // Bounded in norm, direction kept.
-        let t = upright_torque(&q, &[0.0; 3], [0.0, 0.0, 1.0], 100.0, 10.0, 5.0);
+        let t = upright_torque(&q, &[0.0; 3], Vec3::Z, 100.0, 10.0, 5.0);
         assert!((t[0] + 5.0).abs() < 1e-5, "{t:?}");
         // Upside down: still a finite torque that turns it.
-        let t = upright_torque(
-            &[0.0, 1.0, 0.0, 0.0],
-            &[0.0; 3],
-            [0.0, 0.0, 1.0],
-            100.0,
-            0.0,
-            1e3,
-        );
-        assert!(t.iter().all(|v| v.is_finite()) && norm(t) > 300.0, "{t:?}");
+        let t = upright_torque(&[0.0, 1.0, 0.0, 0.0], &[0.0; 3], Vec3::Z, 100.0, 0.0, 1e3);
+        assert!(t.is_finite() && t.length() > 300.0, "{t:?}");
     }
 
     #[test]
     fn guide_force_leads_toward_the_reference_root_bounded() {
-        let f = guide_force([0.1, 0.0], [0.0, 0.5], 1000.0, 100.0, 1e3);
-        assert_eq!(f, [100.0, 50.0]);
-        let f = guide_force([3.0, 4.0], [0.0, 0.0], 1000.0, 100.0, 50.0);
+        let f = guide_force(Vec2::new(0.1, 0.0), Vec2::new(0.0, 0.5), 1000.0, 100.0, 1e3);
+        assert_eq!(f, Vec2::new(100.0, 50.0));
+        let f = guide_force(Vec2::new(3.0, 4.0), Vec2::ZERO, 1000.0, 100.0, 50.0);
         assert!(
             (f[0] - 30.0).abs() < 1e-4 && (f[1] - 40.0).abs() < 1e-4,
             "{f:?}"
         );
-        assert_eq!(guide_force([0.0; 2], [0.0; 2], 1.0, 1.0, 0.0), [0.0; 2]);
+        assert_eq!(
+            guide_force(Vec2::ZERO, Vec2::ZERO, 1.0, 1.0, 0.0),
+            Vec2::ZERO
+        );
     }
 
     #[test]
     fn upright_torque_goes_to_the_assist_link_scaled_by_the_level() {
         let mut fx = Fixture::new(2, 2, 3);
-        let mut reg = Registry::new("physics modifier");
-        register(&mut reg);
-        let lvl = fx.curriculum.declare("assist", 1.0);
         let p = "stiffness = 0.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\nlevel = \"assist\"\n\
                  upright_stiffness = 100.0\nupright_damping = 0.0\ntorque_max = 1000.0";
-        let mut t = reg
-            .build("toddler_assist", &table(p), &mut fx.build())
-            .unwrap();
-        fx.env.curriculum = fx.curriculum.clone();
+        let (mut t, lvl) = build_leveled(&mut fx, p);
         let a = 0.2f32;
         fx.comps.root.quat_w[4..8].copy_from_slice(&[(a / 2.0).cos(), 0.0, (a / 2.0).sin(), 0.0]);
         fx.comps.root.pos_w[2] = 1.0;
@@ -413,15 +368,9 @@ mod tests {
     #[test]
     fn guide_acts_only_on_envs_with_a_reference() {
         let mut fx = Fixture::new(2, 2, 3);
-        let mut reg = Registry::new("physics modifier");
-        register(&mut reg);
-        let lvl = fx.curriculum.declare("assist", 1.0);
         let p = "stiffness = 0.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\nlevel = \"assist\"\n\
                  guide_stiffness = 1000.0\nguide_damping = 100.0\nguide_f_max = 500.0";
-        let mut t = reg
-            .build("toddler_assist", &table(p), &mut fx.build())
-            .unwrap();
-        fx.env.curriculum = fx.curriculum.clone();
+        let (mut t, lvl) = build_leveled(&mut fx, p);
         fx.env.curriculum.set(lvl, 0.5);
         let mut ef = fx.env.reference.frames.clone();
         for e in 0..2 {
