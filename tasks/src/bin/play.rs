@@ -517,7 +517,7 @@ fn evaluate(
     let mut amp_prev = env.amp_states();
     let mut amp_transitions: Vec<tch::Tensor> = Vec::new();
     // Per env: the root's and the reference root's last xy and path lengths this episode.
-    let follows = |env: &gbc_envs::env::ManagerBasedRlEnv| {
+    let track_travel = {
         let r = &env.managers().state.reference;
         !r.frames.is_empty() && r.frames.filled().contains(RefKey::RootPosW)
     };
@@ -531,7 +531,6 @@ fn evaluate(
             .row(RefKey::RootPosW, e);
         ([p[0], p[1]], [pr[0], pr[1]])
     };
-    let track_travel = follows(env);
     let mut last: Vec<([f32; 2], [f32; 2])> = if track_travel {
         (0..n).map(|e| xy(env, e)).collect()
     } else {
@@ -580,30 +579,29 @@ fn evaluate(
                 sums[e * nt + t] += v as f64;
             }
         }
-        // The step's own end pose: a finished env has been reset already, so its last pose is
-        // the one before this step (one control step of travel short).
         let dist = |a: [f32; 2], b: [f32; 2]| ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64);
-        let mut ended: Vec<Option<f64>> = vec![None; n];
-        if track_travel {
-            for e in 0..n {
+        for e in 0..n {
+            len[e] += 1;
+            ret[e] += reward[e] as f64;
+            let done = term[e] || trunc[e];
+            // A finished env has been reset already, so its last pose is the one before this
+            // step (one control step of travel short).
+            let mut final_error = None;
+            if track_travel {
                 let now = xy(env, e);
-                if term[e] || trunc[e] {
-                    ended[e] = Some(dist(last[e].0, last[e].1));
+                if done {
+                    final_error = Some(dist(last[e].0, last[e].1));
                 } else {
                     path[e].0 += dist(now.0, last[e].0);
                     path[e].1 += dist(now.1, last[e].1);
                 }
                 last[e] = now;
             }
-        }
-        for e in 0..n {
-            len[e] += 1;
-            ret[e] += reward[e] as f64;
-            if !(term[e] || trunc[e]) {
+            if !done {
                 continue;
             }
             if done_count[e] < quota[e] {
-                if let Some(f) = ended[e]
+                if let Some(f) = final_error
                     && had_ref[e]
                 {
                     tot_path += path[e].0;
@@ -626,13 +624,7 @@ fn evaluate(
             ret[e] = 0.0;
             sums[e * nt..(e + 1) * nt].fill(0.0);
             path[e] = (0.0, 0.0);
-            had_ref[e] = m
-                .state
-                .reference
-                .has_reference
-                .get(e)
-                .copied()
-                .unwrap_or(false);
+            had_ref[e] = m.state.reference.has_reference[e];
         }
     }
     bar.finish_and_clear();
