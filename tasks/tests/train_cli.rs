@@ -252,6 +252,48 @@ fn imitation_task_trains_on_a_dataset() {
         .as_f64()
         .unwrap_or_else(|| panic!("no amp_similarity in {j}"));
     assert!((0.0..=1.0).contains(&sim), "{sim}");
+
+    // `judge=` scores with another checkpoint's discriminator: judged by itself, the same
+    // score; the stage-1 policy judged by the stage-2 discriminator gets a score too.
+    let play_judged = |policy: &std::path::Path, judge: &std::path::Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_play"))
+            .args([
+                format!("checkpoint={}", policy.display()),
+                format!("judge={}", judge.display()),
+                "episodes=2".into(),
+                "managers.episode_length_s=0.5".into(),
+            ])
+            .output()
+            .unwrap()
+    };
+    let judged = |out: &std::process::Output| {
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap();
+        serde_json::from_str::<serde_json::Value>(line).unwrap()
+    };
+    let j = judged(&play_judged(&ck, &ck));
+    assert_eq!(j["judge"].as_str(), Some(ck.display().to_string().as_str()));
+    assert_eq!(
+        j["backends"]["rapier"]["metrics"]["amp_similarity"].as_f64(),
+        Some(sim),
+        "{j}"
+    );
+    let stage1 = run.join("1_dagger_stage1/model_2.safetensors");
+    let j = judged(&play_judged(&stage1, &ck));
+    let s1 = j["backends"]["rapier"]["metrics"]["amp_similarity"]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no amp_similarity in {j}"));
+    assert!((0.0..=1.0).contains(&s1), "{s1}");
+    let missing = run.join("no_such_judge.safetensors");
+    let out = play_judged(&ck, &missing);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("judge="), "{err}");
+    assert!(err.contains("no_such_judge.safetensors"), "{err}");
 }
 
 /// `train.profile=full` (the paper's scale) trains the MMTransformer through both DAgger

@@ -1,5 +1,5 @@
 //! `cargo run --release --bin play -- task=h1_2_velocity checkpoint=PATH [backend=rapier|mujoco|both]
-//! [episodes=N] [noise=false] [key.path=value ...]`
+//! [episodes=N] [noise=false] [judge=PATH] [key.path=value ...]`
 //!
 //! `stage=NAME` plays in the world of that stage of the task (a stage's own checkpoints do
 //! anyway). `play task=h1_2_imitate policy=reference [stage=dagger_stage1] [lead_s=0.04]` replays the
@@ -27,7 +27,9 @@
 //!   |weight| (1 = perfect tracking over a full-length episode for an exp-kernel term);
 //! - with an AMP-trained checkpoint, `Metrics/amp_similarity`: the trained discriminator's mean
 //!   style reward over the played transitions of envs following a reference (1 = the
-//!   discriminator cannot tell them from the reference).
+//!   discriminator cannot tell them from the reference). `judge=PATH` scores with the
+//!   discriminator of another AMP-trained checkpoint instead, one frozen judge for policies
+//!   trained with or without AMP (and for `policy=reference`, the replay's ceiling).
 //!
 //! Episodes are counted without a bias towards short ones: env `i` contributes its first
 //! `quota_i` episodes, the quotas summing to `episodes`. Observation noise is off by default
@@ -143,6 +145,9 @@ fn run() -> Result<()> {
         Some(toml::Value::Integer(n)) if n > 0 => n as usize,
         Some(v) => bail!("episodes={v}: expected a positive integer"),
     };
+    // A checkpoint whose AMP discriminator scores this play instead of the played
+    // checkpoint's own: one frozen judge for every policy (the paper's similarity score).
+    let judge = take_str(&mut cli, "judge")?.map(PathBuf::from);
     let noise = match cli.take("noise") {
         None => false,
         Some(toml::Value::Boolean(b)) => b,
@@ -151,7 +156,7 @@ fn run() -> Result<()> {
     if let Some(extra) = cli.positional.first() {
         bail!(
             "unexpected argument `{extra}`: arguments are task=NAME, checkpoint=PATH, \
-             backend=..., episodes=N, noise=BOOL and key.path=value"
+             backend=..., episodes=N, noise=BOOL, judge=PATH and key.path=value"
         );
     }
     if let Some(c) = &checkpoint
@@ -185,6 +190,30 @@ fn run() -> Result<()> {
             Some(ck)
         }
         None => None,
+    };
+    let judge_ck = match &judge {
+        None => None,
+        Some(j) => {
+            if !j.is_file() {
+                bail!("judge={}: no such checkpoint file", j.display());
+            }
+            let jck = gbc_rl::checkpoint::load(j)?;
+            if jck.amp.is_empty() {
+                bail!(
+                    "judge={}: the checkpoint has no AMP discriminator (train with \
+                     algorithm.amp.reward_scale > 0)",
+                    j.display()
+                );
+            }
+            // The discriminator's widths and loss are those of the judge's own run.
+            let jcfg = load_config(&CliArgs::default(), j, episodes, noise, None)
+                .with_context(|| format!("judge={}", j.display()))?
+                .config
+                .algorithm
+                .amp;
+            tracing::info!(iteration = jck.iteration, "judge {} loaded", j.display());
+            Some((j.clone(), jcfg, jck))
+        }
     };
     let reference = tasks::load_reference(&task)?;
     let mut results: Vec<(BackendKind, Metrics)> = Vec::new();
@@ -239,9 +268,24 @@ fn run() -> Result<()> {
             }
             None => Player::Reference { lead_s },
         };
-        // The trained AMP discriminator scores the played motion (the similarity score).
-        let amp = match (&ck, env.amp_dim()) {
-            (Some(ck), Some(dim)) if !ck.amp.is_empty() => {
+        // The trained AMP discriminator scores the played motion (the similarity score): the
+        // judge's when one is given, else the checkpoint's own.
+        let amp = match (&judge_ck, &ck, env.amp_dim()) {
+            (Some((path, jcfg, jck)), _, Some(dim)) => {
+                let mut a = gbc_rl::algorithms::Amp::new(jcfg.clone(), dim, 0)?;
+                a.load_checkpoint_state(&jck.amp).with_context(|| {
+                    format!(
+                        "judge={}: its discriminator does not fit this task's AMP states",
+                        path.display()
+                    )
+                })?;
+                Some(a)
+            }
+            (Some((path, ..)), _, None) => bail!(
+                "judge={}: this task has no AMP states to score",
+                path.display()
+            ),
+            (None, Some(ck), Some(dim)) if !ck.amp.is_empty() => {
                 let mut a = gbc_rl::algorithms::Amp::new(cfg.algorithm.amp.clone(), dim, 0)?;
                 a.load_checkpoint_state(&ck.amp)
                     .context("the checkpoint's AMP discriminator")?;
@@ -266,6 +310,7 @@ fn run() -> Result<()> {
         "checkpoint": checkpoint.as_ref().map(|c| c.display().to_string()),
         "policy": if ck.is_some() { "checkpoint".to_string() } else { format!("reference (lead_s {lead_s})") },
         "stage": stage,
+        "judge": judge.as_ref().map(|j| j.display().to_string()),
         "iteration": ck.as_ref().map(|c| c.iteration),
         "episodes": episodes,
         "backends": results
