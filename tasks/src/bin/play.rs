@@ -29,7 +29,9 @@
 //!   style reward over the played transitions of envs following a reference (1 = the
 //!   discriminator cannot tell them from the reference). `judge=PATH` scores with the
 //!   discriminator of another AMP-trained checkpoint instead, one frozen judge for policies
-//!   trained with or without AMP (and for `policy=reference`, the replay's ceiling).
+//!   trained with or without AMP (and for `policy=reference`, the replay's ceiling);
+//! - per reference clip (`clips` in the JSON): episodes, success fraction and mean length of
+//!   the counted episodes that followed it (the paper's success rate over clips).
 //!
 //! Episodes are counted without a bias towards short ones: env `i` contributes its first
 //! `quota_i` episodes, the quotas summing to `episodes`. Observation noise is off by default
@@ -80,6 +82,16 @@ struct Metrics {
     /// Whether the robot covers the ground its reference covers, over the counted episodes of
     /// envs with a reference; absent without one.
     travel: Option<Travel>,
+    /// Per reference clip, over the counted episodes that followed it (the paper's success
+    /// rate over clips); empty without a reference dataset.
+    clips: BTreeMap<String, ClipStats>,
+}
+
+#[derive(Debug, Default, serde::Serialize)]
+struct ClipStats {
+    episodes: usize,
+    success_rate: f64,
+    mean_episode_length: f64,
 }
 
 /// Horizontal path lengths of the root and of the reference root (re-integrated from each
@@ -583,6 +595,14 @@ fn evaluate(
     };
     let mut path = vec![(0.0f64, 0.0f64); n];
     let mut had_ref = env.managers().state.reference.has_reference.clone();
+    // The clip each env's episode follows (fixed at its reset).
+    let clip_of = |env: &gbc_envs::env::ManagerBasedRlEnv, e: usize| {
+        let b = env.managers().reference.as_ref()?.buffer()?;
+        Some(b.clips()[b.clip_of(e)].name.clone())
+    };
+    let mut clip: Vec<Option<String>> = (0..n).map(|e| clip_of(env, e)).collect();
+    // name -> (episodes, successes, steps)
+    let mut per_clip: BTreeMap<String, (usize, usize, usize)> = BTreeMap::new();
     let (mut tot_path, mut tot_path_ref, mut tot_final, mut travel_eps) = (0.0, 0.0, 0.0, 0usize);
     let mut travel_steps = 0usize;
     while counted < episodes {
@@ -659,7 +679,16 @@ fn evaluate(
                 counted += 1;
                 tot_len += len[e];
                 tot_ret += ret[e];
-                successes += usize::from(trunc[e] && !term[e]);
+                let success = trunc[e] && !term[e];
+                successes += usize::from(success);
+                if let Some(c) = clip[e].take()
+                    && had_ref[e]
+                {
+                    let s = per_clip.entry(c).or_default();
+                    s.0 += 1;
+                    s.1 += usize::from(success);
+                    s.2 += len[e];
+                }
                 for t in 0..nt {
                     tot_sums[t] += sums[e * nt + t];
                 }
@@ -670,6 +699,7 @@ fn evaluate(
             sums[e * nt..(e + 1) * nt].fill(0.0);
             path[e] = (0.0, 0.0);
             had_ref[e] = m.state.reference.has_reference[e];
+            clip[e] = clip_of(env, e);
         }
     }
     bar.finish_and_clear();
@@ -721,6 +751,17 @@ fn evaluate(
                 final_position_error_m: tot_final / travel_eps as f64,
             }
         }),
+        clips: per_clip
+            .into_iter()
+            .map(|(name, (k, ok, steps))| {
+                let stats = ClipStats {
+                    episodes: k,
+                    success_rate: ok as f64 / k as f64,
+                    mean_episode_length: steps as f64 / k as f64,
+                };
+                (name, stats)
+            })
+            .collect(),
     })
 }
 
@@ -747,6 +788,22 @@ fn print_table(results: &[(BackendKind, Metrics)]) {
             results.iter().map(|r| r.1.mean_episode_return).collect(),
         ),
     ];
+    if results.iter().all(|r| !r.1.clips.is_empty()) {
+        rows.push((
+            "clips played".into(),
+            results.iter().map(|r| r.1.clips.len() as f64).collect(),
+        ));
+        rows.push((
+            "success fraction, mean over clips".into(),
+            results
+                .iter()
+                .map(|r| {
+                    let c = &r.1.clips;
+                    c.values().map(|s| s.success_rate).sum::<f64>() / c.len() as f64
+                })
+                .collect(),
+        ));
+    }
     if results.iter().all(|r| r.1.travel.is_some()) {
         let t = |f: fn(&Travel) -> f64| -> Vec<f64> {
             results
