@@ -418,3 +418,51 @@ fn factory_selects_by_class_and_rejects_unknown_fields() {
     .to_string();
     assert!(err.contains("num_heads"), "{err}");
 }
+
+/// A stage's `noise_std`: every action dimension gets the new std, the mean stays, for both
+/// backbones and both std parameterizations; a non-positive std is refused by name.
+#[test]
+fn set_action_std_keeps_the_mean() {
+    use gbc_rl::modules::{MlpActorCritic, MlpActorCriticConfig, NoiseStdType};
+    let x = Tensor::randn([3, 4], (Kind::Float, tch::Device::Cpu));
+    let r = Tensor::randn([3, 4], (Kind::Float, tch::Device::Cpu));
+    let o = obs(&x, Some((&r, &[true, false, true])));
+    for kind in [NoiseStdType::Scalar, NoiseStdType::Log] {
+        let mmt = MmTransformerActorCritic::new(
+            &spec(),
+            2,
+            MmTransformerConfig {
+                init_noise_std: 0.6,
+                noise_std_type: kind,
+                ..small()
+            },
+            2,
+        )
+        .unwrap();
+        let mlp = MlpActorCritic::new(
+            &spec(),
+            2,
+            MlpActorCriticConfig {
+                actor_hidden_dims: vec![8],
+                critic_hidden_dims: vec![8],
+                use_reference: true,
+                init_noise_std: 0.6,
+                noise_std_type: kind,
+                ..Default::default()
+            },
+            2,
+        )
+        .unwrap();
+        let nets: Vec<Box<dyn ActorCritic>> = vec![Box::new(mmt), Box::new(mlp)];
+        for mut net in nets {
+            let before = net.distribution(&o).unwrap();
+            assert!(max_abs_diff(&before.std, &before.std.full_like(0.6)) < 1e-6);
+            net.set_action_std(0.2).unwrap();
+            let after = net.distribution(&o).unwrap();
+            assert!(max_abs_diff(&after.std, &after.std.full_like(0.2)) < 1e-6, "{kind:?}");
+            assert_eq!(max_abs_diff(&after.mean, &before.mean), 0.0, "{kind:?}");
+            let err = net.set_action_std(0.0).unwrap_err().to_string();
+            assert!(err.contains("noise_std"), "{err}");
+        }
+    }
+}

@@ -86,6 +86,11 @@ pub struct StageSection {
     /// Reward weights by reward name (its `name`, else its `term`) while the stage runs.
     #[serde(default)]
     pub reward_weights: std::collections::BTreeMap<String, f64>,
+    /// The action noise std at the start of the stage (every dimension), the mean kept from
+    /// the previous stage's policy or the prior; default: the std that policy ended with (or
+    /// the policy config's `init_noise_std` for a first stage).
+    #[serde(default)]
+    pub noise_std: Option<f64>,
     /// DAgger-MMPPO stage 2: the teacher's LoRA and the imitation loss.
     #[serde(default)]
     pub dagger: DaggerConfig,

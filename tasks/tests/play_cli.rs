@@ -213,7 +213,10 @@ fn replays_the_reference_through_the_pd_drives() {
     assert!((0.3..0.45).contains(&err), "{t}");
     // Per clip: the episodes that followed a reference, each a success, under the clip's name.
     let clips = m["clips"].as_object().unwrap();
-    let followed: u64 = clips.values().map(|c| c["episodes"].as_u64().unwrap()).sum();
+    let followed: u64 = clips
+        .values()
+        .map(|c| c["episodes"].as_u64().unwrap())
+        .sum();
     assert!((1..=2).contains(&followed), "{m}");
     for (name, c) in clips {
         assert!(name.starts_with("gait_"), "{name}");

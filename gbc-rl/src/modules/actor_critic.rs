@@ -48,6 +48,9 @@ pub trait ActorCritic {
     fn state_dict(&self) -> Vec<(String, Tensor)>;
     /// Restores a [`Self::state_dict`]; every tensor must be present with the same shape.
     fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()>;
+    /// Sets every action dimension's noise std to `std` (> 0), keeping the mean: fine-tuning
+    /// from a previous policy with a new exploration level.
+    fn set_action_std(&mut self, std: f64) -> Result<()>;
 
     /// The observation groups the actor reads, in input order (what an exported actor takes).
     fn actor_groups(&self) -> Vec<String> {
@@ -117,6 +120,24 @@ impl Activation {
             Activation::Tanh => x.tanh(),
         }
     }
+}
+
+/// Fills a std parameter of either parameterization with the value for `std`.
+pub(crate) fn fill_action_std(param: &Tensor, kind: NoiseStdType, std: f64) -> Result<()> {
+    if !(std > 0.0 && std.is_finite()) {
+        return Err(RlError::config(
+            "noise_std",
+            format!("must be a positive number (got {std})"),
+        ));
+    }
+    let value = match kind {
+        NoiseStdType::Scalar => std,
+        NoiseStdType::Log => std.ln(),
+    };
+    tch::no_grad(|| {
+        let _ = param.shallow_clone().fill_(value);
+    });
+    Ok(())
 }
 
 /// How the learnable action noise is parameterized (rsl_rl's `noise_std_type`).
@@ -550,6 +571,10 @@ impl ActorCritic for MlpActorCritic {
         v
     }
 
+    fn set_action_std(&mut self, std: f64) -> Result<()> {
+        fill_action_std(&self.std_param, self.config.noise_std_type, std)
+    }
+
     fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         let take = |name: &str, like: &Tensor| -> Result<Tensor> {
             let t = state
@@ -629,6 +654,9 @@ impl<T: ActorCritic + ?Sized> ActorCritic for Box<T> {
     }
     fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         (**self).load_state_dict(state)
+    }
+    fn set_action_std(&mut self, std: f64) -> Result<()> {
+        (**self).set_action_std(std)
     }
     fn add_lora(
         &mut self,

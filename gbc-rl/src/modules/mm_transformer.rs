@@ -748,6 +748,10 @@ impl ActorCritic for MmTransformerActorCritic {
         v
     }
 
+    fn set_action_std(&mut self, std: f64) -> Result<()> {
+        super::actor_critic::fill_action_std(&self.std_param, self.config.noise_std_type, std)
+    }
+
     fn load_state_dict(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         let take = |name: &str, like: &Tensor| -> Result<Tensor> {
             let t = state

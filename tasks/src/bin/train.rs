@@ -207,6 +207,11 @@ fn run() -> anyhow::Result<()> {
                 .load_state_dict(p)
                 .with_context(|| format!("stage `{stage}`: starting from the previous policy"))?;
         }
+        if let Some(std) = scfg.stage.get(stage).and_then(|s| s.noise_std) {
+            policy
+                .set_action_std(std)
+                .with_context(|| format!("{}: stage.{stage}.noise_std", task.source.display()))?;
+        }
         let teacher = if stage == "dagger_stage2" {
             let p = prior.as_ref().ok_or_else(|| {
                 anyhow::anyhow!(
