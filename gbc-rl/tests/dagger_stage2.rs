@@ -341,3 +341,53 @@ fn the_teacher_and_its_schedule_resume_from_a_checkpoint() {
         "rho {rho_a} -> {ra} vs resumed {rb}"
     );
 }
+
+/// `imitation_final_weight` anneals `w_im` linearly over `imitation_anneal_iterations` (logged
+/// as `dagger/imitation_weight`), then holds it; a negative weight is refused by name.
+#[test]
+fn the_imitation_weight_anneals_to_its_final_value() {
+    let spec = tracking_env(3).observation_spec();
+    let dagger = DaggerConfig {
+        imitation_weight: 1.0,
+        imitation_final_weight: Some(0.0),
+        imitation_anneal_iterations: 2,
+        ..Default::default()
+    };
+    assert_eq!(
+        (0..4).map(|i| dagger.imitation_weight_at(i)).collect::<Vec<_>>(),
+        [1.0, 0.5, 0.0, 0.0]
+    );
+    let cfg = RunnerConfig {
+        progress: false,
+        save_interval: 0,
+        num_steps_per_env: 8,
+        ..Default::default()
+    };
+    let mut r =
+        OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+    let t = LoraTeacher::new(Box::new(mlp(&spec, 4)), dagger.clone(), 0).unwrap();
+    r.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
+    let logged: Vec<f64> = r
+        .learn(4)
+        .unwrap()
+        .iter()
+        .map(|s| {
+            s.update
+                .auxiliary
+                .iter()
+                .find(|(n, _)| n == "dagger/imitation_weight")
+                .unwrap()
+                .1
+        })
+        .collect();
+    assert_eq!(logged, [1.0, 0.5, 0.0, 0.0]);
+    let bad = DaggerConfig {
+        imitation_final_weight: Some(-1.0),
+        ..Default::default()
+    };
+    let err = LoraTeacher::new(Box::new(mlp(&spec, 4)), bad, 0)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("imitation_final_weight"), "{err}");
+}

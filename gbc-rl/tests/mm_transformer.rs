@@ -459,7 +459,10 @@ fn set_action_std_keeps_the_mean() {
             assert!(max_abs_diff(&before.std, &before.std.full_like(0.6)) < 1e-6);
             net.set_action_std(0.2).unwrap();
             let after = net.distribution(&o).unwrap();
-            assert!(max_abs_diff(&after.std, &after.std.full_like(0.2)) < 1e-6, "{kind:?}");
+            assert!(
+                max_abs_diff(&after.std, &after.std.full_like(0.2)) < 1e-6,
+                "{kind:?}"
+            );
             assert_eq!(max_abs_diff(&after.mean, &before.mean), 0.0, "{kind:?}");
             let err = net.set_action_std(0.0).unwrap_err().to_string();
             assert!(err.contains("noise_std"), "{err}");

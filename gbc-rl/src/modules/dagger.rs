@@ -24,6 +24,11 @@ use crate::{Result, RlError};
 pub struct DaggerConfig {
     /// `w_im`, weight of the imitation term in the actor's loss. Default 1.0.
     pub imitation_weight: f64,
+    /// `w_im` after `imitation_anneal_iterations` (linear from `imitation_weight`); unset:
+    /// constant. Letting go of the fixed-base teacher late in stage 2 leaves the balance to RL.
+    pub imitation_final_weight: Option<f64>,
+    /// Length of that anneal. Default 0 (constant).
+    pub imitation_anneal_iterations: usize,
     /// LoRA rank of the teacher's adapters. Default 8.
     pub lora_rank: i64,
     /// LoRA `alpha` (adapter scale `alpha / rank`). Default 16.
@@ -50,6 +55,8 @@ impl Default for DaggerConfig {
     fn default() -> Self {
         Self {
             imitation_weight: 1.0,
+            imitation_final_weight: None,
+            imitation_anneal_iterations: 0,
             lora_rank: 8,
             lora_alpha: 16.0,
             lora_targets: vec![LoraTarget::AttnOut],
@@ -64,6 +71,18 @@ impl Default for DaggerConfig {
 }
 
 impl DaggerConfig {
+    /// `w_im` at stage-2 iteration `iteration` (0-based).
+    pub fn imitation_weight_at(&self, iteration: usize) -> f64 {
+        match self.imitation_final_weight {
+            Some(end) if self.imitation_anneal_iterations > 0 => {
+                let f = (iteration as f64 / self.imitation_anneal_iterations as f64).min(1.0);
+                self.imitation_weight + f * (end - self.imitation_weight)
+            }
+            Some(end) => end,
+            None => self.imitation_weight,
+        }
+    }
+
     /// `rho` at stage-2 iteration `iteration` (0-based).
     pub fn rho(&self, iteration: usize) -> f64 {
         let n = self.rho_anneal_iterations.max(1) as f64;
@@ -130,11 +149,21 @@ impl LoraTeacher {
                 format!("must be finite and >= 0, got {}", config.adapter_penalty),
             ));
         }
-        if !(config.imitation_weight >= 0.0 && config.imitation_weight.is_finite()) {
-            return Err(RlError::config(
-                "dagger.imitation_weight",
-                format!("must be finite and >= 0, got {}", config.imitation_weight),
-            ));
+        for (field, w) in [
+            ("dagger.imitation_weight", Some(config.imitation_weight)),
+            (
+                "dagger.imitation_final_weight",
+                config.imitation_final_weight,
+            ),
+        ] {
+            if let Some(w) = w
+                && !(w >= 0.0 && w.is_finite())
+            {
+                return Err(RlError::config(
+                    field,
+                    format!("must be finite and >= 0, got {w}"),
+                ));
+            }
         }
         prior.set_training(false);
         prior.add_lora(
@@ -324,7 +353,12 @@ impl AuxiliaryLoss for DaggerImitation {
         };
         let l = imitation_loss(&held, &target);
         self.sums[0] += l.double_value(&[]);
-        Ok(Some(l * self.teacher.config.imitation_weight))
+        Ok(Some(
+            l * self
+                .teacher
+                .config
+                .imitation_weight_at(self.stage_iteration),
+        ))
     }
 
     fn after_step(&mut self, obs: &Observations, actor_mean: &Tensor) -> Result<()> {
@@ -391,6 +425,12 @@ impl AuxiliaryLoss for DaggerImitation {
             ("teacher_alignment".to_string(), self.sums[1] / k),
             ("teacher_actor_rms".to_string(), self.sums[2] / k),
             ("rho".to_string(), self.rho()),
+            (
+                "imitation_weight".to_string(),
+                self.teacher
+                    .config
+                    .imitation_weight_at(self.stage_iteration),
+            ),
         ];
         self.sums = [0.0; 3];
         self.count = 0;
