@@ -354,7 +354,9 @@ fn the_imitation_weight_anneals_to_its_final_value() {
         ..Default::default()
     };
     assert_eq!(
-        (0..4).map(|i| dagger.imitation_weight_at(i)).collect::<Vec<_>>(),
+        (0..4)
+            .map(|i| dagger.imitation_weight_at(i))
+            .collect::<Vec<_>>(),
         [1.0, 0.5, 0.0, 0.0]
     );
     let cfg = RunnerConfig {
