@@ -87,7 +87,7 @@ struct Metrics {
     clips: BTreeMap<String, ClipStats>,
 }
 
-#[derive(Debug, Default, serde::Serialize)]
+#[derive(Debug, serde::Serialize)]
 struct ClipStats {
     episodes: usize,
     success_rate: f64,
