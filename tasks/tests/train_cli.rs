@@ -230,43 +230,21 @@ fn imitation_task_trains_on_a_dataset() {
         .unwrap();
     assert_eq!(out.size(), [b, spec["num_actions"].as_i64().unwrap()]);
 
-    // The stage-2 checkpoint carries the AMP discriminator: play scores the played motion.
-    let ck = run.join("2_dagger_stage2/model_2.safetensors");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_play"))
-        .args([
-            format!("checkpoint={}", ck.display()),
+    // The stage-2 checkpoint carries the AMP discriminator: play scores the played motion;
+    // `judge=` scores with another checkpoint's discriminator instead.
+    let play = |policy: &std::path::Path, judge: Option<&std::path::Path>| {
+        let mut args = vec![
+            format!("checkpoint={}", policy.display()),
             "episodes=2".into(),
             "managers.episode_length_s=0.5".into(),
-        ])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap();
-    let j: serde_json::Value = serde_json::from_str(line).unwrap();
-    let sim = j["backends"]["rapier"]["metrics"]["amp_similarity"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no amp_similarity in {j}"));
-    assert!((0.0..=1.0).contains(&sim), "{sim}");
-
-    // `judge=` scores with another checkpoint's discriminator: judged by itself, the same
-    // score; the stage-1 policy judged by the stage-2 discriminator gets a score too.
-    let play_judged = |policy: &std::path::Path, judge: &std::path::Path| {
+        ];
+        args.extend(judge.map(|j| format!("judge={}", j.display())));
         std::process::Command::new(env!("CARGO_BIN_EXE_play"))
-            .args([
-                format!("checkpoint={}", policy.display()),
-                format!("judge={}", judge.display()),
-                "episodes=2".into(),
-                "managers.episode_length_s=0.5".into(),
-            ])
+            .args(args)
             .output()
             .unwrap()
     };
-    let judged = |out: &std::process::Output| {
+    let json_of = |out: &std::process::Output| {
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(
             out.status.success(),
@@ -276,21 +254,25 @@ fn imitation_task_trains_on_a_dataset() {
         let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap();
         serde_json::from_str::<serde_json::Value>(line).unwrap()
     };
-    let j = judged(&play_judged(&ck, &ck));
+    let similarity = |j: &serde_json::Value| {
+        j["backends"]["rapier"]["metrics"]["amp_similarity"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("no amp_similarity in {j}"))
+    };
+    let ck = run.join("2_dagger_stage2/model_2.safetensors");
+    let sim = similarity(&json_of(&play(&ck, None)));
+    assert!((0.0..=1.0).contains(&sim), "{sim}");
+
+    // Judged by itself, the same score; the stage-1 policy judged by the stage-2
+    // discriminator gets a score too.
+    let j = json_of(&play(&ck, Some(&ck)));
     assert_eq!(j["judge"].as_str(), Some(ck.display().to_string().as_str()));
-    assert_eq!(
-        j["backends"]["rapier"]["metrics"]["amp_similarity"].as_f64(),
-        Some(sim),
-        "{j}"
-    );
+    assert_eq!(similarity(&j), sim, "{j}");
     let stage1 = run.join("1_dagger_stage1/model_2.safetensors");
-    let j = judged(&play_judged(&stage1, &ck));
-    let s1 = j["backends"]["rapier"]["metrics"]["amp_similarity"]
-        .as_f64()
-        .unwrap_or_else(|| panic!("no amp_similarity in {j}"));
+    let s1 = similarity(&json_of(&play(&stage1, Some(&ck))));
     assert!((0.0..=1.0).contains(&s1), "{s1}");
     let missing = run.join("no_such_judge.safetensors");
-    let out = play_judged(&ck, &missing);
+    let out = play(&ck, Some(&missing));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("judge="), "{err}");
     assert!(err.contains("no_such_judge.safetensors"), "{err}");
