@@ -173,3 +173,10 @@ pub fn clip_grad_norm(params: &[(String, Tensor)], max_norm: f64) -> f64 {
         total
     })
 }
+
+/// Linear schedule: `start` at iteration 0, `end` from `iterations` on (`iterations` > 0); the
+/// stage-2 `rho` and imitation weight and the cloning weight anneal this way.
+pub fn linear_anneal(start: f64, end: f64, iteration: usize, iterations: usize) -> f64 {
+    let f = (iteration as f64 / iterations as f64).min(1.0);
+    start + f * (end - start)
+}

@@ -72,8 +72,7 @@ impl ReferenceBcConfig {
         if self.anneal_iterations == 0 {
             return self.weight;
         }
-        let t = (k as f64 / self.anneal_iterations as f64).min(1.0);
-        self.weight + t * (self.final_weight - self.weight)
+        crate::optim::linear_anneal(self.weight, self.final_weight, k, self.anneal_iterations)
     }
 }
 

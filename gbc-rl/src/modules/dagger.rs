@@ -15,7 +15,7 @@ use super::actor_critic::ActorCritic;
 use super::distribution::Gaussian;
 use super::transformer::LoraTarget;
 use crate::algorithms::AuxiliaryLoss;
-use crate::optim::{Adam, OptimizerKind, clip_grad_norm};
+use crate::optim::{Adam, OptimizerKind, clip_grad_norm, linear_anneal};
 use crate::{Result, RlError};
 
 /// Stage-2 settings.
@@ -74,10 +74,12 @@ impl DaggerConfig {
     /// `w_im` at stage-2 iteration `iteration` (0-based).
     pub fn imitation_weight_at(&self, iteration: usize) -> f64 {
         match self.imitation_final_weight {
-            Some(end) if self.imitation_anneal_iterations > 0 => {
-                let f = (iteration as f64 / self.imitation_anneal_iterations as f64).min(1.0);
-                self.imitation_weight + f * (end - self.imitation_weight)
-            }
+            Some(end) if self.imitation_anneal_iterations > 0 => linear_anneal(
+                self.imitation_weight,
+                end,
+                iteration,
+                self.imitation_anneal_iterations,
+            ),
             Some(end) => end,
             None => self.imitation_weight,
         }
@@ -85,9 +87,12 @@ impl DaggerConfig {
 
     /// `rho` at stage-2 iteration `iteration` (0-based).
     pub fn rho(&self, iteration: usize) -> f64 {
-        let n = self.rho_anneal_iterations.max(1) as f64;
-        let f = (iteration as f64 / n).min(1.0);
-        self.rho_start + f * (self.rho_end - self.rho_start)
+        linear_anneal(
+            self.rho_start,
+            self.rho_end,
+            iteration,
+            self.rho_anneal_iterations.max(1),
+        )
     }
 }
 
