@@ -152,6 +152,21 @@ impl Observations {
         }
     }
 
+    /// Rows `start .. start + len` of every group and of the reference stream (views, no copy).
+    pub fn narrow(&self, start: i64, len: i64) -> Self {
+        Self {
+            groups: self
+                .groups
+                .iter()
+                .map(|(n, t)| (n.clone(), t.narrow(0, start, len)))
+                .collect(),
+            reference: self.reference.as_ref().map(|r| ReferenceObservation {
+                obs: r.obs.narrow(0, start, len),
+                mask: r.mask.narrow(0, start, len),
+            }),
+        }
+    }
+
     /// Checks every group (and the reference) for NaN/inf, so a bad environment fails loudly
     /// instead of poisoning the normalizer and the networks.
     pub fn check_finite(&self, context: &str) -> Result<()> {

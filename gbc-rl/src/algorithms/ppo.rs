@@ -11,7 +11,7 @@ use crate::modules::ActorCritic;
 use crate::modules::distribution::gaussian_kl;
 use crate::optim::{Adam, OptimizerKind, clip_grad_norm};
 use crate::rng::TrainerRng;
-use crate::storage::{RolloutStorage, normalize_advantages};
+use crate::storage::{MiniBatch, RolloutStorage, normalize_advantages};
 use crate::{Result, RlError};
 
 /// Learning-rate schedule.
@@ -67,6 +67,14 @@ pub struct PpoConfig {
     pub symmetry_loss_coef: f64,
     /// Adversarial motion prior (off by default).
     pub amp: super::amp::AmpConfig,
+    /// Data-parallel shards of each mini-batch on the CPU. Each shard's forward and backward
+    /// pass runs on its own thread (as many as libtorch's thread count allows, each with its
+    /// share of the intra-op threads), and the gradients are summed in shard order, so the
+    /// step is the same whether the shards ran side by side or one after the other. The loss
+    /// is the whole mini-batch's: each shard's mean is weighted by its share of the rows. Why:
+    /// the transformer's matrices are small, and two shards on one core each beat one batch on
+    /// two intra-op threads (`docs/trainer.md`). 1 = off; always 1 on CUDA. Default 2.
+    pub update_shards: usize,
 }
 
 impl Default for PpoConfig {
@@ -90,6 +98,7 @@ impl Default for PpoConfig {
             normalize_advantage_per_mini_batch: false,
             symmetry_loss_coef: 0.0,
             amp: super::amp::AmpConfig::default(),
+            update_shards: 2,
         }
     }
 }
@@ -118,6 +127,9 @@ impl PpoConfig {
         }
         if self.num_mini_batches == 0 {
             return Err(RlError::config("num_mini_batches", "must be at least 1"));
+        }
+        if self.update_shards == 0 {
+            return Err(RlError::config("update_shards", "must be at least 1"));
         }
         pos("clip_param", self.clip_param)?;
         unit("gamma", self.gamma)?;
@@ -302,22 +314,43 @@ impl Ppo {
         let c = self.config.clone();
         let mut stats = UpdateStats::default();
         let mut n = 0usize;
+        let params: Vec<Tensor> = self
+            .actor_params
+            .iter()
+            .chain(&self.critic_params)
+            .filter(|(_, p)| p.requires_grad())
+            .map(|(_, p)| p.shallow_clone())
+            .collect();
+        let on_cpu = params
+            .first()
+            .is_none_or(|p| p.device() == tch::Device::Cpu);
+        let threads = tch::get_num_threads().max(1) as usize;
         for batch in storage.mini_batch_generator(c.num_mini_batches, c.num_learning_epochs, rng) {
             let advantages = if c.normalize_advantage_per_mini_batch {
                 tch::no_grad(|| normalize_advantages(&batch.advantages))
             } else {
                 batch.advantages.shallow_clone()
             };
-            let dist = policy.distribution(&batch.obs)?;
-            let log_prob = dist.log_prob(&batch.actions);
-            let values = policy.value(&batch.obs)?;
-            let entropy = dist.entropy().mean(Kind::Float);
+            let rows = batch.actions.size()[0];
+            let shards = if on_cpu {
+                (c.update_shards as i64).clamp(1, rows.max(1))
+            } else {
+                1
+            };
+            let outs = run_shards(
+                &*policy,
+                &batch,
+                &advantages,
+                &params,
+                &c,
+                auxiliary,
+                shards,
+                threads,
+                iteration,
+            )?;
 
-            let kl = tch::no_grad(|| {
-                gaussian_kl(&batch.old_mean, &batch.old_std, &dist.mean, &dist.std)
-                    .mean(Kind::Float)
-                    .double_value(&[])
-            });
+            // Whole-batch means: each shard's figure weighted by its share of the rows.
+            let kl: f64 = outs.iter().map(|o| o.kl * o.weight).sum();
             if c.schedule == Schedule::Adaptive {
                 self.learning_rate = adapt_learning_rate(
                     self.learning_rate,
@@ -327,45 +360,22 @@ impl Ppo {
                     c.max_learning_rate,
                 );
             }
-
-            let surrogate =
-                surrogate_loss(&log_prob, &batch.old_log_prob, &advantages, c.clip_param);
-            let v_loss = value_loss(
-                &values,
-                &batch.values,
-                &batch.returns,
-                c.clip_param,
-                c.use_clipped_value_loss,
-            );
-            let mut loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
-            for aux in auxiliary.iter_mut() {
-                if let Some(extra) = aux.loss(&*policy, &batch.obs, &dist)? {
-                    loss += extra;
-                }
-            }
-
-            let loss_value = loss.double_value(&[]);
-            if !loss_value.is_finite() {
-                return Err(RlError::NonFinite {
-                    iteration,
-                    what: format!("PPO loss {loss_value}"),
-                });
-            }
             self.optimizer.zero_grad();
-            loss.backward();
+            install_gradients(&params, &outs);
             clip_grad_norm(&self.actor_params, c.max_grad_norm);
             clip_grad_norm(&self.critic_params, c.max_grad_norm);
             self.optimizer.step(self.learning_rate);
             if !auxiliary.is_empty() {
-                let mean = dist.mean.detach();
+                let means: Vec<&Tensor> = outs.iter().map(|o| &o.mean).collect();
+                let mean = Tensor::cat(&means, 0);
                 for aux in auxiliary.iter_mut() {
                     aux.after_step(&batch.obs, &mean)?;
                 }
             }
 
-            stats.value_loss += v_loss.double_value(&[]);
-            stats.surrogate_loss += surrogate.double_value(&[]);
-            stats.entropy += entropy.double_value(&[]);
+            stats.value_loss += outs.iter().map(|o| o.value_loss * o.weight).sum::<f64>();
+            stats.surrogate_loss += outs.iter().map(|o| o.surrogate * o.weight).sum::<f64>();
+            stats.entropy += outs.iter().map(|o| o.entropy * o.weight).sum::<f64>();
             stats.kl += kl;
             n += 1;
         }
@@ -384,5 +394,259 @@ impl Ppo {
             );
         }
         Ok(stats)
+    }
+}
+
+/// One shard's part of a mini-batch step.
+struct ShardOut {
+    /// Share of the mini-batch's rows.
+    weight: f64,
+    /// Gradients of `weight * shard loss`, one per parameter (undefined where unused).
+    grads: Vec<Tensor>,
+    surrogate: f64,
+    value_loss: f64,
+    entropy: f64,
+    kl: f64,
+    /// The actor's mean on the shard, detached.
+    mean: Tensor,
+}
+
+/// Lets the shard threads share the policy and the auxiliary losses. Sound because the policy
+/// is only read (its forward passes read the parameter tensors, which libtorch allows from
+/// several threads; each thread builds and runs its own autograd graph), and the auxiliary
+/// losses are reached only through [`AuxTurns`], by one thread at a time.
+struct AssertThreadSafe<T>(T);
+// SAFETY: see the type's comment.
+unsafe impl<T> Send for AssertThreadSafe<T> {}
+// SAFETY: see the type's comment.
+unsafe impl<T> Sync for AssertThreadSafe<T> {}
+
+impl<T> AssertThreadSafe<T> {
+    /// A method rather than `.0`, so closures capture the whole wrapper.
+    fn get(&self) -> &T {
+        &self.0
+    }
+}
+
+type AuxiliaryLosses<'a> = &'a mut [Box<dyn AuxiliaryLoss>];
+
+/// The auxiliary losses, lent to the shards in shard order: their running sums and any state
+/// they keep change in the same order however the shards were scheduled.
+struct AuxTurns<'a> {
+    /// The shard whose turn it is, and the losses.
+    state: std::sync::Mutex<(usize, AssertThreadSafe<AuxiliaryLosses<'a>>)>,
+    next: std::sync::Condvar,
+}
+
+impl<'a> AuxTurns<'a> {
+    fn new(aux: &'a mut [Box<dyn AuxiliaryLoss>]) -> Self {
+        Self {
+            state: std::sync::Mutex::new((0, AssertThreadSafe(aux))),
+            next: std::sync::Condvar::new(),
+        }
+    }
+
+    /// Waits for `shard`'s turn, runs `f`, and passes the turn on (also when `f` panics, so
+    /// the other shards do not wait forever).
+    fn take<R>(&self, shard: usize, f: impl FnOnce(&mut [Box<dyn AuxiliaryLoss>]) -> R) -> R {
+        let mut g = self.state.lock().unwrap_or_else(|e| e.into_inner());
+        while g.0 != shard {
+            g = self.next.wait(g).unwrap_or_else(|e| e.into_inner());
+        }
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(&mut *g.1.0)));
+        g.0 += 1;
+        drop(g);
+        self.next.notify_all();
+        r.unwrap_or_else(|p| std::panic::resume_unwind(p))
+    }
+}
+
+/// Splits `batch` into `shards` row ranges and computes each one's gradients: on up to
+/// `threads` threads side by side, or in order on this thread. Returns the shards in order.
+#[allow(clippy::too_many_arguments)]
+fn run_shards(
+    policy: &dyn ActorCritic,
+    batch: &MiniBatch,
+    advantages: &Tensor,
+    params: &[Tensor],
+    c: &PpoConfig,
+    auxiliary: &mut [Box<dyn AuxiliaryLoss>],
+    shards: i64,
+    threads: usize,
+    iteration: usize,
+) -> Result<Vec<ShardOut>> {
+    let rows = batch.actions.size()[0];
+    let turns = AuxTurns::new(auxiliary);
+    if shards <= 1 {
+        let only = ShardInput {
+            index: 0,
+            weight: 1.0,
+            batch: batch.narrow(0, rows),
+            advantages: advantages.shallow_clone(),
+            params: params.iter().map(Tensor::shallow_clone).collect(),
+        };
+        return Ok(vec![shard_pass(policy, only, c, &turns, iteration)?]);
+    }
+    let inputs: Vec<ShardInput> = (0..shards)
+        .map(|s| {
+            let start = rows * s / shards;
+            let len = rows * (s + 1) / shards - start;
+            ShardInput {
+                index: s as usize,
+                weight: len as f64 / rows as f64,
+                batch: batch.narrow(start, len),
+                advantages: advantages.narrow(0, start, len),
+                params: params.iter().map(Tensor::shallow_clone).collect(),
+            }
+        })
+        .collect();
+    let workers = threads.min(shards as usize);
+    if workers <= 1 {
+        return inputs
+            .into_iter()
+            .map(|input| shard_pass(policy, input, c, &turns, iteration))
+            .collect();
+    }
+    // Worker `w` takes shards w, w + workers, ... in order; a shard only waits for the turns
+    // of lower shards, so this cannot deadlock.
+    let intra = (threads / workers).max(1) as i32;
+    let mut queues: Vec<Vec<ShardInput>> = (0..workers).map(|_| Vec::new()).collect();
+    for input in inputs {
+        queues[input.index % workers].push(input);
+    }
+    let shared = AssertThreadSafe(policy);
+    let results: Vec<Result<ShardOut>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = queues
+            .into_iter()
+            .map(|queue| {
+                let (shared, turns) = (&shared, &turns);
+                let queue = AssertThreadSafe(queue);
+                scope.spawn(move || {
+                    tch::set_num_threads(intra);
+                    let queue = queue;
+                    queue
+                        .0
+                        .into_iter()
+                        .map(|input| {
+                            let index = input.index;
+                            (
+                                index,
+                                shard_pass(*shared.get(), input, c, turns, iteration)
+                                    .map(AssertThreadSafe),
+                            )
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        let mut all: Vec<(usize, Result<AssertThreadSafe<ShardOut>>)> = Vec::new();
+        for h in handles {
+            match h.join() {
+                Ok(v) => all.extend(v),
+                Err(p) => std::panic::resume_unwind(p),
+            }
+        }
+        all.sort_by_key(|(i, _)| *i);
+        all.into_iter().map(|(_, r)| r.map(|o| o.0)).collect()
+    });
+    // The shard threads lowered libtorch's global default; threads started later inherit it.
+    tch::set_num_threads(threads as i32);
+    results.into_iter().collect()
+}
+
+/// What a shard thread takes with it (its own tensor handles).
+struct ShardInput {
+    index: usize,
+    weight: f64,
+    batch: MiniBatch,
+    advantages: Tensor,
+    params: Vec<Tensor>,
+}
+
+/// The PPO loss (plus the auxiliary terms, in shard order) on one shard, and its gradients.
+fn shard_pass(
+    policy: &dyn ActorCritic,
+    input: ShardInput,
+    c: &PpoConfig,
+    turns: &AuxTurns,
+    iteration: usize,
+) -> Result<ShardOut> {
+    let b = &input.batch;
+    let forward = (|| -> Result<_> {
+        let dist = policy.distribution(&b.obs)?;
+        let log_prob = dist.log_prob(&b.actions);
+        let values = policy.value(&b.obs)?;
+        let entropy = dist.entropy().mean(Kind::Float);
+        let surrogate = surrogate_loss(&log_prob, &b.old_log_prob, &input.advantages, c.clip_param);
+        let v_loss = value_loss(
+            &values,
+            &b.values,
+            &b.returns,
+            c.clip_param,
+            c.use_clipped_value_loss,
+        );
+        let loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
+        Ok((dist, surrogate, v_loss, entropy, loss))
+    })();
+    // Every shard takes its turn, also after a failed forward pass, so later shards go on.
+    let (dist, surrogate, v_loss, entropy, loss) = turns.take(input.index, |aux| {
+        let (dist, surrogate, v_loss, entropy, mut loss) = forward?;
+        for term in aux.iter_mut() {
+            if let Some(extra) = term.loss(policy, &b.obs, &dist)? {
+                loss += extra;
+            }
+        }
+        Ok::<_, RlError>((dist, surrogate, v_loss, entropy, loss))
+    })?;
+    let loss_value = loss.double_value(&[]);
+    if !loss_value.is_finite() {
+        return Err(RlError::NonFinite {
+            iteration,
+            what: format!("PPO loss {loss_value}"),
+        });
+    }
+    let kl = tch::no_grad(|| {
+        gaussian_kl(&b.old_mean, &b.old_std, &dist.mean, &dist.std)
+            .mean(Kind::Float)
+            .double_value(&[])
+    });
+    let grads = Tensor::f_run_backward(&[loss * input.weight], &input.params, false, false)?;
+    Ok(ShardOut {
+        weight: input.weight,
+        grads,
+        surrogate: surrogate.double_value(&[]),
+        value_loss: v_loss.double_value(&[]),
+        entropy: entropy.double_value(&[]),
+        kl,
+        mean: dist.mean.detach(),
+    })
+}
+
+/// Sets each parameter's gradient to the sum of the shards' gradients, added in shard order.
+/// The sums reach `.grad` through the backward pass of `sum_p <p, g_p>` (whose gradient is
+/// exactly `g_p`), because tch has no setter for a gradient that is not yet defined.
+fn install_gradients(params: &[Tensor], outs: &[ShardOut]) {
+    let mut proxy: Option<Tensor> = None;
+    for (i, p) in params.iter().enumerate() {
+        let mut sum: Option<Tensor> = None;
+        for o in outs {
+            let g = &o.grads[i];
+            if g.defined() {
+                sum = Some(match sum {
+                    None => g.shallow_clone(),
+                    Some(acc) => acc + g,
+                });
+            }
+        }
+        if let Some(g) = sum {
+            let term = (p * g).sum(Kind::Float);
+            proxy = Some(match proxy {
+                None => term,
+                Some(acc) => acc + term,
+            });
+        }
+    }
+    if let Some(proxy) = proxy {
+        proxy.backward();
     }
 }

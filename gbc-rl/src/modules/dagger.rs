@@ -319,6 +319,8 @@ pub struct DaggerImitation {
     pub teacher: LoraTeacher,
     stage_iteration: usize,
     sums: [f64; 3],
+    /// `loss` calls (one per shard of each mini-batch) and `after_step` calls (one per step).
+    loss_calls: usize,
     count: usize,
 }
 
@@ -328,6 +330,7 @@ impl DaggerImitation {
             teacher,
             stage_iteration: 0,
             sums: [0.0; 3],
+            loss_calls: 0,
             count: 0,
         }
     }
@@ -358,6 +361,7 @@ impl AuxiliaryLoss for DaggerImitation {
         };
         let l = imitation_loss(&held, &target);
         self.sums[0] += l.double_value(&[]);
+        self.loss_calls += 1;
         Ok(Some(
             l * self
                 .teacher
@@ -426,7 +430,10 @@ impl AuxiliaryLoss for DaggerImitation {
     fn end_update(&mut self) -> Vec<(String, f64)> {
         let k = self.count.max(1) as f64;
         let out = vec![
-            ("imitation_nll".to_string(), self.sums[0] / k),
+            (
+                "imitation_nll".to_string(),
+                self.sums[0] / self.loss_calls.max(1) as f64,
+            ),
             ("teacher_alignment".to_string(), self.sums[1] / k),
             ("teacher_actor_rms".to_string(), self.sums[2] / k),
             ("rho".to_string(), self.rho()),
@@ -438,6 +445,7 @@ impl AuxiliaryLoss for DaggerImitation {
             ),
         ];
         self.sums = [0.0; 3];
+        self.loss_calls = 0;
         self.count = 0;
         self.stage_iteration += 1;
         out

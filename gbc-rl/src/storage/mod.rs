@@ -92,6 +92,23 @@ pub struct MiniBatch {
     pub old_std: Tensor,
 }
 
+impl MiniBatch {
+    /// Rows `start .. start + len` (views): one shard of a data-parallel update.
+    pub fn narrow(&self, start: i64, len: i64) -> Self {
+        let n = |t: &Tensor| t.narrow(0, start, len);
+        Self {
+            obs: self.obs.narrow(start, len),
+            actions: n(&self.actions),
+            values: n(&self.values),
+            advantages: n(&self.advantages),
+            returns: n(&self.returns),
+            old_log_prob: n(&self.old_log_prob),
+            old_mean: n(&self.old_mean),
+            old_std: n(&self.old_std),
+        }
+    }
+}
+
 /// Preallocated `[T, N, ...]` buffers for one rollout.
 pub struct RolloutStorage {
     pub num_steps: usize,
