@@ -167,6 +167,38 @@ impl Observations {
         }
     }
 
+    /// `self`'s rows followed by `other`'s (same groups in the same order, both with or both
+    /// without a reference stream).
+    pub fn cat_rows(&self, other: &Observations) -> Result<Self> {
+        let bad = |message: String| CoreError::Invalid {
+            context: "observations".into(),
+            message,
+        };
+        if self.groups.len() != other.groups.len() {
+            return Err(bad(format!(
+                "cannot stack {} groups on {}",
+                other.groups.len(),
+                self.groups.len()
+            )));
+        }
+        let mut groups = Vec::with_capacity(self.groups.len());
+        for ((n, a), (m, b)) in self.groups.iter().zip(&other.groups) {
+            if n != m {
+                return Err(bad(format!("cannot stack group `{m}` on `{n}`")));
+            }
+            groups.push((n.clone(), Tensor::cat(&[a, b], 0)));
+        }
+        let reference = match (&self.reference, &other.reference) {
+            (None, None) => None,
+            (Some(a), Some(b)) => Some(ReferenceObservation {
+                obs: Tensor::cat(&[&a.obs, &b.obs], 0),
+                mask: Tensor::cat(&[&a.mask, &b.mask], 0),
+            }),
+            _ => return Err(bad("only one side has a reference stream".into())),
+        };
+        Ok(Self { groups, reference })
+    }
+
     /// Checks every group (and the reference) for NaN/inf, so a bad environment fails loudly
     /// instead of poisoning the normalizer and the networks.
     pub fn check_finite(&self, context: &str) -> Result<()> {

@@ -1,15 +1,21 @@
 //! The symmetry (mirror) loss: gradient steps on it alone make a policy act mirrored on
-//! mirrored observations; a runner asked for it on an env without a mirror explains why not.
+//! mirrored observations. Symmetric data augmentation: the update trains on the mirrored
+//! mini-batch as well, the policy comes out more symmetric, and PPO still learns. A runner
+//! asked for either on an env without a mirror explains why not.
+
+use std::sync::{Arc, Mutex};
 
 use gbc_core::vec_env::{
-    MirrorMap, ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP, SymmetrySpec,
+    MirrorMap, ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP, SymmetrySpec, VecEnv,
 };
-use gbc_rl::algorithms::{PpoConfig, SymmetryLoss};
-use gbc_rl::envs::toy::{PointMass, PointMassConfig};
+use gbc_rl::algorithms::{AuxiliaryLoss, PpoConfig, SymmetryLoss};
+use gbc_rl::envs::toy::{PointMass, PointMassConfig, PointMassTracking, evaluate_episode};
+use gbc_rl::modules::distribution::Gaussian;
 use gbc_rl::modules::{ActorCritic, MlpActorCritic, MlpActorCriticConfig};
 use gbc_rl::optim::{Adam, OptimizerKind};
 use gbc_rl::rng::TrainerRng;
-use gbc_rl::runners::{OnPolicyRunner, RunnerConfig};
+use gbc_rl::runners::{OnPolicyRunner, RunnerConfig, seed_torch};
+use tch::Tensor;
 
 /// 4 observations `[v_x, v_y, q_left, q_right]` and 2 actions `[a_left, a_right]`: mirroring
 /// flips `v_y` and swaps left and right.
@@ -83,27 +89,158 @@ fn the_mirror_loss_makes_the_policy_symmetric() {
 
 #[test]
 fn a_runner_without_a_mirror_explains() {
+    for (field, cfg) in [
+        (
+            "symmetry_loss_coef",
+            PpoConfig {
+                symmetry_loss_coef: 0.5,
+                ..Default::default()
+            },
+        ),
+        (
+            "symmetry_data_augmentation",
+            PpoConfig {
+                symmetry_data_augmentation: true,
+                ..Default::default()
+            },
+        ),
+    ] {
+        // The tracking task has no mirror (its reference stream has no map).
+        let env = PointMassTracking::new(PointMassConfig {
+            num_envs: 8,
+            ..Default::default()
+        });
+        let spec = env.observation_spec();
+        let policy = MlpActorCritic::new(&spec, 2, MlpActorCriticConfig::default(), 0).unwrap();
+        let err = OnPolicyRunner::new(
+            env,
+            policy,
+            cfg,
+            RunnerConfig {
+                progress: false,
+                ..Default::default()
+            },
+        )
+        .err()
+        .expect("no mirror")
+        .to_string();
+        assert!(err.contains(field), "{err}");
+    }
+}
+
+/// Counts the rows of every mini-batch shard the update shows an auxiliary loss.
+struct Rows(Arc<Mutex<Vec<i64>>>);
+
+impl AuxiliaryLoss for Rows {
+    fn name(&self) -> &str {
+        "rows"
+    }
+    fn loss(
+        &mut self,
+        _policy: &dyn ActorCritic,
+        obs: &Observations,
+        _actor: &Gaussian,
+    ) -> gbc_rl::Result<Option<Tensor>> {
+        self.0.lock().unwrap().push(obs.batch_size());
+        Ok(None)
+    }
+}
+
+fn point_mass_runner(
+    augmentation: bool,
+    num_envs: usize,
+) -> OnPolicyRunner<PointMass, MlpActorCritic> {
+    seed_torch(3, 1);
     let env = PointMass::new(PointMassConfig {
-        num_envs: 8,
+        num_envs,
+        seed: 3,
         ..Default::default()
     });
-    let spec = gbc_core::vec_env::VecEnv::observation_spec(&env);
-    let policy = MlpActorCritic::new(&spec, 2, MlpActorCriticConfig::default(), 0).unwrap();
-    let cfg = PpoConfig {
-        symmetry_loss_coef: 0.5,
+    let net = MlpActorCriticConfig {
+        actor_hidden_dims: vec![64, 64],
+        critic_hidden_dims: vec![64, 64],
         ..Default::default()
     };
-    let err = OnPolicyRunner::new(
-        env,
-        policy,
-        cfg,
-        RunnerConfig {
-            progress: false,
-            ..Default::default()
-        },
-    )
-    .err()
-    .expect("no mirror")
-    .to_string();
-    assert!(err.contains("symmetry_loss_coef"), "{err}");
+    let policy = MlpActorCritic::new(&env.observation_spec(), 2, net, 3).unwrap();
+    let cfg = PpoConfig {
+        symmetry_data_augmentation: augmentation,
+        ..Default::default()
+    };
+    let runner = RunnerConfig {
+        progress: false,
+        save_interval: 0,
+        seed: 3,
+        ..Default::default()
+    };
+    OnPolicyRunner::new(env, policy, cfg, runner).unwrap()
+}
+
+/// `mean_{b,i} (mu(M_o o_b) - M_a mu(o_b))_i^2` on fresh point-mass observations.
+fn asymmetry(r: &OnPolicyRunner<PointMass, MlpActorCritic>) -> f64 {
+    let sym = r.env.symmetry().unwrap();
+    let mut probe = PointMass::new(PointMassConfig {
+        num_envs: 2048,
+        seed: 99,
+        ..Default::default()
+    });
+    let obs = probe.reset().unwrap();
+    let loss = SymmetryLoss::new(sym, 1.0);
+    tch::no_grad(|| {
+        let mean = r.policy.distribution(&obs).unwrap().mean;
+        loss.asymmetry(&r.policy, &obs, &mean)
+            .unwrap()
+            .double_value(&[])
+    })
+}
+
+#[test]
+fn data_augmentation_trains_on_the_mirrored_batch() {
+    // 50 envs x 24 steps / 4 mini-batches = 300 rows, 600 with the mirror, in 2 shards.
+    let mut r = point_mass_runner(true, 50);
+    let rows = Arc::new(Mutex::new(Vec::new()));
+    r.add_auxiliary_loss(Box::new(Rows(rows.clone())));
+    let stats = r.learn(1).unwrap();
+    assert_eq!(*rows.lock().unwrap(), vec![300; 40]);
+    assert!(stats[0].update.entropy.is_finite() && stats[0].update.kl.is_finite());
+
+    // The same budget with and without: the augmented policy acts more symmetrically.
+    let mut plain = point_mass_runner(false, 128);
+    let mut mirrored = point_mass_runner(true, 128);
+    plain.learn(15).unwrap();
+    mirrored.learn(15).unwrap();
+    let (a, b) = (asymmetry(&plain), asymmetry(&mirrored));
+    eprintln!("asymmetry after 15 iterations: plain {a:.5}, augmented {b:.5}");
+    assert!(b < 0.5 * a, "augmented {b} vs plain {a}");
+}
+
+#[test]
+fn ppo_with_data_augmentation_learns_the_point_mass() {
+    let eval_cfg = PointMassConfig {
+        num_envs: 1024,
+        seed: 777,
+        ..Default::default()
+    };
+    let step = eval_cfg.step_size;
+    let mut eval_env = PointMass::new(eval_cfg);
+    let optimum = evaluate_episode(&mut eval_env, |o| PointMass::greedy_action(o, step)).unwrap();
+    let mut rng = TrainerRng::seed_from_u64(1);
+    let random = evaluate_episode(&mut eval_env, |_| Ok(rng.normal_tensor(&[1024, 2]))).unwrap();
+    let target = random + 0.9 * (optimum - random);
+    let mut r = point_mass_runner(true, 256);
+    let mut last = f64::NEG_INFINITY;
+    let mut reached = None;
+    for it in 1..=150 {
+        r.learn(1).unwrap();
+        if it % 10 == 0 {
+            r.policy.set_training(false);
+            last = evaluate_episode(&mut eval_env, |o| Ok(r.policy.act_inference(o)?)).unwrap();
+            r.policy.set_training(true);
+            if last >= target {
+                reached = Some(it);
+                break;
+            }
+        }
+    }
+    eprintln!("augmented PPO: {last:.3} (optimum {optimum:.3}, random {random:.3}) at {reached:?}");
+    assert!(reached.is_some(), "reached {last:.3}, target {target:.3}");
 }

@@ -96,7 +96,8 @@ fn bad_key_and_bad_task_are_explained() {
 }
 
 /// The default imitation task trains on a dataset (here a small one the test writes) and logs
-/// the imitation terms and the curriculum levels.
+/// the imitation terms and the curriculum levels (with the symmetry loss, symmetric data
+/// augmentation and AMP on).
 #[test]
 fn imitation_task_trains_on_a_dataset() {
     let dir = tempfile::tempdir().unwrap();
@@ -112,6 +113,7 @@ fn imitation_task_trains_on_a_dataset() {
         "stage.dagger_stage1.max_iterations=2",
         "stage.dagger_stage2.max_iterations=2",
         "algorithm.symmetry_loss_coef=0.1",
+        "algorithm.symmetry_data_augmentation=true",
         "algorithm.amp.reward_scale=0.02",
         "runner.num_steps_per_env=8",
         "algorithm.num_mini_batches=2",

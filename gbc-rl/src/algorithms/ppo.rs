@@ -5,6 +5,7 @@
 //! `L = L_surrogate + value_loss_coef * L_value - entropy_coef * mean(entropy)`, each preceded by
 //! the adaptive learning-rate rule on the KL between the collecting and the current policy.
 
+use gbc_core::vec_env::SymmetrySpec;
 use tch::{Kind, Tensor};
 
 use crate::modules::ActorCritic;
@@ -65,6 +66,12 @@ pub struct PpoConfig {
     /// Weight of the symmetry (mirror) loss `mean ||pi(mirror(o)) - mirror(pi(o))||^2` with the
     /// environment's left-right map (rsl_rl's `use_mirror_loss`); 0 = off. Default 0.
     pub symmetry_loss_coef: f64,
+    /// rsl_rl's symmetric data augmentation (`use_data_augmentation`): every mini-batch is
+    /// followed by its mirror image (observations and actions mirrored with the environment's
+    /// left-right map; collection-time log-probabilities, values, advantages and returns
+    /// repeated), so the surrogate and value losses see both; entropy and KL stay on the
+    /// original rows. Default false.
+    pub symmetry_data_augmentation: bool,
     /// Adversarial motion prior (off by default).
     pub amp: super::amp::AmpConfig,
     /// Data-parallel shards of each mini-batch on the CPU. Each shard's forward and backward
@@ -97,6 +104,7 @@ impl Default for PpoConfig {
             max_learning_rate: 1e-2,
             normalize_advantage_per_mini_batch: false,
             symmetry_loss_coef: 0.0,
+            symmetry_data_augmentation: false,
             amp: super::amp::AmpConfig::default(),
             update_shards: 2,
         }
@@ -265,6 +273,8 @@ pub struct Ppo {
     pub learning_rate: f64,
     actor_params: Vec<(String, Tensor)>,
     critic_params: Vec<(String, Tensor)>,
+    /// The mirror for [`PpoConfig::symmetry_data_augmentation`].
+    augmentation: Option<SymmetrySpec>,
 }
 
 impl Ppo {
@@ -288,7 +298,14 @@ impl Ppo {
             optimizer,
             actor_params,
             critic_params,
+            augmentation: None,
         })
+    }
+
+    /// The environment's left-right mirror, which
+    /// [`PpoConfig::symmetry_data_augmentation`] needs (the runner sets it).
+    pub fn set_symmetry(&mut self, symmetry: SymmetrySpec) {
+        self.augmentation = Some(symmetry);
     }
 
     /// Runs the epochs over `storage` (returns already computed). `iteration` only labels errors.
@@ -312,6 +329,12 @@ impl Ppo {
         auxiliary: &mut [Box<dyn AuxiliaryLoss>],
     ) -> Result<UpdateStats> {
         let c = self.config.clone();
+        if c.symmetry_data_augmentation && self.augmentation.is_none() {
+            return Err(RlError::config(
+                "symmetry_data_augmentation",
+                "needs the environment's left-right mirror (Ppo::set_symmetry)",
+            ));
+        }
         let mut stats = UpdateStats::default();
         let mut n = 0usize;
         let params: Vec<Tensor> = self
@@ -331,6 +354,11 @@ impl Ppo {
             } else {
                 batch.advantages.shallow_clone()
             };
+            let original = batch.actions.size()[0];
+            let (batch, advantages) = match (&self.augmentation, c.symmetry_data_augmentation) {
+                (Some(sym), true) => augment(&batch, &advantages, sym)?,
+                _ => (batch, advantages),
+            };
             let rows = batch.actions.size()[0];
             let shards = if on_cpu {
                 (c.update_shards as i64).clamp(1, rows.max(1))
@@ -345,12 +373,14 @@ impl Ppo {
                 &c,
                 auxiliary,
                 shards,
+                original,
                 threads,
                 iteration,
             )?;
 
-            // Whole-batch means: each shard's figure weighted by its share of the rows.
-            let kl: f64 = outs.iter().map(|o| o.kl * o.weight).sum();
+            // Whole-batch means: each shard's figure weighted by its share of the rows (of the
+            // original rows for entropy and KL).
+            let kl: f64 = outs.iter().map(|o| o.kl * o.original_weight).sum();
             if c.schedule == Schedule::Adaptive {
                 self.learning_rate = adapt_learning_rate(
                     self.learning_rate,
@@ -375,7 +405,10 @@ impl Ppo {
 
             stats.value_loss += outs.iter().map(|o| o.value_loss * o.weight).sum::<f64>();
             stats.surrogate_loss += outs.iter().map(|o| o.surrogate * o.weight).sum::<f64>();
-            stats.entropy += outs.iter().map(|o| o.entropy * o.weight).sum::<f64>();
+            stats.entropy += outs
+                .iter()
+                .map(|o| o.entropy * o.original_weight)
+                .sum::<f64>();
             stats.kl += kl;
             n += 1;
         }
@@ -401,6 +434,8 @@ impl Ppo {
 struct ShardOut {
     /// Share of the mini-batch's rows.
     weight: f64,
+    /// Share of the mini-batch's original (not mirrored) rows.
+    original_weight: f64,
     /// Gradients of `weight * shard loss`, one per parameter (undefined where unused).
     grads: Vec<Tensor>,
     surrogate: f64,
@@ -463,6 +498,7 @@ impl<'a> AuxTurns<'a> {
 
 /// Splits `batch` into `shards` row ranges and computes each one's gradients: on up to
 /// `threads` threads side by side, or in order on this thread. Returns the shards in order.
+/// The first `original` rows are the mini-batch's own (the rest, if any, its mirror image).
 #[allow(clippy::too_many_arguments)]
 fn run_shards(
     policy: &dyn ActorCritic,
@@ -472,34 +508,33 @@ fn run_shards(
     c: &PpoConfig,
     auxiliary: &mut [Box<dyn AuxiliaryLoss>],
     shards: i64,
+    original: i64,
     threads: usize,
     iteration: usize,
 ) -> Result<Vec<ShardOut>> {
     let rows = batch.actions.size()[0];
     let turns = AuxTurns::new(auxiliary);
-    if shards <= 1 {
-        let only = ShardInput {
-            index: 0,
-            weight: 1.0,
-            batch: batch.narrow(0, rows),
-            advantages: advantages.shallow_clone(),
-            params: params.iter().map(Tensor::shallow_clone).collect(),
-        };
-        return Ok(vec![shard_pass(policy, only, c, &turns, iteration)?]);
-    }
-    let inputs: Vec<ShardInput> = (0..shards)
+    let shards = shards.max(1);
+    let mut inputs: Vec<ShardInput> = (0..shards)
         .map(|s| {
             let start = rows * s / shards;
             let len = rows * (s + 1) / shards - start;
+            let own = (original - start).clamp(0, len);
             ShardInput {
                 index: s as usize,
                 weight: len as f64 / rows as f64,
+                original_rows: own,
+                original_weight: own as f64 / original.max(1) as f64,
                 batch: batch.narrow(start, len),
                 advantages: advantages.narrow(0, start, len),
                 params: params.iter().map(Tensor::shallow_clone).collect(),
             }
         })
         .collect();
+    if shards == 1 {
+        let only = inputs.remove(0);
+        return Ok(vec![shard_pass(policy, only, c, &turns, iteration)?]);
+    }
     let workers = threads.min(shards as usize);
     if workers <= 1 {
         return inputs
@@ -558,6 +593,9 @@ fn run_shards(
 struct ShardInput {
     index: usize,
     weight: f64,
+    /// Leading rows of the shard that are the mini-batch's own, and their share of those.
+    original_rows: i64,
+    original_weight: f64,
     batch: MiniBatch,
     advantages: Tensor,
     params: Vec<Tensor>,
@@ -572,11 +610,12 @@ fn shard_pass(
     iteration: usize,
 ) -> Result<ShardOut> {
     let b = &input.batch;
+    let own = input.original_rows;
     let forward = (|| -> Result<_> {
         let dist = policy.distribution(&b.obs)?;
         let log_prob = dist.log_prob(&b.actions);
         let values = policy.value(&b.obs)?;
-        let entropy = dist.entropy().mean(Kind::Float);
+        let entropy = dist.entropy().narrow(0, 0, own).mean(Kind::Float);
         let surrogate = surrogate_loss(&log_prob, &b.old_log_prob, &input.advantages, c.clip_param);
         let v_loss = value_loss(
             &values,
@@ -585,7 +624,7 @@ fn shard_pass(
             c.clip_param,
             c.use_clipped_value_loss,
         );
-        let loss = &surrogate + &v_loss * c.value_loss_coef - &entropy * c.entropy_coef;
+        let loss = &surrogate + &v_loss * c.value_loss_coef;
         Ok((dist, surrogate, v_loss, entropy, loss))
     })();
     // Every shard takes its turn, also after a failed forward pass, so later shards go on.
@@ -598,6 +637,13 @@ fn shard_pass(
         }
         Ok::<_, RlError>((dist, surrogate, v_loss, entropy, loss))
     })?;
+    // The entropy bonus over the original rows only (rsl_rl's augmentation); a shard of
+    // mirrored rows alone has none.
+    let loss = if own > 0 {
+        loss * input.weight - &entropy * (c.entropy_coef * input.original_weight)
+    } else {
+        loss * input.weight
+    };
     let loss_value = loss.double_value(&[]);
     if !loss_value.is_finite() {
         return Err(RlError::NonFinite {
@@ -605,18 +651,33 @@ fn shard_pass(
             what: format!("PPO loss {loss_value}"),
         });
     }
-    let kl = tch::no_grad(|| {
-        gaussian_kl(&b.old_mean, &b.old_std, &dist.mean, &dist.std)
+    let kl = if own > 0 {
+        tch::no_grad(|| {
+            let n = |t: &Tensor| t.narrow(0, 0, own);
+            gaussian_kl(
+                &n(&b.old_mean),
+                &n(&b.old_std),
+                &n(&dist.mean),
+                &n(&dist.std),
+            )
             .mean(Kind::Float)
             .double_value(&[])
-    });
-    let grads = Tensor::f_run_backward(&[loss * input.weight], &input.params, false, false)?;
+        })
+    } else {
+        0.0
+    };
+    let grads = Tensor::f_run_backward(&[loss], &input.params, false, false)?;
     Ok(ShardOut {
         weight: input.weight,
+        original_weight: input.original_weight,
         grads,
         surrogate: surrogate.double_value(&[]),
         value_loss: v_loss.double_value(&[]),
-        entropy: entropy.double_value(&[]),
+        entropy: if own > 0 {
+            entropy.double_value(&[])
+        } else {
+            0.0
+        },
         kl,
         mean: dist.mean.detach(),
     })
@@ -649,4 +710,27 @@ fn install_gradients(params: &[Tensor], outs: &[ShardOut]) {
     if let Some(proxy) = proxy {
         proxy.backward();
     }
+}
+
+/// rsl_rl's symmetric data augmentation: the mini-batch followed by its mirror image. The
+/// mirrored rows repeat the collection-time log-probability, value, advantage and return (for
+/// a symmetric policy the mirrored action is as likely, and the mirrored state as valuable).
+fn augment(
+    batch: &MiniBatch,
+    advantages: &Tensor,
+    sym: &SymmetrySpec,
+) -> Result<(MiniBatch, Tensor)> {
+    let mirrored = sym.mirror_observations(&batch.obs)?;
+    let twice = |t: &Tensor| Tensor::cat(&[t, t], 0);
+    let augmented = MiniBatch {
+        obs: batch.obs.cat_rows(&mirrored)?,
+        actions: Tensor::cat(&[&batch.actions, &sym.actions.apply(&batch.actions)], 0),
+        values: twice(&batch.values),
+        advantages: twice(&batch.advantages),
+        returns: twice(&batch.returns),
+        old_log_prob: twice(&batch.old_log_prob),
+        old_mean: twice(&batch.old_mean),
+        old_std: twice(&batch.old_std),
+    };
+    Ok((augmented, twice(advantages)))
 }

@@ -1,6 +1,7 @@
 //! Batched point-mass environments with known optimal behaviour.
 //!
-//! [`PointMass`]: a point in the plane must reach a goal. Observation `policy = [p, g]` (4).
+//! [`PointMass`]: a point in the plane must reach a goal. Observation `policy = [p, g]` (4);
+//! mirrored across the x axis, the task maps onto itself ([`VecEnv::symmetry`]).
 //! The action `a` (2) is a velocity command; its norm is capped at 1 and the point moves
 //! `p += step_size * a / max(|a|, 1)`. Reward `-|p' - g|` after the move. Episodes last
 //! `episode_length` steps and end by time-out only (`truncated`), then start and goal are
@@ -16,8 +17,8 @@
 
 use gbc_core::snapshot::Snapshot;
 use gbc_core::vec_env::{
-    Extras, ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP, ReferenceObservation,
-    StepResult, VecEnv,
+    Extras, MirrorMap, ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP,
+    ReferenceObservation, StepResult, SymmetrySpec, VecEnv,
 };
 use gbc_core::{CoreError, Result};
 use tch::{Device, Kind, Tensor};
@@ -154,6 +155,24 @@ impl PointMass {
 impl VecEnv for PointMass {
     fn num_envs(&self) -> usize {
         self.config.num_envs
+    }
+    /// Mirroring across the x axis (`y -> -y` for the point, the goal and the action) maps
+    /// the task onto itself.
+    fn symmetry(&self) -> Option<SymmetrySpec> {
+        Some(SymmetrySpec {
+            groups: vec![(
+                POLICY_GROUP.into(),
+                MirrorMap {
+                    src: vec![0, 1, 2, 3],
+                    sign: vec![1.0, -1.0, 1.0, -1.0],
+                },
+            )],
+            reference: None,
+            actions: MirrorMap {
+                src: vec![0, 1],
+                sign: vec![1.0, -1.0],
+            },
+        })
     }
     fn num_actions(&self) -> usize {
         2

@@ -156,15 +156,23 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
             ));
         }
         let spec = env.observation_spec();
-        let mut auxiliary: Vec<Box<dyn AuxiliaryLoss>> = Vec::new();
-        if ppo_config.symmetry_loss_coef > 0.0 {
-            let sym = env.symmetry().ok_or_else(|| {
+        let mirror = |field: &str| {
+            env.symmetry().ok_or_else(|| {
                 RlError::config(
-                    "symmetry_loss_coef",
+                    field,
                     "the environment offers no left-right mirror (a robot without a symmetry \
                      map, or an observation term without one)",
                 )
-            })?;
+            })
+        };
+        let mut auxiliary: Vec<Box<dyn AuxiliaryLoss>> = Vec::new();
+        let augmentation = if ppo_config.symmetry_data_augmentation {
+            Some(mirror("symmetry_data_augmentation")?)
+        } else {
+            None
+        };
+        if ppo_config.symmetry_loss_coef > 0.0 {
+            let sym = mirror("symmetry_loss_coef")?;
             auxiliary.push(Box::new(crate::algorithms::SymmetryLoss::new(
                 sym,
                 ppo_config.symmetry_loss_coef,
@@ -172,7 +180,10 @@ impl<E: VecEnv, P: ActorCritic> OnPolicyRunner<E, P> {
         }
         let storage = RolloutStorage::new(&spec, n, config.num_steps_per_env, env.num_actions());
         let amp_cfg = ppo_config.amp.clone();
-        let ppo = Ppo::new(ppo_config, &policy)?;
+        let mut ppo = Ppo::new(ppo_config, &policy)?;
+        if let Some(sym) = augmentation {
+            ppo.set_symmetry(sym);
+        }
         let obs = env.reset()?;
         let amp = if amp_cfg.enabled() {
             let no = || {
