@@ -149,6 +149,7 @@ impl AuxiliaryLoss for Rows {
 fn point_mass_runner(
     augmentation: bool,
     num_envs: usize,
+    update_shards: usize,
 ) -> OnPolicyRunner<PointMass, MlpActorCritic> {
     seed_torch(3, 1);
     let env = PointMass::new(PointMassConfig {
@@ -164,6 +165,7 @@ fn point_mass_runner(
     let policy = MlpActorCritic::new(&env.observation_spec(), 2, net, 3).unwrap();
     let cfg = PpoConfig {
         symmetry_data_augmentation: augmentation,
+        update_shards,
         ..Default::default()
     };
     let runner = RunnerConfig {
@@ -195,17 +197,33 @@ fn asymmetry(r: &OnPolicyRunner<PointMass, MlpActorCritic>) -> f64 {
 
 #[test]
 fn data_augmentation_trains_on_the_mirrored_batch() {
-    // 50 envs x 24 steps / 4 mini-batches = 300 rows, 600 with the mirror, in 2 shards.
-    let mut r = point_mass_runner(true, 50);
-    let rows = Arc::new(Mutex::new(Vec::new()));
-    r.add_auxiliary_loss(Box::new(Rows(rows.clone())));
-    let stats = r.learn(1).unwrap();
-    assert_eq!(*rows.lock().unwrap(), vec![300; 40]);
-    assert!(stats[0].update.entropy.is_finite() && stats[0].update.kl.is_finite());
+    // 50 envs x 24 steps / 4 mini-batches = 300 rows, 600 with the mirror.
+    // In two shards the second holds only mirrored rows (no entropy or KL of its own): the
+    // figures are the same up to rounding.
+    let mut figures = Vec::new();
+    for (shards, want) in [(1, vec![600; 20]), (2, vec![300; 40])] {
+        let mut r = point_mass_runner(true, 50, shards);
+        let rows = Arc::new(Mutex::new(Vec::new()));
+        r.add_auxiliary_loss(Box::new(Rows(rows.clone())));
+        let stats = r.learn(1).unwrap();
+        assert_eq!(*rows.lock().unwrap(), want);
+        let u = &stats[0].update;
+        assert!(u.entropy.is_finite() && u.kl.is_finite(), "{u:?}");
+        figures.push((u.entropy, u.kl, u.value_loss));
+    }
+    let (a, b) = (figures[0], figures[1]);
+    assert!(
+        (a.0 - b.0).abs() < 1e-4 * a.0.abs().max(1.0),
+        "{a:?} vs {b:?}"
+    );
+    assert!(
+        (a.2 - b.2).abs() < 1e-3 * a.2.abs().max(1.0),
+        "{a:?} vs {b:?}"
+    );
 
     // The same budget with and without: the augmented policy acts more symmetrically.
-    let mut plain = point_mass_runner(false, 128);
-    let mut mirrored = point_mass_runner(true, 128);
+    let mut plain = point_mass_runner(false, 128, 0);
+    let mut mirrored = point_mass_runner(true, 128, 0);
     plain.learn(15).unwrap();
     mirrored.learn(15).unwrap();
     let (a, b) = (asymmetry(&plain), asymmetry(&mirrored));
@@ -226,7 +244,7 @@ fn ppo_with_data_augmentation_learns_the_point_mass() {
     let mut rng = TrainerRng::seed_from_u64(1);
     let random = evaluate_episode(&mut eval_env, |_| Ok(rng.normal_tensor(&[1024, 2]))).unwrap();
     let target = random + 0.9 * (optimum - random);
-    let mut r = point_mass_runner(true, 256);
+    let mut r = point_mass_runner(true, 256, 0);
     let mut last = f64::NEG_INFINITY;
     let mut reached = None;
     for it in 1..=150 {

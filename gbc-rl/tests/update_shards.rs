@@ -8,9 +8,12 @@ use std::sync::{Arc, Mutex};
 use gbc_core::vec_env::{Observations, VecEnv};
 use gbc_rl::Result;
 use gbc_rl::algorithms::{AuxiliaryLoss, PpoConfig, Schedule};
-use gbc_rl::envs::toy::{PointMass, PointMassConfig};
+use gbc_rl::envs::toy::{PointMass, PointMassConfig, PointMassTracking};
 use gbc_rl::modules::distribution::Gaussian;
-use gbc_rl::modules::{ActorCritic, MlpActorCritic, MlpActorCriticConfig};
+use gbc_rl::modules::{
+    ActorCritic, MlpActorCritic, MlpActorCriticConfig, MmTransformerActorCritic,
+    MmTransformerConfig, TokenizerConfig,
+};
 use gbc_rl::runners::{OnPolicyRunner, RunnerConfig, seed_torch};
 use tch::{Kind, Tensor};
 
@@ -147,13 +150,37 @@ fn auxiliary_losses_see_every_shard_in_order() {
 }
 
 #[test]
-fn zero_shards_is_refused_by_name() {
-    let err = PpoConfig {
-        update_shards: 0,
+fn by_default_the_policy_picks_the_shards() {
+    // The MLP takes one shard (300 rows per mini-batch), the MMTransformer two of 150.
+    let mlp = train(2, 0, true);
+    assert_eq!(mlp.rows, vec![300; 20]);
+
+    seed_torch(5, 2);
+    let env = PointMassTracking::new(PointMassConfig {
+        num_envs: 50,
+        seed: 5,
         ..Default::default()
-    }
-    .validate()
-    .unwrap_err()
-    .to_string();
-    assert!(err.contains("update_shards"), "{err}");
+    });
+    let net = MmTransformerConfig {
+        d_model: 32,
+        num_heads: 4,
+        observation: TokenizerConfig::per_term(vec![2, 2]),
+        reference: TokenizerConfig::per_term(vec![2, 2]),
+        critic_hidden_dims: vec![32],
+        ..Default::default()
+    };
+    let policy =
+        MmTransformerActorCritic::new(&env.observation_spec(), env.num_actions(), net, 5).unwrap();
+    assert_eq!(policy.preferred_update_shards(), 2);
+    let cfg = RunnerConfig {
+        progress: false,
+        save_interval: 0,
+        seed: 5,
+        ..Default::default()
+    };
+    let mut r = OnPolicyRunner::new(env, policy, PpoConfig::default(), cfg).unwrap();
+    let rows = Arc::new(Mutex::new(Vec::new()));
+    r.add_auxiliary_loss(Box::new(Recorder { rows: rows.clone() }));
+    r.learn(1).unwrap();
+    assert_eq!(*rows.lock().unwrap(), vec![150; 40]);
 }

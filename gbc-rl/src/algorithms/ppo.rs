@@ -80,7 +80,10 @@ pub struct PpoConfig {
     /// step is the same whether the shards ran side by side or one after the other. The loss
     /// is the whole mini-batch's: each shard's mean is weighted by its share of the rows. Why:
     /// the transformer's matrices are small, and two shards on one core each beat one batch on
-    /// two intra-op threads (`docs/trainer.md`). 1 = off; always 1 on CUDA. Default 2.
+    /// two intra-op threads (`docs/trainer.md`). 0 (default) = the policy's
+    /// [`ActorCritic::preferred_update_shards`]: 2 for the MMTransformer up to d_model 64, else 1
+    /// (off);
+    /// always 1 on CUDA.
     pub update_shards: usize,
 }
 
@@ -106,7 +109,7 @@ impl Default for PpoConfig {
             symmetry_loss_coef: 0.0,
             symmetry_data_augmentation: false,
             amp: super::amp::AmpConfig::default(),
-            update_shards: 2,
+            update_shards: 0,
         }
     }
 }
@@ -135,9 +138,6 @@ impl PpoConfig {
         }
         if self.num_mini_batches == 0 {
             return Err(RlError::config("num_mini_batches", "must be at least 1"));
-        }
-        if self.update_shards == 0 {
-            return Err(RlError::config("update_shards", "must be at least 1"));
         }
         pos("clip_param", self.clip_param)?;
         unit("gamma", self.gamma)?;
@@ -348,6 +348,10 @@ impl Ppo {
             .first()
             .is_none_or(|p| p.device() == tch::Device::Cpu);
         let threads = tch::get_num_threads().max(1) as usize;
+        let wanted = match c.update_shards {
+            0 => policy.preferred_update_shards().max(1),
+            n => n,
+        };
         for batch in storage.mini_batch_generator(c.num_mini_batches, c.num_learning_epochs, rng) {
             let advantages = if c.normalize_advantage_per_mini_batch {
                 tch::no_grad(|| normalize_advantages(&batch.advantages))
@@ -361,7 +365,7 @@ impl Ppo {
             };
             let rows = batch.actions.size()[0];
             let shards = if on_cpu {
-                (c.update_shards as i64).clamp(1, rows.max(1))
+                (wanted as i64).clamp(1, rows.max(1))
             } else {
                 1
             };

@@ -6,7 +6,8 @@
 //!
 //! `cargo run --release -p gbc-rl --bin bench-train -- [--backbone mlp|mm_transformer]
 //!  [--envs N] [--steps T] [--policy-obs D] [--critic-obs D] [--actions A] [--threads K]
-//!  [--repeats R] [--shards S] [--no-rsl-rl] [--python EXE]` and, for the MMTransformer, `[--d-model D]
+//!  [--repeats R] [--shards S (0: the policy's preference)] [--no-rsl-rl]
+//!  [--python EXE]` and, for the MMTransformer, `[--d-model D]
 //!  [--layers L] [--heads H] [--obs-tokens K] [--ref-obs D] [--ref-tokens K]
 //!  [--reference-fraction F] [--critic mlp|transformer|shared] [--no-fused] [--bf16]`. The default
 //!  MMTransformer shape is the issue's: 18 tokens (`[cls]`, 8 observation tokens, `[sep]`,
@@ -113,7 +114,7 @@ fn parse() -> Result<Args, String> {
             "--critic" => a.critic = val("--critic")?,
             "--no-fused" => a.fused = false,
             "--bf16" => a.bf16 = true,
-            "--shards" => a.shards = num(val("--shards")?, "--shards")?.max(1),
+            "--shards" => a.shards = num(val("--shards")?, "--shards")?,
             other => return Err(format!("unknown argument {other}")),
         }
     }
@@ -234,6 +235,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         update_shards: args.shards,
         ..Default::default()
     };
+    let shards = match args.shards {
+        0 => policy.preferred_update_shards(),
+        n => n,
+    };
     let mut ppo = Ppo::new(cfg.clone(), &policy)?;
     let mut storage = RolloutStorage::new(&spec, args.envs, args.steps, args.actions);
     let mut rng = TrainerRng::seed_from_u64(0);
@@ -280,7 +285,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "backbone": args.backbone, "d_model": d_model, "envs": args.envs, "steps": args.steps,
         "epochs": cfg.num_learning_epochs, "mini_batches": cfg.num_mini_batches,
         "policy_obs": args.policy_obs, "critic_obs": args.critic_obs, "actions": args.actions,
-        "threads": args.threads, "update_shards": args.shards,
+        "threads": args.threads, "update_shards": shards,
     });
     if mmt && let Some(m) = fields.as_object_mut() {
         let tokens = 2 + args.obs_tokens.min(args.policy_obs) + args.ref_tokens.min(args.ref_obs);

@@ -57,6 +57,14 @@ pub trait ActorCritic {
         vec![POLICY_GROUP.to_string()]
     }
 
+    /// The data-parallel shards that suit this network's PPO update on a CPU, taken when
+    /// `update_shards = 0` (the default). Networks of small matrices (the MMTransformer at
+    /// d_model 64) gain from one shard per core, where intra-op threads scale poorly; wider
+    /// ones (the MLP, d_model 128) do not.
+    fn preferred_update_shards(&self) -> usize {
+        1
+    }
+
     /// Freezes the network and adds LoRA adapters (the DAgger-MMPPO stage-2 teacher); from then
     /// on [`Self::actor_parameters`] lists only the adapters. `seed` draws their `A` matrices.
     /// Returns the number of adapted linears.
@@ -633,6 +641,9 @@ impl<T: ActorCritic + ?Sized> ActorCritic for Box<T> {
     }
     fn value(&self, obs: &Observations) -> Result<Tensor> {
         (**self).value(obs)
+    }
+    fn preferred_update_shards(&self) -> usize {
+        (**self).preferred_update_shards()
     }
     fn update_normalization(&mut self, obs: &Observations) {
         (**self).update_normalization(obs)

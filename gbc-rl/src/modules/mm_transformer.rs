@@ -649,6 +649,13 @@ impl MmTransformerActorCritic {
 }
 
 impl ActorCritic for MmTransformerActorCritic {
+    /// Two up to d_model 64, one above. Measured on the 2-core reference machine
+    /// (`docs/experiments.md` §8): at d_model 64 two shards take ~15 % off the update, at
+    /// d_model 128 they add ~30 % (36 -> 48 s), where one batch on two intra-op threads
+    /// already scales.
+    fn preferred_update_shards(&self) -> usize {
+        if self.config.d_model <= 64 { 2 } else { 1 }
+    }
     fn add_lora(
         &mut self,
         rank: i64,
