@@ -650,7 +650,7 @@ impl MmTransformerActorCritic {
 
 impl ActorCritic for MmTransformerActorCritic {
     /// Two up to d_model 64, one above. Measured on the 2-core reference machine
-    /// (`docs/experiments.md` §8): at d_model 64 two shards take ~15 % off the update, at
+    /// (`docs/experiments.md` §3): at d_model 64 two shards take ~15 % off the update, at
     /// d_model 128 they add ~30 % (36 -> 48 s), where one batch on two intra-op threads
     /// already scales.
     fn preferred_update_shards(&self) -> usize {
