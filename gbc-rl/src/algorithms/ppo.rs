@@ -500,7 +500,7 @@ impl<'a> AuxTurns<'a> {
     }
 }
 
-/// Splits `batch` into `shards` row ranges and computes each one's gradients: on up to
+/// Splits `batch` into `shards` (at least 1) row ranges and computes each one's gradients: on up to
 /// `threads` threads side by side, or in order on this thread. Returns the shards in order.
 /// The first `original` rows are the mini-batch's own (the rest, if any, its mirror image).
 #[allow(clippy::too_many_arguments)]
@@ -518,8 +518,7 @@ fn run_shards(
 ) -> Result<Vec<ShardOut>> {
     let rows = batch.actions.size()[0];
     let turns = AuxTurns::new(auxiliary);
-    let shards = shards.max(1);
-    let mut inputs: Vec<ShardInput> = (0..shards)
+    let inputs: Vec<ShardInput> = (0..shards)
         .map(|s| {
             let start = rows * s / shards;
             let len = rows * (s + 1) / shards - start;
@@ -535,11 +534,7 @@ fn run_shards(
             }
         })
         .collect();
-    if shards == 1 {
-        let only = inputs.remove(0);
-        return Ok(vec![shard_pass(policy, only, c, &turns, iteration)?]);
-    }
-    let workers = threads.min(shards as usize);
+    let workers = threads.min(inputs.len());
     if workers <= 1 {
         return inputs
             .into_iter()
@@ -559,26 +554,19 @@ fn run_shards(
             .into_iter()
             .map(|queue| {
                 let (shared, turns) = (&shared, &turns);
-                let queue = AssertThreadSafe(queue);
                 scope.spawn(move || {
                     tch::set_num_threads(intra);
-                    let queue = queue;
                     queue
-                        .0
                         .into_iter()
                         .map(|input| {
                             let index = input.index;
-                            (
-                                index,
-                                shard_pass(*shared.get(), input, c, turns, iteration)
-                                    .map(AssertThreadSafe),
-                            )
+                            (index, shard_pass(*shared.get(), input, c, turns, iteration))
                         })
                         .collect::<Vec<_>>()
                 })
             })
             .collect();
-        let mut all: Vec<(usize, Result<AssertThreadSafe<ShardOut>>)> = Vec::new();
+        let mut all: Vec<(usize, Result<ShardOut>)> = Vec::new();
         for h in handles {
             match h.join() {
                 Ok(v) => all.extend(v),
@@ -586,7 +574,7 @@ fn run_shards(
             }
         }
         all.sort_by_key(|(i, _)| *i);
-        all.into_iter().map(|(_, r)| r.map(|o| o.0)).collect()
+        all.into_iter().map(|(_, r)| r).collect()
     });
     // The shard threads lowered libtorch's global default; threads started later inherit it.
     tch::set_num_threads(threads as i32);
@@ -619,7 +607,9 @@ fn shard_pass(
         let dist = policy.distribution(&b.obs)?;
         let log_prob = dist.log_prob(&b.actions);
         let values = policy.value(&b.obs)?;
-        let entropy = dist.entropy().narrow(0, 0, own).mean(Kind::Float);
+        // Over the original rows only (rsl_rl's augmentation); a shard of mirrored rows alone
+        // has no entropy term.
+        let entropy = (own > 0).then(|| dist.entropy().narrow(0, 0, own).mean(Kind::Float));
         let surrogate = surrogate_loss(&log_prob, &b.old_log_prob, &input.advantages, c.clip_param);
         let v_loss = value_loss(
             &values,
@@ -641,12 +631,9 @@ fn shard_pass(
         }
         Ok::<_, RlError>((dist, surrogate, v_loss, entropy, loss))
     })?;
-    // The entropy bonus over the original rows only (rsl_rl's augmentation); a shard of
-    // mirrored rows alone has none.
-    let loss = if own > 0 {
-        loss * input.weight - &entropy * (c.entropy_coef * input.original_weight)
-    } else {
-        loss * input.weight
+    let loss = match &entropy {
+        Some(e) => loss * input.weight - e * (c.entropy_coef * input.original_weight),
+        None => loss * input.weight,
     };
     let loss_value = loss.double_value(&[]);
     if !loss_value.is_finite() {
@@ -677,11 +664,7 @@ fn shard_pass(
         grads,
         surrogate: surrogate.double_value(&[]),
         value_loss: v_loss.double_value(&[]),
-        entropy: if own > 0 {
-            entropy.double_value(&[])
-        } else {
-            0.0
-        },
+        entropy: entropy.map_or(0.0, |e| e.double_value(&[])),
         kl,
         mean: dist.mean.detach(),
     })
