@@ -7,36 +7,12 @@
 //! "AUTO,STRICT"`) makes them independent of it; it is read at MKL's first call, so it is set
 //! before any tensor op (when the environment has not set it already).
 
-use gbc_core::vec_env::VecEnv;
+mod common;
+
 use gbc_rl::algorithms::PpoConfig;
-use gbc_rl::envs::toy::{PointMassConfig, PointMassTracking};
-use gbc_rl::modules::{MmTransformerActorCritic, MmTransformerConfig, TokenizerConfig};
-use gbc_rl::runners::{OnPolicyRunner, RunnerConfig, seed_torch};
 
 fn run(threads: i32) -> Vec<(f64, f64, f64)> {
-    seed_torch(13, threads);
-    let env = PointMassTracking::new(PointMassConfig {
-        num_envs: 64,
-        seed: 13,
-        ..Default::default()
-    });
-    let net = MmTransformerConfig {
-        d_model: 32,
-        num_heads: 4,
-        observation: TokenizerConfig::per_term(vec![2, 2]),
-        reference: TokenizerConfig::per_term(vec![2, 2]),
-        critic_hidden_dims: vec![32],
-        ..Default::default()
-    };
-    let policy =
-        MmTransformerActorCritic::new(&env.observation_spec(), env.num_actions(), net, 13).unwrap();
-    let cfg = RunnerConfig {
-        progress: false,
-        save_interval: 0,
-        seed: 13,
-        ..Default::default()
-    };
-    let mut r = OnPolicyRunner::new(env, policy, PpoConfig::default(), cfg).unwrap();
+    let mut r = common::tracking_mm_transformer(13, threads, 64, PpoConfig::default());
     r.learn(2)
         .unwrap()
         .into_iter()

@@ -3,13 +3,15 @@
 //! mini-batch as well, the policy comes out more symmetric, and PPO still learns. A runner
 //! asked for either on an env without a mirror explains why not.
 
+mod common;
+
 use std::sync::{Arc, Mutex};
 
 use gbc_core::vec_env::{
     MirrorMap, ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP, SymmetrySpec, VecEnv,
 };
 use gbc_rl::algorithms::{AuxiliaryLoss, PpoConfig, SymmetryLoss};
-use gbc_rl::envs::toy::{PointMass, PointMassConfig, PointMassTracking, evaluate_episode};
+use gbc_rl::envs::toy::{PointMass, PointMassConfig, PointMassTracking};
 use gbc_rl::modules::distribution::Gaussian;
 use gbc_rl::modules::{ActorCritic, MlpActorCritic, MlpActorCriticConfig};
 use gbc_rl::optim::{Adam, OptimizerKind};
@@ -233,32 +235,16 @@ fn data_augmentation_trains_on_the_mirrored_batch() {
 
 #[test]
 fn ppo_with_data_augmentation_learns_the_point_mass() {
-    let eval_cfg = PointMassConfig {
-        num_envs: 1024,
-        seed: 777,
-        ..Default::default()
-    };
-    let step = eval_cfg.step_size;
-    let mut eval_env = PointMass::new(eval_cfg);
-    let optimum = evaluate_episode(&mut eval_env, |o| PointMass::greedy_action(o, step)).unwrap();
-    let mut rng = TrainerRng::seed_from_u64(1);
-    let random = evaluate_episode(&mut eval_env, |_| Ok(rng.normal_tensor(&[1024, 2]))).unwrap();
-    let target = random + 0.9 * (optimum - random);
     let mut r = point_mass_runner(true, 256, 0);
-    let mut last = f64::NEG_INFINITY;
-    let mut reached = None;
-    for it in 1..=150 {
-        r.learn(1).unwrap();
-        if it % 10 == 0 {
-            r.policy.set_training(false);
-            last = evaluate_episode(&mut eval_env, |o| Ok(r.policy.act_inference(o)?)).unwrap();
-            r.policy.set_training(true);
-            if last >= target {
-                reached = Some(it);
-                break;
-            }
-        }
-    }
-    eprintln!("augmented PPO: {last:.3} (optimum {optimum:.3}, random {random:.3}) at {reached:?}");
-    assert!(reached.is_some(), "reached {last:.3}, target {target:.3}");
+    let l = common::learn_point_mass(&mut r, 150);
+    eprintln!(
+        "augmented PPO: {:.3} (optimum {:.3}, random {:.3}) at {:?}",
+        l.last, l.optimum, l.random, l.reached
+    );
+    assert!(
+        l.reached.is_some(),
+        "reached {:.3}, target {:.3}",
+        l.last,
+        l.target
+    );
 }

@@ -1,10 +1,11 @@
 //! End to end: PPO learns the point mass; runs are reproducible; checkpoints round-trip.
 
+mod common;
+
 use gbc_core::vec_env::VecEnv;
 use gbc_rl::algorithms::PpoConfig;
-use gbc_rl::envs::toy::{PointMass, PointMassConfig, PointMassTracking, evaluate_episode};
+use gbc_rl::envs::toy::{PointMass, PointMassConfig, PointMassTracking};
 use gbc_rl::modules::{ActorCritic, MlpActorCritic, MlpActorCriticConfig};
-use gbc_rl::rng::TrainerRng;
 use gbc_rl::runners::{OnPolicyRunner, RunnerConfig, seed_torch};
 
 fn small_net() -> MlpActorCriticConfig {
@@ -46,42 +47,25 @@ fn runner(
 
 #[test]
 fn ppo_learns_the_point_mass() {
-    let eval_cfg = PointMassConfig {
-        num_envs: 1024,
-        seed: 777,
-        ..Default::default()
-    };
-    let step = eval_cfg.step_size;
-    let mut eval_env = PointMass::new(eval_cfg.clone());
-    let optimum = evaluate_episode(&mut eval_env, |o| PointMass::greedy_action(o, step)).unwrap();
-    let mut rng = TrainerRng::seed_from_u64(1);
-    let random = evaluate_episode(&mut eval_env, |_| Ok(rng.normal_tensor(&[1024, 2]))).unwrap();
-    let target = random + 0.9 * (optimum - random);
-
     let mut r = runner(0, 256, None);
     let max_iterations = 150;
-    let mut reached = None;
-    let mut last = f64::NEG_INFINITY;
-    for it in 1..=max_iterations {
-        r.learn(1).unwrap();
-        if it % 10 == 0 {
-            r.policy.set_training(false);
-            last = evaluate_episode(&mut eval_env, |o| Ok(r.policy.act_inference(o)?)).unwrap();
-            r.policy.set_training(true);
-            if last >= target {
-                reached = Some(it);
-                break;
-            }
-        }
-    }
-    let gap = (last - random) / (optimum - random);
+    let l = common::learn_point_mass(&mut r, max_iterations);
+    let gap = (l.last - l.random) / (l.optimum - l.random);
     eprintln!(
-        "point mass: random {random:.3}, optimum {optimum:.3}, PPO {last:.3} ({:.1}% of the gap) after {reached:?} iterations",
-        100.0 * gap
+        "point mass: random {:.3}, optimum {:.3}, PPO {:.3} ({:.1}% of the gap) after {:?} iterations",
+        l.random,
+        l.optimum,
+        l.last,
+        100.0 * gap,
+        l.reached
     );
     assert!(
-        reached.is_some(),
-        "PPO reached {last:.3} (random {random:.3}, optimum {optimum:.3}, target {target:.3}) in {max_iterations} iterations"
+        l.reached.is_some(),
+        "PPO reached {:.3} (random {:.3}, optimum {:.3}, target {:.3}) in {max_iterations} iterations",
+        l.last,
+        l.random,
+        l.optimum,
+        l.target
     );
 }
 

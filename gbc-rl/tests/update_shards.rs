@@ -3,17 +3,16 @@
 //! shards, and auxiliary losses see every shard in order. (Own process: libtorch's thread
 //! count is global.)
 
+mod common;
+
 use std::sync::{Arc, Mutex};
 
 use gbc_core::vec_env::{Observations, VecEnv};
 use gbc_rl::Result;
 use gbc_rl::algorithms::{AuxiliaryLoss, PpoConfig, Schedule};
-use gbc_rl::envs::toy::{PointMass, PointMassConfig, PointMassTracking};
+use gbc_rl::envs::toy::{PointMass, PointMassConfig};
 use gbc_rl::modules::distribution::Gaussian;
-use gbc_rl::modules::{
-    ActorCritic, MlpActorCritic, MlpActorCriticConfig, MmTransformerActorCritic,
-    MmTransformerConfig, TokenizerConfig,
-};
+use gbc_rl::modules::{ActorCritic, MlpActorCritic, MlpActorCriticConfig};
 use gbc_rl::runners::{OnPolicyRunner, RunnerConfig, seed_torch};
 use tch::{Kind, Tensor};
 
@@ -155,30 +154,8 @@ fn by_default_the_policy_picks_the_shards() {
     let mlp = train(2, 0, true);
     assert_eq!(mlp.rows, vec![300; 20]);
 
-    seed_torch(5, 2);
-    let env = PointMassTracking::new(PointMassConfig {
-        num_envs: 50,
-        seed: 5,
-        ..Default::default()
-    });
-    let net = MmTransformerConfig {
-        d_model: 32,
-        num_heads: 4,
-        observation: TokenizerConfig::per_term(vec![2, 2]),
-        reference: TokenizerConfig::per_term(vec![2, 2]),
-        critic_hidden_dims: vec![32],
-        ..Default::default()
-    };
-    let policy =
-        MmTransformerActorCritic::new(&env.observation_spec(), env.num_actions(), net, 5).unwrap();
-    assert_eq!(policy.preferred_update_shards(), 2);
-    let cfg = RunnerConfig {
-        progress: false,
-        save_interval: 0,
-        seed: 5,
-        ..Default::default()
-    };
-    let mut r = OnPolicyRunner::new(env, policy, PpoConfig::default(), cfg).unwrap();
+    let mut r = common::tracking_mm_transformer(5, 2, 50, PpoConfig::default());
+    assert_eq!(r.policy.preferred_update_shards(), 2);
     let rows = Arc::new(Mutex::new(Vec::new()));
     r.add_auxiliary_loss(Box::new(Recorder { rows: rows.clone() }));
     r.learn(1).unwrap();
