@@ -115,6 +115,14 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
+    /// The shards [`PpoConfig::update_shards`] asks of `policy` on the CPU (0: its preference).
+    pub fn shards_for(&self, policy: &dyn ActorCritic) -> usize {
+        match self.update_shards {
+            0 => policy.preferred_update_shards().max(1),
+            n => n,
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         let pos = |field: &str, v: f64| {
             if v > 0.0 && v.is_finite() {
@@ -348,20 +356,17 @@ impl Ppo {
             .first()
             .is_none_or(|p| p.device() == tch::Device::Cpu);
         let threads = tch::get_num_threads().max(1) as usize;
-        let wanted = match c.update_shards {
-            0 => policy.preferred_update_shards().max(1),
-            n => n,
-        };
-        for batch in storage.mini_batch_generator(c.num_mini_batches, c.num_learning_epochs, rng) {
-            let advantages = if c.normalize_advantage_per_mini_batch {
-                tch::no_grad(|| normalize_advantages(&batch.advantages))
-            } else {
-                batch.advantages.shallow_clone()
-            };
+        let wanted = c.shards_for(&*policy);
+        for mut batch in
+            storage.mini_batch_generator(c.num_mini_batches, c.num_learning_epochs, rng)
+        {
+            if c.normalize_advantage_per_mini_batch {
+                batch.advantages = tch::no_grad(|| normalize_advantages(&batch.advantages));
+            }
             let original = batch.actions.size()[0];
-            let (batch, advantages) = match (&self.augmentation, c.symmetry_data_augmentation) {
-                (Some(sym), true) => augment(&batch, &advantages, sym)?,
-                _ => (batch, advantages),
+            let batch = match (&self.augmentation, c.symmetry_data_augmentation) {
+                (Some(sym), true) => augment(&batch, sym)?,
+                _ => batch,
             };
             let rows = batch.actions.size()[0];
             let shards = if on_cpu {
@@ -370,16 +375,7 @@ impl Ppo {
                 1
             };
             let outs = run_shards(
-                &*policy,
-                &batch,
-                &advantages,
-                &params,
-                &c,
-                auxiliary,
-                shards,
-                original,
-                threads,
-                iteration,
+                &*policy, &batch, &params, &c, auxiliary, shards, original, threads, iteration,
             )?;
 
             // Whole-batch means: each shard's figure weighted by its share of the rows (of the
@@ -507,7 +503,6 @@ impl<'a> AuxTurns<'a> {
 fn run_shards(
     policy: &dyn ActorCritic,
     batch: &MiniBatch,
-    advantages: &Tensor,
     params: &[Tensor],
     c: &PpoConfig,
     auxiliary: &mut [Box<dyn AuxiliaryLoss>],
@@ -529,7 +524,6 @@ fn run_shards(
                 original_rows: own,
                 original_weight: own as f64 / original.max(1) as f64,
                 batch: batch.narrow(start, len),
-                advantages: advantages.narrow(0, start, len),
                 params: params.iter().map(Tensor::shallow_clone).collect(),
             }
         })
@@ -588,8 +582,8 @@ struct ShardInput {
     /// Leading rows of the shard that are the mini-batch's own, and their share of those.
     original_rows: i64,
     original_weight: f64,
+    /// Its rows of the mini-batch (advantages normalized already where configured).
     batch: MiniBatch,
-    advantages: Tensor,
     params: Vec<Tensor>,
 }
 
@@ -610,7 +604,7 @@ fn shard_pass(
         // Over the original rows only (rsl_rl's augmentation); a shard of mirrored rows alone
         // has no entropy term.
         let entropy = (own > 0).then(|| dist.entropy().narrow(0, 0, own).mean(Kind::Float));
-        let surrogate = surrogate_loss(&log_prob, &b.old_log_prob, &input.advantages, c.clip_param);
+        let surrogate = surrogate_loss(&log_prob, &b.old_log_prob, &b.advantages, c.clip_param);
         let v_loss = value_loss(
             &values,
             &b.values,
@@ -702,14 +696,10 @@ fn install_gradients(params: &[Tensor], outs: &[ShardOut]) {
 /// rsl_rl's symmetric data augmentation: the mini-batch followed by its mirror image. The
 /// mirrored rows repeat the collection-time log-probability, value, advantage and return (for
 /// a symmetric policy the mirrored action is as likely, and the mirrored state as valuable).
-fn augment(
-    batch: &MiniBatch,
-    advantages: &Tensor,
-    sym: &SymmetrySpec,
-) -> Result<(MiniBatch, Tensor)> {
+fn augment(batch: &MiniBatch, sym: &SymmetrySpec) -> Result<MiniBatch> {
     let mirrored = sym.mirror_observations(&batch.obs)?;
     let twice = |t: &Tensor| Tensor::cat(&[t, t], 0);
-    let augmented = MiniBatch {
+    Ok(MiniBatch {
         obs: batch.obs.cat_rows(&mirrored)?,
         actions: Tensor::cat(&[&batch.actions, &sym.actions.apply(&batch.actions)], 0),
         values: twice(&batch.values),
@@ -718,6 +708,5 @@ fn augment(
         old_log_prob: twice(&batch.old_log_prob),
         old_mean: twice(&batch.old_mean),
         old_std: twice(&batch.old_std),
-    };
-    Ok((augmented, twice(advantages)))
+    })
 }

@@ -235,10 +235,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         update_shards: args.shards,
         ..Default::default()
     };
-    let shards = match args.shards {
-        0 => policy.preferred_update_shards(),
-        n => n,
-    };
+    let shards = cfg.shards_for(&policy);
     let mut ppo = Ppo::new(cfg.clone(), &policy)?;
     let mut storage = RolloutStorage::new(&spec, args.envs, args.steps, args.actions);
     let mut rng = TrainerRng::seed_from_u64(0);
