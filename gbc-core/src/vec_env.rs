@@ -124,47 +124,28 @@ impl Observations {
 
     /// A view sharing storage with `self` (no copy).
     pub fn shallow_clone(&self) -> Self {
+        self.map_rows(Tensor::shallow_clone)
+    }
+
+    /// `f` applied to every group and to the reference stream (observations and mask).
+    fn map_rows(&self, f: impl Fn(&Tensor) -> Tensor) -> Self {
         Self {
-            groups: self
-                .groups
-                .iter()
-                .map(|(n, t)| (n.clone(), t.shallow_clone()))
-                .collect(),
-            reference: self
-                .reference
-                .as_ref()
-                .map(ReferenceObservation::shallow_clone),
+            groups: self.groups.iter().map(|(n, t)| (n.clone(), f(t))).collect(),
+            reference: self.reference.as_ref().map(|r| ReferenceObservation {
+                obs: f(&r.obs),
+                mask: f(&r.mask),
+            }),
         }
     }
 
     /// Rows `index` (a 1-D int64 tensor) of every group and of the reference stream.
     pub fn index_select(&self, index: &Tensor) -> Self {
-        Self {
-            groups: self
-                .groups
-                .iter()
-                .map(|(n, t)| (n.clone(), t.index_select(0, index)))
-                .collect(),
-            reference: self.reference.as_ref().map(|r| ReferenceObservation {
-                obs: r.obs.index_select(0, index),
-                mask: r.mask.index_select(0, index),
-            }),
-        }
+        self.map_rows(|t| t.index_select(0, index))
     }
 
     /// Rows `start .. start + len` of every group and of the reference stream (views, no copy).
     pub fn narrow(&self, start: i64, len: i64) -> Self {
-        Self {
-            groups: self
-                .groups
-                .iter()
-                .map(|(n, t)| (n.clone(), t.narrow(0, start, len)))
-                .collect(),
-            reference: self.reference.as_ref().map(|r| ReferenceObservation {
-                obs: r.obs.narrow(0, start, len),
-                mask: r.mask.narrow(0, start, len),
-            }),
-        }
+        self.map_rows(|t| t.narrow(0, start, len))
     }
 
     /// `self`'s rows followed by `other`'s (same groups in the same order, both with or both
