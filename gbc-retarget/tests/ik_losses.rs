@@ -357,6 +357,11 @@ fn cpu_inference_matches_the_tch_forward() {
             embedding: Embedding::Shared,
             pooling: Pooling::Mean,
             spectral_norm: false,
+            input_positions: true,
+        },
+        NetworkConfig {
+            input_positions: false,
+            ..NetworkConfig::default()
         },
     ];
     for (i, net) in nets.into_iter().enumerate() {
@@ -383,6 +388,41 @@ fn cpu_inference_matches_the_tch_forward() {
             "{net:?}: max |fast - tch| {diff:e} (outputs up to {scale})"
         );
     }
+}
+
+/// The joint positions the tokens carry are the calibrated skeleton's: at the mapped joints
+/// they are the `L_dist` targets. A config saved before the option reads as the paper's
+/// rotation-only token.
+#[test]
+fn position_tokens_are_the_calibrated_targets() {
+    use gbc_retarget::ik::dataset::targets;
+    use gbc_retarget::ik::network::{NetworkConfig, body_positions};
+    let r = robot("h1_2");
+    let cal = quick_cal(&r);
+    let map = MappingIndex::new(&r).unwrap();
+    tch::manual_seed(4);
+    let pose = Tensor::randn([9, 22, 3], (Kind::Float, Device::Cpu)) * 0.6;
+    let root = gbc_retarget::calibration::canonical_root();
+    pose.select(1, 0)
+        .copy_(&Tensor::from_slice(&root).to_kind(Kind::Float).unsqueeze(0));
+    let off = (cal.offsets_tensor() * cal.alpha).to_kind(Kind::Float);
+    let pos = body_positions(&pose, &off.narrow(0, 0, 22));
+    let idx: Vec<i64> = map.human.iter().map(|&h| h as i64).collect();
+    assert!(idx.iter().all(|&h| h < 22), "{idx:?}");
+    let want = targets(&pose, &cal, &map);
+    let got = pos.index_select(1, &Tensor::from_slice(&idx));
+    let d = (&got - &want).abs().max().double_value(&[]);
+    assert!(d < 1e-5, "positions vs targets: {d}");
+
+    let on = NetworkConfig {
+        input_positions: true,
+        ..NetworkConfig::default()
+    };
+    let mut json = serde_json::to_value(on).unwrap();
+    assert_eq!(json["input_positions"], true);
+    json.as_object_mut().unwrap().remove("input_positions");
+    let old: NetworkConfig = serde_json::from_value(json).unwrap();
+    assert!(!old.input_positions);
 }
 
 /// Same poses, same bits, whatever the thread count, the batch a pose is in and its place

@@ -19,7 +19,7 @@
 
 use rayon::prelude::*;
 
-use crate::human::skeleton::NUM_BODY_JOINTS;
+use crate::human::skeleton::{NUM_BODY_JOINTS, parent};
 use crate::ik::network::{
     BlockWeights, LAYER_NORM_EPS, LayerNormWeights, LinearWeights, NetworkWeights, Pooling,
 };
@@ -100,9 +100,9 @@ struct Workspace {
 }
 
 impl Workspace {
-    fn new(d: usize, ffn: usize, dof: usize) -> Self {
+    fn new(f: usize, d: usize, ffn: usize, dof: usize) -> Self {
         Workspace {
-            pose: vec![ZERO; T * 3],
+            pose: vec![ZERO; T * f],
             x: vec![ZERO; T * d],
             h: vec![ZERO; T * d],
             qkv: vec![ZERO; T * 3 * d],
@@ -149,7 +149,7 @@ impl IkInference {
         let (pin, dof) = (3 * T, self.w.num_dofs);
         assert_eq!(poses.len() % pin, 0, "poses must be B x 22 x 3");
         assert_eq!(out.len(), poses.len() / pin * dof, "out must be B x dof");
-        let new_ws = || Workspace::new(self.w.d_model, self.ffn, dof);
+        let new_ws = || Workspace::new(self.w.token_features, self.w.d_model, self.ffn, dof);
         if poses.len() <= CHUNK * pin {
             // One chunk (the streaming case): no thread hand-off.
             self.chunk(&mut new_ws(), poses, out);
@@ -198,13 +198,22 @@ impl IkInference {
     #[inline(always)]
     fn chunk_impl<const NB: usize>(&self, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
         let w = &self.w;
-        let d = w.d_model;
+        let (d, f) = (w.d_model, w.token_features);
         let b = poses.len() / (3 * T);
-        // Poses into lanes; lanes past `b` stay zero (their results are dropped).
+        // Token features into lanes; lanes past `b` stay zero (their results are dropped).
         ws.pose.fill(ZERO);
         for (l, p) in poses.chunks_exact(3 * T).enumerate() {
-            for (v, &x) in ws.pose.iter_mut().zip(p) {
-                v[l] = x;
+            for t in 0..T {
+                for k in 0..3 {
+                    ws.pose[t * f + k][l] = p[t * 3 + k];
+                }
+            }
+            if let Some(off) = &w.fk_offsets {
+                for (t, x) in body_positions(p, off).iter().enumerate() {
+                    for (k, &v) in x.iter().enumerate() {
+                        ws.pose[t * f + 3 + k][l] = v;
+                    }
+                }
             }
         }
         // Token embedding plus the positional embedding.
@@ -213,14 +222,14 @@ impl IkInference {
                 let mut acc = splat(w.pos[t * d + c]);
                 match &w.joint_embed {
                     Some(je) => {
-                        for k in 0..3 {
-                            fma(je[(t * 3 + k) * d + c], &ws.pose[t * 3 + k], &mut acc);
+                        for k in 0..f {
+                            fma(je[(t * f + k) * d + c], &ws.pose[t * f + k], &mut acc);
                         }
                     }
                     None => {
                         add_scalar(w.embed.b[c], &mut acc);
-                        for k in 0..3 {
-                            fma(w.embed.w_t[k * d + c], &ws.pose[t * 3 + k], &mut acc);
+                        for k in 0..f {
+                            fma(w.embed.w_t[k * d + c], &ws.pose[t * f + k], &mut acc);
                         }
                     }
                 }
@@ -339,6 +348,35 @@ impl IkInference {
 }
 
 #[inline(always)]
+/// Pelvis-relative positions of the 22 body joints of one pose (`22 x 3` rotation vectors,
+/// joint 0 the root orientation) on rest offsets `22 x 3`: the human FK of
+/// [`crate::ik::network::body_positions`], per pose in f64 (a few hundred flops, ~2 % of the
+/// network's).
+fn body_positions(pose: &[f32], offsets: &[f32]) -> [[f32; 3]; T] {
+    use glam::{DMat3, DVec3};
+    let v =
+        |s: &[f32], j: usize| DVec3::new(s[3 * j] as f64, s[3 * j + 1] as f64, s[3 * j + 2] as f64);
+    let rodrigues = |a: DVec3| {
+        let th = a.length();
+        if th < 1e-8 {
+            DMat3::IDENTITY
+        } else {
+            DMat3::from_axis_angle(a / th, th)
+        }
+    };
+    let mut rot = [DMat3::IDENTITY; T];
+    let mut pos = [DVec3::ZERO; T];
+    let mut out = [[0.0; 3]; T];
+    rot[0] = rodrigues(v(pose, 0));
+    for j in 1..T {
+        let p = parent(j).unwrap_or(0);
+        pos[j] = pos[p] + rot[p] * v(offsets, j);
+        rot[j] = rot[p] * rodrigues(v(pose, j));
+        out[j] = pos[j].as_vec3().to_array();
+    }
+    out
+}
+
 fn splat(a: f32) -> V {
     [a; CHUNK]
 }
@@ -597,6 +635,8 @@ mod tests {
             heads,
             num_dofs: dof,
             pooling,
+            token_features: 3,
+            fk_offsets: None,
             joint_embed: Some(lin(T * 3, d).w_t),
             embed: lin(3, d),
             pos: lin(T, d).w_t,
@@ -621,7 +661,7 @@ mod tests {
                 .collect();
             let mut want = None;
             for isa in Isa::available() {
-                let mut ws = Workspace::new(d, ffn, dof);
+                let mut ws = Workspace::new(3, d, ffn, dof);
                 let mut out = vec![0.0; CHUNK * dof];
                 ik.chunk_on(isa, &mut ws, &poses, &mut out);
                 assert!(out.iter().all(|v| v.is_finite()));

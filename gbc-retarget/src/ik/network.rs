@@ -11,7 +11,8 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
-use crate::human::skeleton::NUM_BODY_JOINTS;
+use crate::human::fk_tch::rodrigues;
+use crate::human::skeleton::{NUM_BODY_JOINTS, parent};
 
 /// Architecture of the IK network.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -28,6 +29,14 @@ pub struct NetworkConfig {
     pub embedding: Embedding,
     /// Readout: `mean` pooling over tokens, or `flatten` (the head reads every token).
     pub pooling: Pooling,
+    /// Each joint's token also carries the joint's position relative to the pelvis on the
+    /// calibrated skeleton (robot scale), computed by human FK inside the network; the
+    /// paper's token is the rotation vector alone. The targets of `L_dist` are these positions,
+    /// so the network reads where a wrist is instead of composing it from the chain's
+    /// rotations. Off by default: measured on H1-2 (docs/experiments.md) it did not lower
+    /// the error on real mocap. Missing in a saved config (older checkpoints) means off.
+    #[serde(default)]
+    pub input_positions: bool,
 }
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
@@ -58,7 +67,15 @@ impl Default for NetworkConfig {
             spectral_norm: false,
             embedding: Embedding::PerJoint,
             pooling: Pooling::Flatten,
+            input_positions: false,
         }
+    }
+}
+
+impl NetworkConfig {
+    /// Features per token: the rotation vector, and the position with `input_positions`.
+    pub fn token_features(&self) -> i64 {
+        if self.input_positions { 6 } else { 3 }
     }
 }
 
@@ -182,7 +199,11 @@ pub(crate) struct NetworkWeights {
     pub heads: usize,
     pub num_dofs: usize,
     pub pooling: Pooling,
-    /// Per-joint embedding `[22, 3, d]`, or `None` for the shared `embed`.
+    /// Features per token (3, or 6 with the joint positions).
+    pub token_features: usize,
+    /// Rest offsets `[22, 3]` of the skeleton whose joint positions the tokens carry.
+    pub fk_offsets: Option<Vec<f32>>,
+    /// Per-joint embedding `[22, F, d]`, or `None` for the shared `embed`.
     pub joint_embed: Option<Vec<f32>>,
     pub embed: LinearWeights,
     /// `[22, d]`.
@@ -248,8 +269,11 @@ impl Block {
 #[derive(Debug)]
 pub struct IkNetwork {
     embed: Linear,
-    /// `[22, 3, d]` per-joint embedding (replaces `embed` when set).
+    /// `[22, F, d]` per-joint embedding (replaces `embed` when set).
     joint_embed: Option<Tensor>,
+    /// Body rest offsets `[22, 3]` (calibrated, times alpha; not trained) when the tokens carry
+    /// joint positions.
+    fk_offsets: Option<Tensor>,
     pos: Tensor,
     pooling: Pooling,
     blocks: Vec<Block>,
@@ -262,20 +286,29 @@ impl IkNetwork {
     pub fn new(p: &nn::Path, cfg: &NetworkConfig, num_dofs: usize) -> Self {
         let d = cfg.d_model;
         let sn = cfg.spectral_norm;
+        let f = cfg.token_features();
         let blocks = (0..cfg.layers)
             .map(|i| Block::new(p / format!("block{i}"), cfg))
             .collect();
         IkNetwork {
-            embed: Linear::new(p / "embed", 3, d, false),
+            embed: Linear::new(p / "embed", f, d, false),
             joint_embed: (cfg.embedding == Embedding::PerJoint).then(|| {
                 p.var(
                     "joint_embed",
-                    &[NUM_BODY_JOINTS as i64, 3, d],
+                    &[NUM_BODY_JOINTS as i64, f, d],
                     nn::Init::Randn {
                         mean: 0.0,
-                        stdev: 1.0 / 3f64.sqrt(),
+                        stdev: 1.0 / (f as f64).sqrt(),
                     },
                 )
+            }),
+            fk_offsets: cfg.input_positions.then(|| {
+                p.var(
+                    "fk_offsets",
+                    &[NUM_BODY_JOINTS as i64, 3],
+                    nn::Init::Const(0.0),
+                )
+                .set_requires_grad(false)
             }),
             pooling: cfg.pooling,
             pos: p.var(
@@ -301,9 +334,39 @@ impl IkNetwork {
         }
     }
 
+    /// Sets the skeleton of the position features: `offsets` `[>= 22, 3]` rest offsets of the
+    /// calibrated skeleton (body joints first), already scaled to robot space. No-op without
+    /// `input_positions`.
+    pub fn set_fk_offsets(&self, offsets: &Tensor) {
+        if let Some(o) = &self.fk_offsets {
+            tch::no_grad(|| {
+                let mut o = o.shallow_clone();
+                o.copy_(
+                    &offsets
+                        .narrow(0, 0, NUM_BODY_JOINTS as i64)
+                        .to_kind(Kind::Float)
+                        .to_device(o.device()),
+                )
+            });
+        }
+    }
+
+    /// The tokens' features `[B, 22, F]`: the pose, with the joint positions appended.
+    fn token_input(&self, pose: &Tensor) -> Tensor {
+        match &self.fk_offsets {
+            None => pose.shallow_clone(),
+            // Constant inputs to the network: no gradient flows into the pose.
+            Some(off) => {
+                let pos = tch::no_grad(|| body_positions(&pose.detach(), off));
+                Tensor::cat(&[pose, &pos], -1)
+            }
+        }
+    }
+
     /// `[B, 22, 3]` body pose -> `[B, dof]` joint positions. `train` updates the spectral-norm
     /// power iteration (no other train/eval difference: no dropout).
     pub fn forward_t(&self, pose: &Tensor, train: bool) -> Tensor {
+        let pose = &self.token_input(pose);
         let e = match &self.joint_embed {
             // One [B, 3] x [3, d] product per joint, batched over the joints. Made contiguous
             // once here: element-wise ops keep their input's layout, so the joint-major layout
@@ -335,6 +398,8 @@ impl IkNetwork {
             heads: self.blocks.first().map_or(1, |b| b.heads as usize),
             num_dofs: self.num_dofs as usize,
             pooling: self.pooling,
+            token_features: self.embed.ws.size()[1] as usize,
+            fk_offsets: self.fk_offsets.as_ref().map(to_vec),
             joint_embed: self.joint_embed.as_ref().map(to_vec),
             embed: self.embed.export(),
             pos: to_vec(&self.pos),
@@ -354,6 +419,26 @@ impl IkNetwork {
             head: self.head.export(),
         }
     }
+}
+
+/// Positions `[B, 22, 3]` of the body joints relative to the pelvis for poses `[B, 22, 3]`
+/// (joint 0 the root orientation) on rest offsets `[22, 3]`: human FK over the body chain.
+pub fn body_positions(pose: &Tensor, offsets: &Tensor) -> Tensor {
+    let b = pose.size()[0];
+    let local = rodrigues(&pose.to_kind(offsets.kind())); // [B, 22, 3, 3]
+    let mut rot: Vec<Tensor> = Vec::with_capacity(NUM_BODY_JOINTS);
+    let mut pos: Vec<Tensor> = Vec::with_capacity(NUM_BODY_JOINTS);
+    rot.push(local.select(1, 0));
+    pos.push(Tensor::zeros([b, 3], (offsets.kind(), offsets.device())));
+    for j in 1..NUM_BODY_JOINTS {
+        let p = parent(j).unwrap_or(0);
+        let off = offsets.select(0, j as i64); // [3]
+        let pj = &pos[p] + rot[p].matmul(&off);
+        let rj = rot[p].matmul(&local.select(1, j as i64));
+        pos.push(pj);
+        rot.push(rj);
+    }
+    Tensor::stack(&pos, 1)
 }
 
 /// Number of trainable parameters in a var store.

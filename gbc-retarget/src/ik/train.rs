@@ -52,6 +52,11 @@ pub struct TrainConfig {
     /// FK alone the network stalls near the mean pose on the varied random poses (0.2 m); with
     /// direct labels it gets the shape of the solution first and `L_dist` refines it.
     pub teacher: f64,
+    /// The teacher weight at the end of training, reached linearly from `teacher` (the labels
+    /// are local optima of the per-frame optimisation: they get the network off the mean pose,
+    /// but where neighbouring poses' labels sit in different optima they pull it away from the
+    /// `L_dist` answer).
+    pub teacher_end: f64,
     /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated.
     pub regularizer_batch: i64,
     /// Iterations of the per-frame optimisation that labels the training poses.
@@ -85,6 +90,7 @@ impl Default for TrainConfig {
             eval_every: 500,
             held_out_clips: vec!["walk_fast".into(), "wave".into()],
             teacher: 1000.0,
+            teacher_end: 1000.0,
             teacher_iterations: 300,
             regularizer_batch: 64,
         }
@@ -134,6 +140,7 @@ impl IkModel {
     pub fn new(robot: &Robot, calibration: Calibration, config: IkConfig) -> Self {
         let vs = nn::VarStore::new(Device::Cpu);
         let net = IkNetwork::new(&vs.root(), &config.network, robot.model.num_dofs());
+        net.set_fk_offsets(&(calibration.offsets_tensor() * calibration.alpha));
         IkModel {
             vs,
             net,
@@ -551,23 +558,33 @@ fn train_single_thread(
         // estimates them well enough at a fraction of the cost.
         let nr = cfg.regularizer_batch.clamp(1, cfg.batch_size);
         let (reg_pose, reg_q) = (b.pose.narrow(0, 0, nr), q.narrow(0, 0, nr));
-        let mut loss = &l_dist * w.dist + losses.limit(&q) * w.limit;
+        // Each weighted term, for the log: which one the optimiser is actually working on.
+        // [dist, limit, disturb, sym, single_dof, teacher]
+        let mut loss = &l_dist * w.dist;
+        let mut parts = [loss.double_value(&[]), 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut add = |loss: &mut Tensor, k: usize, term: Tensor| {
+            parts[k] = term.double_value(&[]);
+            *loss += term;
+        };
+        add(&mut loss, 1, losses.limit(&q) * w.limit);
         let mut terms = [0.0f64; 2];
         if wd > 0.0 {
             let l = losses.disturb(&model.net, &reg_pose, &reg_q, w.noise_std, w.disturb_margin);
             terms[0] = l.double_value(&[]);
-            loss += l * wd;
+            add(&mut loss, 2, l * wd);
         }
         if w.sym > 0.0 {
             let l = losses.sym(&model.net, &reg_pose, &reg_q);
             terms[1] = l.double_value(&[]);
-            loss += l * w.sym;
+            add(&mut loss, 3, l * w.sym);
         }
         if w.single_dof > 0.0 {
-            loss += losses.single_dof(&q, &b.pose) * w.single_dof;
+            add(&mut loss, 4, losses.single_dof(&q, &b.pose) * w.single_dof);
         }
         if let Some(t) = &teacher {
-            loss += (&q - t.index_select(0, &idx)).square().mean(Kind::Float) * cfg.teacher;
+            let wt = cfg.teacher + (cfg.teacher_end - cfg.teacher) * frac;
+            let l = (&q - t.index_select(0, &idx)).square().mean(Kind::Float) * wt;
+            add(&mut loss, 5, l);
         }
         let lv = loss.double_value(&[]);
         if !lv.is_finite() {
@@ -595,6 +612,10 @@ fn train_single_thread(
                 dist_rms_m = l_dist.double_value(&[]).sqrt(),
                 disturb = terms[0],
                 sym_rms_rad = terms[1].sqrt(),
+                weighted = format!(
+                    "dist {:.1} limit {:.1} disturb {:.1} sym {:.1} single_dof {:.1} teacher {:.1}",
+                    parts[0], parts[1], parts[2], parts[3], parts[4], parts[5]
+                ),
                 val_mean_m = s.mean,
                 val_median_m = s.median,
                 "IK training"
