@@ -11,7 +11,7 @@ use gbc_retarget::ik::network::num_parameters;
 use gbc_retarget::ik::train::{
     IkConfig, IkModel, PREDICT_CHUNK, build_datasets, error_stats, library_split, train,
 };
-use gbc_retarget::ik::{IkLosses, TrainConfig};
+use gbc_retarget::ik::{IkLosses, SingleDofForm, TrainConfig};
 use tch::{Device, Kind, Tensor};
 
 #[test]
@@ -95,11 +95,61 @@ fn single_dof_loss_hand_computed() {
     pose[h0 * 3 + 1] = 0.24;
     let q = Tensor::from_slice(&q).view([1, -1]).set_requires_grad(true);
     let pose = Tensor::from_slice(&pose).view([1, 22, 3]);
-    let v = l.single_dof(&q, &pose);
+    let v = l.single_dof(&q, &pose, SingleDofForm::Paper);
     assert!((v.double_value(&[]) - 0.04).abs() < 1e-6);
     v.backward();
     // d/dq (|q| - 0.3)^2 = 2 (0.5 - 0.3) sign(q) = -0.4.
     assert!((flat(&q.grad())[d0] + 0.4).abs() < 1e-5);
+
+    // Where the robot's limbs are straight, from the URDF: H1-2's knees at 0, flexing to
+    // positive angles; its elbows at +pi/2 (at 0 the forearm points forward), flexing to
+    // negative ones (the range is -0.95..3.18); the links' small offsets tilt it by ~0.07.
+    let names = r.model.dof_names();
+    for (&(d, _), &(straight, sign)) in l.single.iter().zip(&l.single_straight) {
+        let (want, want_sign) = if names[d].contains("knee") {
+            (0.0, 1.0)
+        } else {
+            (std::f64::consts::FRAC_PI_2, -1.0)
+        };
+        assert!((straight - want).abs() < 0.1, "{}: {straight}", names[d]);
+        assert_eq!(sign, want_sign, "{}", names[d]);
+    }
+
+    // The limb form: a twist about the limb itself does not bend it, a rotation about an axis
+    // across the limb bends it by its angle; the robot angle counts from the straight limb.
+    let (straight, sign) = l.single_straight[0];
+    let children: Vec<usize> = (0..22)
+        .filter(|&c| gbc_retarget::human::skeleton::parent(c) == Some(h0))
+        .collect();
+    let rest = gbc_retarget::human::skeleton::HumanSkeleton::default().offsets;
+    let bone = children
+        .iter()
+        .map(|&c| rest[c])
+        .sum::<glam::DVec3>()
+        .normalize();
+    let across = bone.any_orthonormal_vector();
+    for (axis, bend) in [(bone, 0.0), (across, 0.3)] {
+        let mut p = vec![0f32; 22 * 3];
+        for k in 0..3 {
+            p[h0 * 3 + k] = (axis[k] * 0.3) as f32;
+        }
+        let pose = Tensor::from_slice(&p).view([1, 22, 3]);
+        // The other hinges straight, as their human joints are.
+        let mut qv = vec![0f32; nd];
+        for (&(d, _), &(z, _)) in l.single.iter().zip(&l.single_straight) {
+            qv[d] = z as f32;
+        }
+        qv[d0] = (straight + sign * 0.5) as f32;
+        let q = Tensor::from_slice(&qv)
+            .view([1, -1])
+            .set_requires_grad(true);
+        let v = l.single_dof(&q, &pose, SingleDofForm::Limb);
+        let want = (0.5 - bend) * (0.5 - bend);
+        assert!((v.double_value(&[]) - want).abs() < 1e-5, "{axis}: {v}");
+        v.backward();
+        let g = flat(&q.grad())[d0] as f64;
+        assert!((g - sign * 2.0 * (0.5 - bend)).abs() < 1e-4, "{g}");
+    }
 }
 
 #[test]
@@ -340,7 +390,7 @@ fn predict_in_chunks_equals_one_pass() {
 /// function up to float rounding.
 #[test]
 fn cpu_inference_matches_the_tch_forward() {
-    use gbc_retarget::ik::network::{Embedding, NetworkConfig, Pooling};
+    use gbc_retarget::ik::network::{Embedding, NetworkConfig, Pooling, Tokens};
     let r = robot("h1_2");
     let cal = quick_cal(&r);
     let nets = [
@@ -357,10 +407,10 @@ fn cpu_inference_matches_the_tch_forward() {
             embedding: Embedding::Shared,
             pooling: Pooling::Mean,
             spectral_norm: false,
-            input_positions: true,
+            tokens: Tokens::RotationPosition,
         },
         NetworkConfig {
-            input_positions: false,
+            tokens: Tokens::Position,
             ..NetworkConfig::default()
         },
     ];
@@ -391,12 +441,11 @@ fn cpu_inference_matches_the_tch_forward() {
 }
 
 /// The joint positions the tokens carry are the calibrated skeleton's: at the mapped joints
-/// they are the `L_dist` targets. A config saved before the option reads as the paper's
-/// rotation-only token.
+/// they are the `L_dist` targets.
 #[test]
 fn position_tokens_are_the_calibrated_targets() {
     use gbc_retarget::ik::dataset::targets;
-    use gbc_retarget::ik::network::{NetworkConfig, body_positions};
+    use gbc_retarget::ik::network::{NetworkConfig, Tokens, body_positions};
     let r = robot("h1_2");
     let cal = quick_cal(&r);
     let map = MappingIndex::new(&r).unwrap();
@@ -414,15 +463,12 @@ fn position_tokens_are_the_calibrated_targets() {
     let d = (&got - &want).abs().max().double_value(&[]);
     assert!(d < 1e-5, "positions vs targets: {d}");
 
-    let on = NetworkConfig {
-        input_positions: true,
-        ..NetworkConfig::default()
-    };
-    let mut json = serde_json::to_value(on).unwrap();
-    assert_eq!(json["input_positions"], true);
-    json.as_object_mut().unwrap().remove("input_positions");
-    let old: NetworkConfig = serde_json::from_value(json).unwrap();
-    assert!(!old.input_positions);
+    // A config that leaves the tokens out gets the default.
+    let mut json = serde_json::to_value(NetworkConfig::default()).unwrap();
+    assert_eq!(json["tokens"], "position");
+    json.as_object_mut().unwrap().remove("tokens");
+    let cfg: NetworkConfig = serde_json::from_value(json).unwrap();
+    assert_eq!(cfg.tokens, Tokens::Position);
 }
 
 /// Same poses, same bits, whatever the thread count, the batch a pose is in and its place

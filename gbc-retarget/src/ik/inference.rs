@@ -202,16 +202,20 @@ impl IkInference {
         let b = poses.len() / (3 * T);
         // Token features into lanes; lanes past `b` stay zero (their results are dropped).
         ws.pose.fill(ZERO);
+        let rot = w.tokens.has_rotation();
         for (l, p) in poses.chunks_exact(3 * T).enumerate() {
-            for t in 0..T {
-                for k in 0..3 {
-                    ws.pose[t * f + k][l] = p[t * 3 + k];
+            if rot {
+                for t in 0..T {
+                    for k in 0..3 {
+                        ws.pose[t * f + k][l] = p[t * 3 + k];
+                    }
                 }
             }
             if let Some(off) = &w.fk_offsets {
+                let at = if rot { 3 } else { 0 };
                 for (t, x) in body_positions(p, off).iter().enumerate() {
                     for (k, &v) in x.iter().enumerate() {
-                        ws.pose[t * f + 3 + k][l] = v;
+                        ws.pose[t * f + at + k][l] = v;
                     }
                 }
             }
@@ -352,7 +356,7 @@ impl IkInference {
 /// joint 0 the root orientation) on rest offsets `22 x 3`: the human FK of
 /// [`crate::ik::network::body_positions`], per pose in f64 (a few hundred flops, ~2 % of the
 /// network's).
-fn body_positions(pose: &[f32], offsets: &[f32]) -> [[f32; 3]; T] {
+pub(crate) fn body_positions(pose: &[f32], offsets: &[f32]) -> [[f32; 3]; T] {
     use glam::{DMat3, DVec3};
     let v =
         |s: &[f32], j: usize| DVec3::new(s[3 * j] as f64, s[3 * j + 1] as f64, s[3 * j + 2] as f64);
@@ -637,6 +641,7 @@ mod tests {
             pooling,
             token_features: 3,
             fk_offsets: None,
+            tokens: crate::ik::network::Tokens::Rotation,
             joint_embed: Some(lin(T * 3, d).w_t),
             embed: lin(3, d),
             pos: lin(T, d).w_t,

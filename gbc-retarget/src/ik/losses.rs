@@ -6,11 +6,13 @@
 //! - `L_disturb`: `||f(p + n) - f(p)|| / ||n||` for Gaussian input noise `n` (smoothness).
 //! - `L_sym`: the mirrored human pose must give the mirrored robot pose.
 //! - `L_single`: a robot single-DoF joint (knee, elbow) matches the rotation angle of the human
-//!   joint paired with its child link.
+//!   joint paired with its child link (the paper), or the bend of the human limb there.
 
 use gbc_core::kinematics::fk_tch::{TchFk, TchFkOptions};
 use gbc_core::robot::description::Robot;
 use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
+
 use tch::{Device, Kind, Tensor};
 
 use super::network::IkNetwork;
@@ -34,6 +36,24 @@ pub struct LossWeights {
     /// Sensitivity (rad of output per rad of input noise) that `L_disturb` leaves free; 0 is
     /// the paper's form, which penalises any response to the input.
     pub disturb_margin: f64,
+    /// How `L_single` relates a robot hinge to the human joint.
+    pub single_dof_form: SingleDofForm,
+}
+
+/// The form of `L_single` (robot hinge: knee, elbow).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum SingleDofForm {
+    /// The paper's `(|q| - |theta_h|)^2`, with `theta_h` the human joint's rotation vector:
+    /// it assumes the robot's limb is straight at `q = 0`. H1-2's and G1's elbows are bent
+    /// 90 degrees there (the forearm points forward), so for a hanging arm it asks for the
+    /// opposite of what `L_dist` does.
+    Paper,
+    /// `(s (q - q_straight) - bend_h)^2`: `q_straight` is where the robot's limb is straight
+    /// (found from the URDF by FK), `s` the side of it with the larger range (the way the joint
+    /// flexes), `bend_h` the angle between the human limb's rest and rotated directions (a
+    /// twist about the limb, which a hinge cannot make, does not count).
+    Limb,
 }
 
 impl Default for LossWeights {
@@ -47,6 +67,7 @@ impl Default for LossWeights {
             single_dof: 100.0,
             noise_std: 0.02,
             disturb_margin: 0.0,
+            single_dof_form: SingleDofForm::Limb,
         }
     }
 }
@@ -66,6 +87,11 @@ pub struct IkLosses {
     human_sign: Tensor,
     /// (robot DoF, human body joint) of the single-DoF joints that have a human partner.
     pub single: Vec<(usize, usize)>,
+    /// `[S, 3]` unit rest direction of the limb below each of `single`'s human joints.
+    single_bone: Tensor,
+    /// Per `single` joint, the angle where the robot's limb is straight and the sign of
+    /// flexion (`SingleDofForm::Limb`).
+    pub single_straight: Vec<(f64, f64)>,
 }
 
 /// Index of each body joint's sagittal mirror (`L_*` <-> `R_*`).
@@ -149,6 +175,25 @@ impl IkLosses {
                 ),
             }
         }
+        // The limb a human hinge bends: the mean rest offset of its children (knee -> ankle,
+        // elbow -> wrist); only its direction matters.
+        let rest = crate::human::skeleton::HumanSkeleton::default().offsets;
+        let mut bone = vec![];
+        for &(_, h) in &single {
+            let d = (0..NUM_BODY_JOINTS)
+                .filter(|&c| crate::human::skeleton::parent(c) == Some(h))
+                .map(|c| rest[c])
+                .fold(glam::DVec3::ZERO, |a, b| a + b)
+                .normalize_or(glam::DVec3::X);
+            bone.extend([d.x as f32, d.y as f32, d.z as f32]);
+        }
+        let single_bone = Tensor::from_slice(&bone)
+            .view([single.len() as i64, 3])
+            .to_device(device);
+        let single_straight = single
+            .iter()
+            .map(|&(d, _)| straight_limb(robot, &fk, &map, d))
+            .collect::<Result<Vec<_>>>()?;
         Ok(IkLosses {
             fk,
             map,
@@ -161,6 +206,8 @@ impl IkLosses {
             human_mirror,
             human_sign,
             single,
+            single_bone,
+            single_straight,
         })
     }
 
@@ -253,26 +300,120 @@ impl IkLosses {
         (qm - self.mirror_q(q)).square().mean(Kind::Float)
     }
 
-    /// `L_single`: batch mean of `sum (|q_d| - |theta_h|)^2` over the single-DoF joints.
-    pub fn single_dof(&self, q: &Tensor, pose: &Tensor) -> Tensor {
+    /// `L_single`: batch mean over the single-DoF joints of the squared difference between the
+    /// robot's and the human's angle, in the form `form` names (rad^2).
+    pub fn single_dof(&self, q: &Tensor, pose: &Tensor, form: SingleDofForm) -> Tensor {
         if self.single.is_empty() {
             return q.sum(Kind::Float) * 0.0;
         }
         let dofs: Vec<i64> = self.single.iter().map(|&(d, _)| d as i64).collect();
         let hum: Vec<i64> = self.single.iter().map(|&(_, h)| h as i64).collect();
         let dev = q.device();
-        let qd = q
-            .index_select(1, &Tensor::from_slice(&dofs).to_device(dev))
-            .abs();
-        let th = pose
-            .index_select(1, &Tensor::from_slice(&hum).to_device(dev))
-            .square()
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .clamp_min(1e-12)
-            .sqrt();
+        let q = q.index_select(1, &Tensor::from_slice(&dofs).to_device(dev));
+        let qd = match form {
+            SingleDofForm::Paper => q.abs(),
+            SingleDofForm::Limb => {
+                let z: Vec<f32> = self.single_straight.iter().map(|s| s.0 as f32).collect();
+                let s: Vec<f32> = self.single_straight.iter().map(|s| s.1 as f32).collect();
+                (q - Tensor::from_slice(&z).to_device(dev)) * Tensor::from_slice(&s).to_device(dev)
+            }
+        };
+        let aa = pose.index_select(1, &Tensor::from_slice(&hum).to_device(dev));
+        // The pose is the network's input: no gradient is wanted through the target.
+        let th = tch::no_grad(|| match form {
+            SingleDofForm::Paper => aa
+                .square()
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .clamp_min(1e-12)
+                .sqrt(),
+            SingleDofForm::Limb => {
+                let r = crate::human::fk_tch::rodrigues(&aa); // [B, S, 3, 3]
+                let d = self.single_bone.to_kind(aa.kind()).unsqueeze(0); // [1, S, 3]
+                let v = r.matmul(&d.unsqueeze(-1)).squeeze_dim(-1);
+                let cos = (&v * &d).sum_dim_intlist(-1, false, Kind::Float);
+                let sin = v
+                    .cross(&d.expand_as(&v), -1)
+                    .square()
+                    .sum_dim_intlist(-1, false, Kind::Float)
+                    .sqrt();
+                sin.atan2(&cos)
+            }
+        });
         (qd - th)
             .square()
             .sum_dim_intlist(-1, false, Kind::Float)
             .mean(Kind::Float)
     }
+}
+
+/// Where the limb of the robot hinge `dof` is straight, and the sign of its flexion: the angle
+/// in the joint's range that minimises the bend between the segment from the nearest mapped
+/// link above the joint to the joint's child link and the segment from there to the nearest
+/// mapped link below (the other joints at zero); flexion goes to the side with the larger
+/// range. `(0, 1)` (the paper's convention) where the limb has no mapped link on either side.
+fn straight_limb(robot: &Robot, fk: &TchFk, map: &MappingIndex, dof: usize) -> Result<(f64, f64)> {
+    let m = &robot.model;
+    let joint = &m.joints[m.dofs[dof]];
+    let pair = |l: usize| map.link.iter().position(|&x| x == l);
+    let above = {
+        let mut l = joint.parent;
+        loop {
+            if let Some(p) = pair(l) {
+                break Some(p);
+            }
+            match m.links[l].parent_joint {
+                Some(j) => l = m.joints[j].parent,
+                None => break None,
+            }
+        }
+    };
+    let below_of = |mut l: usize| {
+        while let Some(j) = m.links[l].parent_joint {
+            l = m.joints[j].parent;
+            if l == joint.child {
+                return true;
+            }
+        }
+        false
+    };
+    // Links are in topological order: the first mapped descendant is the nearest on a chain.
+    let below = (joint.child + 1..m.links.len())
+        .filter(|&l| below_of(l))
+        .find_map(pair);
+    let (Some(a), Some(j), Some(b)) = (above, pair(joint.child), below) else {
+        return Ok((0.0, 1.0));
+    };
+    let (lo, hi) = (
+        joint.limits.lower.clamp(-PI, PI),
+        joint.limits.upper.clamp(-PI, PI),
+    );
+    let n = 2001i64;
+    let scan = Tensor::linspace(lo, hi, n, (Kind::Float, Device::Cpu));
+    let nd = m.num_dofs() as i64;
+    let q = Tensor::zeros([n, nd], (Kind::Float, Device::Cpu));
+    q.select(1, dof as i64).copy_(&scan);
+    let r = robot_pair_positions(robot, fk, map, &q.to_device(fk.options().device))?
+        .to_device(Device::Cpu)
+        .to_kind(Kind::Double);
+    let (pa, pj, pb) = (
+        r.select(1, a as i64),
+        r.select(1, j as i64),
+        r.select(1, b as i64),
+    );
+    let (u, v) = (&pj - pa, pb - &pj);
+    let cos = (&u * &v).sum_dim_intlist(-1, false, Kind::Double);
+    let sin = u
+        .cross(&v, -1)
+        .square()
+        .sum_dim_intlist(-1, false, Kind::Double)
+        .sqrt();
+    let bend = sin.atan2(&cos);
+    let k = bend.argmin(0, false).int64_value(&[]);
+    let straight = scan.double_value(&[k]);
+    let sign = if hi - straight >= straight - lo {
+        1.0
+    } else {
+        -1.0
+    };
+    Ok((straight, sign))
 }

@@ -17,6 +17,6 @@ pub mod network;
 pub mod optimize;
 pub mod train;
 
-pub use losses::{IkLosses, LossWeights};
+pub use losses::{IkLosses, LossWeights, SingleDofForm};
 pub use network::{IkNetwork, NetworkConfig};
 pub use train::{ErrorStats, IkConfig, IkModel, TrainConfig, TrainReport};

@@ -29,14 +29,36 @@ pub struct NetworkConfig {
     pub embedding: Embedding,
     /// Readout: `mean` pooling over tokens, or `flatten` (the head reads every token).
     pub pooling: Pooling,
-    /// Each joint's token also carries the joint's position relative to the pelvis on the
-    /// calibrated skeleton (robot scale), computed by human FK inside the network; the
-    /// paper's token is the rotation vector alone. The targets of `L_dist` are these positions,
-    /// so the network reads where a wrist is instead of composing it from the chain's
-    /// rotations. Off by default: measured on H1-2 (docs/experiments.md) it did not lower
-    /// the error on real mocap. Missing in a saved config (older checkpoints) means off.
-    #[serde(default)]
-    pub input_positions: bool,
+    /// What each joint's token carries (default: its position). `IkModel::load` reads a
+    /// checkpoint from before the option as the paper's rotation vector.
+    pub tokens: Tokens,
+}
+
+/// The features of a joint's token.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Tokens {
+    /// The joint's local rotation vector (the paper).
+    #[default]
+    Rotation,
+    /// The rotation vector and the joint's position relative to the pelvis on the calibrated
+    /// skeleton (robot scale), by human FK inside the network: the `L_dist` targets themselves.
+    RotationPosition,
+    /// The position alone (the default): the network sees where the joints are, not how the
+    /// mocap's skeleton distributes the rotations that put them there. Real mocap bends its
+    /// spine segments against each other by 0.3-0.5 rad and puts 30 degrees of the upper
+    /// arm's twist into the elbow, where the library and the random poses do neither; on the
+    /// CMU clip this token halves the wrists' error (docs/experiments.md).
+    Position,
+}
+
+impl Tokens {
+    pub fn has_rotation(self) -> bool {
+        self != Tokens::Position
+    }
+    pub fn has_position(self) -> bool {
+        self != Tokens::Rotation
+    }
 }
 
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
@@ -67,15 +89,15 @@ impl Default for NetworkConfig {
             spectral_norm: false,
             embedding: Embedding::PerJoint,
             pooling: Pooling::Flatten,
-            input_positions: false,
+            tokens: Tokens::Position,
         }
     }
 }
 
 impl NetworkConfig {
-    /// Features per token: the rotation vector, and the position with `input_positions`.
+    /// Features per token: 3 per rotation vector or position.
     pub fn token_features(&self) -> i64 {
-        if self.input_positions { 6 } else { 3 }
+        3 * (self.tokens.has_rotation() as i64 + self.tokens.has_position() as i64)
     }
 }
 
@@ -203,6 +225,7 @@ pub(crate) struct NetworkWeights {
     pub token_features: usize,
     /// Rest offsets `[22, 3]` of the skeleton whose joint positions the tokens carry.
     pub fk_offsets: Option<Vec<f32>>,
+    pub tokens: Tokens,
     /// Per-joint embedding `[22, F, d]`, or `None` for the shared `embed`.
     pub joint_embed: Option<Vec<f32>>,
     pub embed: LinearWeights,
@@ -274,6 +297,7 @@ pub struct IkNetwork {
     /// Body rest offsets `[22, 3]` (calibrated, times alpha; not trained) when the tokens carry
     /// joint positions.
     fk_offsets: Option<Tensor>,
+    tokens: Tokens,
     pos: Tensor,
     pooling: Pooling,
     blocks: Vec<Block>,
@@ -302,7 +326,7 @@ impl IkNetwork {
                     },
                 )
             }),
-            fk_offsets: cfg.input_positions.then(|| {
+            fk_offsets: cfg.tokens.has_position().then(|| {
                 p.var(
                     "fk_offsets",
                     &[NUM_BODY_JOINTS as i64, 3],
@@ -310,6 +334,7 @@ impl IkNetwork {
                 )
                 .set_requires_grad(false)
             }),
+            tokens: cfg.tokens,
             pooling: cfg.pooling,
             pos: p.var(
                 "pos",
@@ -336,7 +361,7 @@ impl IkNetwork {
 
     /// Sets the skeleton of the position features: `offsets` `[>= 22, 3]` rest offsets of the
     /// calibrated skeleton (body joints first), already scaled to robot space. No-op without
-    /// `input_positions`.
+    /// `tokens` without positions.
     pub fn set_fk_offsets(&self, offsets: &Tensor) {
         if let Some(o) = &self.fk_offsets {
             tch::no_grad(|| {
@@ -351,14 +376,31 @@ impl IkNetwork {
         }
     }
 
-    /// The tokens' features `[B, 22, F]`: the pose, with the joint positions appended.
+    /// The tokens' features `[B, 22, F]`: the pose and/or the joint positions.
     fn token_input(&self, pose: &Tensor) -> Tensor {
         match &self.fk_offsets {
             None => pose.shallow_clone(),
             // Constant inputs to the network: no gradient flows into the pose.
             Some(off) => {
-                let pos = tch::no_grad(|| body_positions(&pose.detach(), off));
-                Tensor::cat(&[pose, &pos], -1)
+                let pos = if pose.device() == tch::Device::Cpu && pose.size()[0] <= 64 {
+                    // A few poses (streaming): 22 small libtorch ops per joint chain would
+                    // triple the latency; the inference path's scalar FK takes microseconds.
+                    let p = Vec::<f32>::try_from(pose.to_kind(Kind::Float).reshape([-1]))
+                        .unwrap_or_default();
+                    let o = Vec::<f32>::try_from(off.reshape([-1])).unwrap_or_default();
+                    let v: Vec<f32> = p
+                        .chunks_exact(3 * NUM_BODY_JOINTS)
+                        .flat_map(|x| super::inference::body_positions(x, &o))
+                        .flatten()
+                        .collect();
+                    Tensor::from_slice(&v).view([-1, NUM_BODY_JOINTS as i64, 3])
+                } else {
+                    tch::no_grad(|| body_positions(&pose.detach(), off))
+                };
+                match self.tokens {
+                    Tokens::Position => pos,
+                    _ => Tensor::cat(&[pose, &pos], -1),
+                }
             }
         }
     }
@@ -400,6 +442,7 @@ impl IkNetwork {
             pooling: self.pooling,
             token_features: self.embed.ws.size()[1] as usize,
             fk_offsets: self.fk_offsets.as_ref().map(to_vec),
+            tokens: self.tokens,
             joint_embed: self.joint_embed.as_ref().map(to_vec),
             embed: self.embed.export(),
             pos: to_vec(&self.pos),

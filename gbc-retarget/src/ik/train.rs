@@ -57,6 +57,11 @@ pub struct TrainConfig {
     /// but where neighbouring poses' labels sit in different optima they pull it away from the
     /// `L_dist` answer).
     pub teacher_end: f64,
+    /// Times the teacher labels are recomputed during training, at evenly spaced steps, by
+    /// the same per-frame optimisation started from the network's answer instead of the
+    /// default pose: the first labels are local optima that neighbouring poses may reach in
+    /// different branches; started from a continuous function, the new ones sit in one.
+    pub teacher_relabels: usize,
     /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated.
     pub regularizer_batch: i64,
     /// Iterations of the per-frame optimisation that labels the training poses.
@@ -91,6 +96,7 @@ impl Default for TrainConfig {
             held_out_clips: vec!["walk_fast".into(), "wave".into()],
             teacher: 1000.0,
             teacher_end: 1000.0,
+            teacher_relabels: 0,
             teacher_iterations: 300,
             regularizer_batch: 64,
         }
@@ -269,8 +275,15 @@ impl IkModel {
         }
         let calibration: Calibration = serde_json::from_str(&get("calibration")?)
             .map_err(|e| bad("metadata.calibration", e.to_string()))?;
-        let config: IkConfig = serde_json::from_str(&get("config")?)
+        let mut config: serde_json::Value = serde_json::from_str(&get("config")?)
             .map_err(|e| bad("metadata.config", e.to_string()))?;
+        // Checkpoints from before `network.tokens` embedded the paper's rotation vectors (a
+        // config without the key means today's default, the position).
+        if let Some(net) = config.get_mut("network").and_then(|n| n.as_object_mut()) {
+            net.entry("tokens").or_insert_with(|| "rotation".into());
+        }
+        let config: IkConfig =
+            serde_json::from_value(config).map_err(|e| bad("metadata.config", e.to_string()))?;
         let model = IkModel::new(robot, calibration, config);
         let st = safetensors::SafeTensors::deserialize(&bytes)
             .map_err(|e| bad("safetensors", e.to_string()))?;
@@ -532,11 +545,12 @@ fn train_single_thread(
     .map_err(RetargetError::Tch)?;
     let start = Instant::now();
     let n = train.len();
-    let teacher = if cfg.teacher > 0.0 {
-        let opt_cfg = OptimizeConfig {
-            iterations: cfg.teacher_iterations,
-            ..Default::default()
-        };
+    let opt_cfg = OptimizeConfig {
+        iterations: cfg.teacher_iterations,
+        ..Default::default()
+    };
+    let relabel_every = cfg.steps / (cfg.teacher_relabels + 1);
+    let mut teacher = if cfg.teacher > 0.0 {
         tracing::info!(
             frames = n,
             "labelling the training poses by per-frame optimisation IK"
@@ -547,6 +561,19 @@ fn train_single_thread(
     };
     let bar = gbc_core::logging::progress_bar(cfg.steps as u64, format!("IK {}", model.robot));
     for step in 0..cfg.steps {
+        if teacher.is_some()
+            && cfg.teacher_relabels > 0
+            && step > 0
+            && step % relabel_every.max(1) == 0
+            && step / relabel_every.max(1) <= cfg.teacher_relabels
+        {
+            let init = tch::no_grad(|| model.net.forward(&train.pose));
+            tracing::info!(
+                step,
+                "relabelling the training poses from the network's answer"
+            );
+            teacher = Some(optimize(robot, &losses, &w, train, Some(&init), &opt_cfg)?);
+        }
         opt.set_lr(lr_at(&cfg, step));
         let idx = Tensor::randint(n, [cfg.batch_size], (Kind::Int64, Device::Cpu));
         let b = train.select(&idx);
@@ -579,7 +606,11 @@ fn train_single_thread(
             add(&mut loss, 3, l * w.sym);
         }
         if w.single_dof > 0.0 {
-            add(&mut loss, 4, losses.single_dof(&q, &b.pose) * w.single_dof);
+            add(
+                &mut loss,
+                4,
+                losses.single_dof(&q, &b.pose, w.single_dof_form) * w.single_dof,
+            );
         }
         if let Some(t) = &teacher {
             let wt = cfg.teacher + (cfg.teacher_end - cfg.teacher) * frac;
