@@ -61,6 +61,8 @@ pub struct TrainConfig {
     /// the same per-frame optimisation started from the network's answer instead of the
     /// default pose: the first labels are local optima that neighbouring poses may reach in
     /// different branches; started from a continuous function, the new ones sit in one.
+    /// Default 2: with position tokens it lowers H1-2's validation error 0.074 -> 0.070 and
+    /// the held-out median 0.022 -> 0.019 (docs/experiments.md), for two more labelling passes.
     pub teacher_relabels: usize,
     /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated.
     pub regularizer_batch: i64,
@@ -96,7 +98,7 @@ impl Default for TrainConfig {
             held_out_clips: vec!["walk_fast".into(), "wave".into()],
             teacher: 1000.0,
             teacher_end: 1000.0,
-            teacher_relabels: 0,
+            teacher_relabels: 2,
             teacher_iterations: 300,
             regularizer_batch: 64,
         }
