@@ -351,7 +351,6 @@ impl IkInference {
     }
 }
 
-#[inline(always)]
 /// Pelvis-relative positions of the 22 body joints of one pose (`22 x 3` rotation vectors,
 /// joint 0 the root orientation) on rest offsets `22 x 3`: the human FK of
 /// [`crate::ik::network::body_positions`], per pose in f64 (a few hundred flops, ~2 % of the
@@ -381,6 +380,7 @@ pub(crate) fn body_positions(pose: &[f32], offsets: &[f32]) -> [[f32; 3]; T] {
     out
 }
 
+#[inline(always)]
 fn splat(a: f32) -> V {
     [a; CHUNK]
 }
