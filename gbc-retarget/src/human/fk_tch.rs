@@ -67,7 +67,8 @@ pub fn parametric_offsets(height: &Tensor, scales: &Tensor) -> Tensor {
 }
 
 /// Global joint positions `[B, J, 3]` from axis-angle `[B, J, 3]`, root translation `[B, 3]`
-/// and offsets `[J, 3]` (shared) or `[B, J, 3]` (per sample).
+/// and offsets `[J, 3]` (shared) or `[B, J, 3]` (per sample). `J` may be a prefix of the
+/// SMPL+H joints (22: the body), since every joint's parent comes before it.
 pub fn forward_kinematics(axis_angle: &Tensor, root: &Tensor, offsets: &Tensor) -> Tensor {
     forward_kinematics_full(axis_angle, root, offsets).0
 }
@@ -78,20 +79,19 @@ pub fn forward_kinematics_full(
     root: &Tensor,
     offsets: &Tensor,
 ) -> (Tensor, Tensor) {
-    let b = axis_angle.size()[0];
+    let (b, n) = (axis_angle.size()[0], axis_angle.size()[1]);
+    debug_assert!(n as usize <= NUM_JOINTS);
     let local = rodrigues(axis_angle); // [B, J, 3, 3]
     let offsets = if offsets.dim() == 2 {
-        offsets
-            .unsqueeze(0)
-            .expand([b, NUM_JOINTS as i64, 3], false)
+        offsets.unsqueeze(0).expand([b, n, 3], false)
     } else {
         offsets.shallow_clone()
     };
-    let mut rot: Vec<Tensor> = Vec::with_capacity(NUM_JOINTS);
-    let mut pos: Vec<Tensor> = Vec::with_capacity(NUM_JOINTS);
+    let mut rot: Vec<Tensor> = Vec::with_capacity(n as usize);
+    let mut pos: Vec<Tensor> = Vec::with_capacity(n as usize);
     rot.push(local.select(1, 0));
     pos.push(root.shallow_clone());
-    for j in 1..NUM_JOINTS {
+    for j in 1..n as usize {
         let p = parent(j).unwrap_or(0);
         let off = offsets.select(1, j as i64).unsqueeze(-1); // [B, 3, 1]
         let pj = &pos[p] + rot[p].matmul(&off).squeeze_dim(-1);

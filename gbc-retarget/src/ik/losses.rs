@@ -92,6 +92,12 @@ pub struct IkLosses {
     /// Per `single` joint, the angle where the robot's limb is straight and the sign of
     /// flexion (`SingleDofForm::Limb`).
     pub single_straight: Vec<(f64, f64)>,
+    /// `single` and `single_straight` as tensors: robot DoFs, human joints `[S]`, straight
+    /// angles and flexion signs `[S]`.
+    single_dof_index: Tensor,
+    single_joint_index: Tensor,
+    single_zero: Tensor,
+    single_sign: Tensor,
 }
 
 /// Index of each body joint's sagittal mirror (`L_*` <-> `R_*`).
@@ -194,6 +200,18 @@ impl IkLosses {
             .iter()
             .map(|&(d, _)| straight_limb(robot, &fk, &map, d))
             .collect::<Result<Vec<_>>>()?;
+        let index = |f: &dyn Fn(&(usize, usize)) -> usize| {
+            let v: Vec<i64> = single.iter().map(|x| f(x) as i64).collect();
+            Tensor::from_slice(&v).to_device(device)
+        };
+        let single_dof_index = index(&|x| x.0);
+        let single_joint_index = index(&|x| x.1);
+        let column = |f: &dyn Fn(&(f64, f64)) -> f64| {
+            let v: Vec<f32> = single_straight.iter().map(|x| f(x) as f32).collect();
+            Tensor::from_slice(&v).to_device(device)
+        };
+        let single_zero = column(&|x| x.0);
+        let single_sign = column(&|x| x.1);
         Ok(IkLosses {
             fk,
             map,
@@ -208,6 +226,10 @@ impl IkLosses {
             single,
             single_bone,
             single_straight,
+            single_dof_index,
+            single_joint_index,
+            single_zero,
+            single_sign,
         })
     }
 
@@ -306,19 +328,12 @@ impl IkLosses {
         if self.single.is_empty() {
             return q.sum(Kind::Float) * 0.0;
         }
-        let dofs: Vec<i64> = self.single.iter().map(|&(d, _)| d as i64).collect();
-        let hum: Vec<i64> = self.single.iter().map(|&(_, h)| h as i64).collect();
-        let dev = q.device();
-        let q = q.index_select(1, &Tensor::from_slice(&dofs).to_device(dev));
+        let q = q.index_select(1, &self.single_dof_index);
         let qd = match form {
             SingleDofForm::Paper => q.abs(),
-            SingleDofForm::Limb => {
-                let z: Vec<f32> = self.single_straight.iter().map(|s| s.0 as f32).collect();
-                let s: Vec<f32> = self.single_straight.iter().map(|s| s.1 as f32).collect();
-                (q - Tensor::from_slice(&z).to_device(dev)) * Tensor::from_slice(&s).to_device(dev)
-            }
+            SingleDofForm::Limb => (q - &self.single_zero) * &self.single_sign,
         };
-        let aa = pose.index_select(1, &Tensor::from_slice(&hum).to_device(dev));
+        let aa = pose.index_select(1, &self.single_joint_index);
         // The pose is the network's input: no gradient is wanted through the target.
         let th = tch::no_grad(|| match form {
             SingleDofForm::Paper => aa

@@ -11,8 +11,8 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Kind, Tensor};
 
-use crate::human::fk_tch::rodrigues;
-use crate::human::skeleton::{NUM_BODY_JOINTS, parent};
+use crate::human::fk_tch::forward_kinematics;
+use crate::human::skeleton::NUM_BODY_JOINTS;
 
 /// Architecture of the IK network.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -465,23 +465,10 @@ impl IkNetwork {
 }
 
 /// Positions `[B, 22, 3]` of the body joints relative to the pelvis for poses `[B, 22, 3]`
-/// (joint 0 the root orientation) on rest offsets `[22, 3]`: human FK over the body chain.
+/// (joint 0 the root orientation) on rest offsets `[22, 3]`: human FK with the root at zero.
 pub fn body_positions(pose: &Tensor, offsets: &Tensor) -> Tensor {
-    let b = pose.size()[0];
-    let local = rodrigues(&pose.to_kind(offsets.kind())); // [B, 22, 3, 3]
-    let mut rot: Vec<Tensor> = Vec::with_capacity(NUM_BODY_JOINTS);
-    let mut pos: Vec<Tensor> = Vec::with_capacity(NUM_BODY_JOINTS);
-    rot.push(local.select(1, 0));
-    pos.push(Tensor::zeros([b, 3], (offsets.kind(), offsets.device())));
-    for j in 1..NUM_BODY_JOINTS {
-        let p = parent(j).unwrap_or(0);
-        let off = offsets.select(0, j as i64); // [3]
-        let pj = &pos[p] + rot[p].matmul(&off);
-        let rj = rot[p].matmul(&local.select(1, j as i64));
-        pos.push(pj);
-        rot.push(rj);
-    }
-    Tensor::stack(&pos, 1)
+    let root = Tensor::zeros([pose.size()[0], 3], (offsets.kind(), offsets.device()));
+    forward_kinematics(&pose.to_kind(offsets.kind()), &root, offsets)
 }
 
 /// Number of trainable parameters in a var store.
