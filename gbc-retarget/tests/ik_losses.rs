@@ -536,3 +536,41 @@ fn checkpoint_without_tokens_loads_as_rotation_tokens() {
         .double_value(&[]);
     assert!(d < 1e-7, "{d}");
 }
+
+/// The jitter figure of `retarget eval`: a parabola's second derivative, per clip, with no
+/// difference taken across the boundary between two clips.
+#[test]
+fn accel_rms_is_the_second_derivative_within_each_clip() {
+    use gbc_retarget::ik::train::accel_rms;
+    let clip = |n: i64, fps: f64, a: f64, offset: f64| {
+        let t = Tensor::arange(n, (Kind::Double, Device::Cpu)) / fps;
+        (t.square() * (0.5 * a) + offset)
+            .view([n, 1, 1])
+            .repeat([1, 2, 3])
+    };
+    // 3 rad/s^2 at 30 fps, then -4 rad/s^2 at 120 fps far away (a jump between the clips).
+    let x = Tensor::cat(&[clip(10, 30.0, 3.0, 0.0), clip(20, 120.0, -4.0, 50.0)], 0);
+    let got = accel_rms(&x, &[(10, 30.0), (20, 120.0)]).unwrap();
+    let want = ((8.0 * 9.0 + 18.0 * 16.0) / 26.0f64).sqrt();
+    assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+    assert_eq!(accel_rms(&x.narrow(0, 0, 2), &[(2, 30.0)]), None);
+}
+
+/// `train.random_trunk_scale` scales the trunk joints' perturbations only.
+#[test]
+fn random_trunk_scale_touches_the_trunk_only() {
+    use gbc_retarget::ik::dataset::{TRUNK_JOINTS, random_poses};
+    let base = Tensor::zeros([1, 22, 3], (Kind::Float, Device::Cpu));
+    let spread = |trunk: f64| {
+        tch::manual_seed(3);
+        let p = random_poses(&base, 4000, 1.0, trunk, true, false);
+        let std = p.std_dim(0, true, false).mean_dim(-1, false, Kind::Double);
+        Vec::<f64>::try_from(std).unwrap()
+    };
+    let (one, three) = (spread(1.0), spread(3.0));
+    for j in 0..22 {
+        let ratio = if one[j] > 0.0 { three[j] / one[j] } else { 1.0 };
+        let want = if TRUNK_JOINTS.contains(&j) { 3.0 } else { 1.0 };
+        assert!((ratio - want).abs() < 1e-4, "joint {j}: {ratio} vs {want}");
+    }
+}

@@ -295,6 +295,20 @@ fn run() -> Result<i32> {
                 losses.sensitivity(&model.net, &te.pose, &q, w.noise_std)
             });
             table["test_sensitivity"] = sens.mean(tch::Kind::Double).double_value(&[]).into();
+            // Jitter along the input clips: RMS joint acceleration of the raw answer (before
+            // the pipeline's filters), beside the input pose's own (joint 0, the root, is
+            // canonical there), in rad/s^2.
+            let spans: Vec<(i64, f64)> = clips
+                .iter()
+                .map(|c| (c.num_frames() as i64, c.fps))
+                .collect();
+            let jitter = gbc_retarget::ik::train::accel_rms;
+            if let Some(a) = jitter(&te_q, &spans) {
+                table["test_accel_rms_rad_s2"] = a.into();
+            }
+            if let Some(a) = jitter(&te.pose.narrow(1, 1, 21), &spans) {
+                table["test_input_accel_rms_rad_s2"] = a.into();
+            }
             if floor {
                 // Per-frame optimisation from the network's answer: what the mapping table and
                 // the calibration allow at all.

@@ -99,17 +99,36 @@ pub fn joint_noise_std(hinges: bool) -> [[f64; 3]; NUM_BODY_JOINTS] {
     ]
 }
 
+/// The trunk's body joints: spine1-3, neck, collars and head. The procedural library keeps
+/// them near zero; real mocap bends them 0.3-0.5 rad against each other.
+pub const TRUNK_JOINTS: [usize; 7] = [3, 6, 9, 12, 13, 14, 15];
+
 /// `n` random poses: a random base pose from `base` perturbed by Gaussian noise per joint and
-/// axis ([`joint_noise_std`] times `scale`; with `spread`, times a per-pose factor uniform in
-/// [0, 2), which covers both the neighbourhood of real motion and poses far from it at the
-/// same mean spread). Uses the global tch generator (seed it first).
-pub fn random_poses(base: &Tensor, n: i64, scale: f64, hinges: bool, spread: bool) -> Tensor {
+/// axis ([`joint_noise_std`] times `scale`, the [`TRUNK_JOINTS`]' also times `trunk_scale`;
+/// with `spread`, times a per-pose factor uniform in [0, 2), which covers both the
+/// neighbourhood of real motion and poses far from it at the same mean spread). Uses the
+/// global tch generator (seed it first).
+pub fn random_poses(
+    base: &Tensor,
+    n: i64,
+    scale: f64,
+    trunk_scale: f64,
+    hinges: bool,
+    spread: bool,
+) -> Tensor {
     let nb = base.size()[0];
     let idx = Tensor::randint(nb, [n], (Kind::Int64, Device::Cpu));
     let flat: Vec<f32> = joint_noise_std(hinges)
         .iter()
-        .flatten()
-        .map(|s| (s * scale) as f32)
+        .enumerate()
+        .flat_map(|(j, s)| {
+            let k = if TRUNK_JOINTS.contains(&j) {
+                scale * trunk_scale
+            } else {
+                scale
+            };
+            s.map(|s| (s * k) as f32)
+        })
         .collect();
     let std = Tensor::from_slice(&flat).view([1, NUM_BODY_JOINTS as i64, 3]);
     let spread = if spread {

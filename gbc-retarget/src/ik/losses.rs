@@ -34,7 +34,10 @@ pub struct LossWeights {
     /// Standard deviation of the input noise of `L_disturb` (rad).
     pub noise_std: f64,
     /// Sensitivity (rad of output per rad of input noise) that `L_disturb` leaves free; 0 is
-    /// the paper's form, which penalises any response to the input.
+    /// the paper's form, which penalises any response to the input. Default 1 (the output
+    /// may move as far as the input): IK needs a sensitivity near that (~0.8 rad/rad), and
+    /// the plain ratio was the largest term of the objective, pulling the fit off the targets
+    /// (H1-2 validation 0.070 -> 0.058 m, CMU 0.055 -> 0.042 m; docs/experiments.md).
     pub disturb_margin: f64,
     /// How `L_single` relates a robot hinge to the human joint.
     pub single_dof_form: SingleDofForm,
@@ -66,7 +69,7 @@ impl Default for LossWeights {
             sym: 1000.0,
             single_dof: 100.0,
             noise_std: 0.02,
-            disturb_margin: 0.0,
+            disturb_margin: 1.0,
             single_dof_form: SingleDofForm::Limb,
         }
     }

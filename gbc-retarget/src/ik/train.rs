@@ -35,6 +35,8 @@ pub struct TrainConfig {
     pub random_poses: i64,
     /// Scale of the random perturbations ([`super::dataset::joint_noise_std`]).
     pub random_scale: f64,
+    /// Extra factor on the trunk joints' perturbations ([`super::dataset::TRUNK_JOINTS`]).
+    pub random_trunk_scale: f64,
     /// Knee and elbow noise about their hinge axes only.
     pub random_hinges: bool,
     /// A per-pose noise factor uniform in [0, 2) instead of 1.
@@ -90,6 +92,7 @@ impl Default for TrainConfig {
             // 0.045 / 0.023, 0.096 (G1: 0.042 / 0.021, 0.094 -> 0.040 / 0.024, 0.080).
             random_poses: 12000,
             random_scale: 1.0,
+            random_trunk_scale: 1.0,
             random_hinges: true,
             random_spread: false,
             random_arm_fraction: 0.5,
@@ -352,6 +355,26 @@ pub fn end_effector_errors(
     end_effector_errors_of(robot, losses, &model.predict(&set.pose), &set.target)
 }
 
+/// RMS second derivative (units per s^2, per element) of the rows of `x` `[N, ...]`, which
+/// hold clips one after another, each `(frames, fps)` of `clips`: the jitter of a signal along
+/// time. `None` when no clip has three frames.
+pub fn accel_rms(x: &Tensor, clips: &[(i64, f64)]) -> Option<f64> {
+    let x = x.flatten(1, -1).to_kind(Kind::Double);
+    let (mut sq, mut n, mut start) = (0.0, 0.0, 0i64);
+    for &(len, fps) in clips {
+        if len >= 3 {
+            let c = x.narrow(0, start, len);
+            let a = (c.narrow(0, 2, len - 2) - c.narrow(0, 1, len - 2) * 2.0
+                + c.narrow(0, 0, len - 2))
+                * (fps * fps);
+            sq += a.square().sum(Kind::Double).double_value(&[]);
+            n += ((len - 2) * x.size()[1]) as f64;
+        }
+        start += len;
+    }
+    (n > 0.0).then(|| (sq / n).sqrt())
+}
+
 /// Per-frame per-end-effector position errors `[N * E]` of joint positions `q` `[N, dof]`
 /// against the targets `[N, P, 3]` of a pose set.
 pub fn end_effector_errors_of(
@@ -455,6 +478,7 @@ pub fn build_datasets(
         &base,
         cfg.random_poses,
         cfg.random_scale,
+        cfg.random_trunk_scale,
         cfg.random_hinges,
         cfg.random_spread,
     );
