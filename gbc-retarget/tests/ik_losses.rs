@@ -574,3 +574,42 @@ fn random_trunk_scale_touches_the_trunk_only() {
         assert!((ratio - want).abs() < 1e-4, "joint {j}: {ratio} vs {want}");
     }
 }
+
+/// `train.random_pelvis_tilt` turns the pelvis frame alone: both hips and spine1 get one
+/// common extra rotation about the pelvis's x and z axes, every other joint is untouched.
+#[test]
+fn pelvis_tilt_turns_the_pelvis_children_together() {
+    use gbc_retarget::human::frames::{axis_angle_to_quat, quat_to_axis_angle};
+    use gbc_retarget::ik::dataset::with_pelvis_tilt;
+    tch::manual_seed(8);
+    let n = 3000;
+    let pose = Tensor::randn([n, 22, 3], (Kind::Float, Device::Cpu)) * 0.4;
+    let tilted = with_pelvis_tilt(&pose, 0.2);
+    let (a, b) = (flat(&pose), flat(&tilted));
+    let v = |s: &[f64], i: usize, j: usize| {
+        let k = (i * 22 + j) * 3;
+        glam::DVec3::new(s[k], s[k + 1], s[k + 2])
+    };
+    let mut sq = glam::DVec3::ZERO;
+    for i in 0..n as usize {
+        for j in (0..22).filter(|j| ![1, 2, 3].contains(j)) {
+            assert_eq!(v(&a, i, j), v(&b, i, j), "pose {i} joint {j}");
+        }
+        let turn = |j| axis_angle_to_quat(v(&b, i, j)) * axis_angle_to_quat(v(&a, i, j)).inverse();
+        let t = turn(1);
+        for j in [2, 3] {
+            assert!(
+                t.dot(turn(j)).abs() > 1.0 - 1e-5,
+                "pose {i}: joint {j} turned otherwise"
+            );
+        }
+        let t = quat_to_axis_angle(t);
+        assert!(t.y.abs() < 1e-4, "pose {i}: tilt {t} has a yaw part");
+        sq += t * t;
+    }
+    let std = (sq / n as f64).map(f64::sqrt);
+    assert!(
+        (std.x - 0.2).abs() < 0.015 && (std.z - 0.2).abs() < 0.015,
+        "{std}"
+    );
+}

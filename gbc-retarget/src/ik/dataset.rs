@@ -173,6 +173,35 @@ pub fn with_arm_range_of_motion(pose: &Tensor) -> Tensor {
     out
 }
 
+/// `pose` `[N, 22, 3]` with the pelvis tilted against the body: the local rotations of the
+/// pelvis's children (both hips and spine1) turned by one random rotation about the pelvis's
+/// lateral (x) and forward (z) axes, normal with `std` rad on each. The legs and the trunk
+/// keep their shape and the pelvis frame alone turns, as in real mocap, where the pelvis
+/// tilts 10-20 degrees against the legs and trunk (CMU 131_01) while the procedural library
+/// keeps it aligned with them. Uses the global tch generator.
+pub fn with_pelvis_tilt(pose: &Tensor, std: f64) -> Tensor {
+    use crate::human::frames::{axis_angle_to_quat, quat_to_axis_angle};
+    use crate::human::skeleton::joint::{L_HIP, R_HIP, SPINE1};
+    use glam::DVec3;
+    let n = pose.size()[0];
+    let axes = Tensor::from_slice(&[std as f32, 0.0, std as f32]).view([1, 3]);
+    let tilt = Tensor::randn([n, 3], (Kind::Float, Device::Cpu)) * axes;
+    // Contiguous 1-D f32 tensors: the conversions cannot fail.
+    let tilt = Vec::<f32>::try_from(tilt.reshape([-1])).expect("f32 tilt");
+    let mut flat = Vec::<f32>::try_from(pose.to_kind(Kind::Float).reshape([-1])).expect("f32 pose");
+    let v = |s: &[f32]| DVec3::new(s[0] as f64, s[1] as f64, s[2] as f64);
+    let stride = 3 * NUM_BODY_JOINTS;
+    for (p, t) in flat.chunks_exact_mut(stride).zip(tilt.chunks_exact(3)) {
+        let t = axis_angle_to_quat(v(t));
+        for j in [L_HIP, R_HIP, SPINE1] {
+            let r = &mut p[3 * j..3 * j + 3];
+            let turned = quat_to_axis_angle(t * axis_angle_to_quat(v(r)));
+            r.copy_from_slice(&turned.as_vec3().to_array());
+        }
+    }
+    Tensor::from_slice(&flat).view([n, NUM_BODY_JOINTS as i64, 3])
+}
+
 /// Targets `[N, P, 3]` of poses `[N, 22, 3]` under a calibration, in chunks.
 pub fn targets(pose: &Tensor, cal: &Calibration, map: &MappingIndex) -> Tensor {
     tch::no_grad(|| {

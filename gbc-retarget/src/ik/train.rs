@@ -10,7 +10,9 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
-use super::dataset::{PoseSet, clip_poses, pose_set, random_poses, with_arm_range_of_motion};
+use super::dataset::{
+    PoseSet, clip_poses, pose_set, random_poses, with_arm_range_of_motion, with_pelvis_tilt,
+};
 use super::inference::IkInference;
 use super::losses::{IkLosses, LossWeights};
 use super::network::{IkNetwork, NetworkConfig, num_parameters};
@@ -37,6 +39,9 @@ pub struct TrainConfig {
     pub random_scale: f64,
     /// Extra factor on the trunk joints' perturbations ([`super::dataset::TRUNK_JOINTS`]).
     pub random_trunk_scale: f64,
+    /// Std (rad) of a tilt of the pelvis against the legs and trunk given to every random
+    /// pose ([`super::dataset::with_pelvis_tilt`]); 0 leaves the library's alignment.
+    pub random_pelvis_tilt: f64,
     /// Knee and elbow noise about their hinge axes only.
     pub random_hinges: bool,
     /// A per-pose noise factor uniform in [0, 2) instead of 1.
@@ -93,6 +98,7 @@ impl Default for TrainConfig {
             random_poses: 12000,
             random_scale: 1.0,
             random_trunk_scale: 1.0,
+            random_pelvis_tilt: 0.0,
             random_hinges: true,
             random_spread: false,
             random_arm_fraction: 0.5,
@@ -487,6 +493,11 @@ pub fn build_datasets(
     let rand = if n_arm > 0 {
         let arms = with_arm_range_of_motion(&rand.narrow(0, 0, n_arm));
         Tensor::cat(&[arms, rand.narrow(0, n_arm, cfg.random_poses - n_arm)], 0)
+    } else {
+        rand
+    };
+    let rand = if cfg.random_pelvis_tilt > 0.0 {
+        with_pelvis_tilt(&rand, cfg.random_pelvis_tilt)
     } else {
         rand
     };
