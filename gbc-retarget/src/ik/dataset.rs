@@ -101,7 +101,10 @@ pub fn joint_noise_std(hinges: bool) -> [[f64; 3]; NUM_BODY_JOINTS] {
 
 /// The trunk's body joints: spine1-3, neck, collars and head. The procedural library keeps
 /// them near zero; real mocap bends them 0.3-0.5 rad against each other.
-pub const TRUNK_JOINTS: [usize; 7] = [3, 6, 9, 12, 13, 14, 15];
+pub const TRUNK_JOINTS: [usize; 7] = {
+    use crate::human::skeleton::joint::*;
+    [SPINE1, SPINE2, SPINE3, NECK, L_COLLAR, R_COLLAR, HEAD]
+};
 
 /// `n` random poses: a random base pose from `base` perturbed by Gaussian noise per joint and
 /// axis ([`joint_noise_std`] times `scale`, the [`TRUNK_JOINTS`]' also times `trunk_scale`;
