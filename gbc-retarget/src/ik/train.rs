@@ -80,10 +80,13 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            // With the arms over their range of motion, 6,000 steps reach the goal (H1-2 held-out
-            // 0.039 / 0.015 m; 3,000: 0.045 / 0.023) in ~11 minutes on one thread.
+            // With the arms over their range of motion, 6,000 steps reach the goal on the
+            // held-out library clips (H1-2 0.027 / 0.019 m) in ~15-23 minutes on one thread.
             steps: 6000,
-            batch_size: 256,
+            // 512 against 256 (H1-2, docs/experiments.md): validation 0.058 -> 0.057 m, the
+            // CMU clip 0.042 / 0.037 -> 0.038 / 0.030, for 1.35x the training time; 9,000
+            // steps of 256 were no better than 6,000.
+            batch_size: 512,
             // Through the FK the fit is learning-rate bound: 500 steps reach 0.26 / 0.18 / 0.10 m
             // (training poses) at 5e-4 / 2e-3 / 1.5e-2; 4e-2 is no better.
             lr: 1.5e-2,
