@@ -505,36 +505,47 @@ fn cpu_inference_is_deterministic_across_threads_and_batches() {
 fn checkpoint_without_tokens_loads_as_rotation_tokens() {
     use gbc_retarget::ik::network::Tokens;
     let r = robot("h1_2");
-    let mut cfg = IkConfig::default();
-    cfg.network.tokens = Tokens::Rotation;
-    let model = IkModel::new(&r, quick_cal(&r), cfg);
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("old.safetensors");
-    model.save(&path).unwrap();
-    // Drop the key from the config in the safetensors header (8-byte length, then JSON).
-    let bytes = std::fs::read(&path).unwrap();
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-    let meta = &mut header["__metadata__"]["config"];
-    let mut config: serde_json::Value = serde_json::from_str(meta.as_str().unwrap()).unwrap();
-    assert!(config["network"]["tokens"].is_string());
-    config["network"].as_object_mut().unwrap().remove("tokens");
-    *meta = config.to_string().into();
-    let h = serde_json::to_vec(&header).unwrap();
-    let mut out = (h.len() as u64).to_le_bytes().to_vec();
-    out.extend_from_slice(&h);
-    out.extend_from_slice(&bytes[8 + n..]);
-    std::fs::write(&path, out).unwrap();
+    // Before `tokens`: no key (rotation vectors), or commit 1477130's `input_positions`.
+    for (tokens, old_key) in [
+        (Tokens::Rotation, None),
+        (Tokens::Rotation, Some(false)),
+        (Tokens::RotationPosition, Some(true)),
+    ] {
+        let mut cfg = IkConfig::default();
+        cfg.network.tokens = tokens;
+        let model = IkModel::new(&r, quick_cal(&r), cfg);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.safetensors");
+        model.save(&path).unwrap();
+        // Rewrite the config in the safetensors header (8-byte length, then JSON).
+        let bytes = std::fs::read(&path).unwrap();
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        let meta = &mut header["__metadata__"]["config"];
+        let mut config: serde_json::Value = serde_json::from_str(meta.as_str().unwrap()).unwrap();
+        assert!(config["network"]["tokens"].is_string());
+        let net = config["network"].as_object_mut().unwrap();
+        net.remove("tokens");
+        if let Some(b) = old_key {
+            net.insert("input_positions".into(), b.into());
+        }
+        *meta = config.to_string().into();
+        let h = serde_json::to_vec(&header).unwrap();
+        let mut out = (h.len() as u64).to_le_bytes().to_vec();
+        out.extend_from_slice(&h);
+        out.extend_from_slice(&bytes[8 + n..]);
+        std::fs::write(&path, out).unwrap();
 
-    let back = IkModel::load(&path, &r).unwrap();
-    assert_eq!(back.config.network.tokens, Tokens::Rotation);
-    tch::manual_seed(8);
-    let pose = Tensor::randn([5, 22, 3], (Kind::Float, Device::Cpu)) * 0.4;
-    let d = (model.predict(&pose) - back.predict(&pose))
-        .abs()
-        .max()
-        .double_value(&[]);
-    assert!(d < 1e-7, "{d}");
+        let back = IkModel::load(&path, &r).unwrap();
+        assert_eq!(back.config.network.tokens, tokens, "{old_key:?}");
+        tch::manual_seed(8);
+        let pose = Tensor::randn([5, 22, 3], (Kind::Float, Device::Cpu)) * 0.4;
+        let d = (model.predict(&pose) - back.predict(&pose))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(d < 1e-7, "{old_key:?}: {d}");
+    }
 }
 
 /// The jitter figure of `retarget eval`: a parabola's second derivative, per clip, with no

@@ -292,9 +292,16 @@ impl IkModel {
         let mut config: serde_json::Value = serde_json::from_str(&get("config")?)
             .map_err(|e| bad("metadata.config", e.to_string()))?;
         // Checkpoints from before `network.tokens` embedded the paper's rotation vectors (a
-        // config without the key means today's default, the position).
+        // config without the key means today's default, the position), or with
+        // `input_positions = true` (one commit) the rotation and then the position.
         if let Some(net) = config.get_mut("network").and_then(|n| n.as_object_mut()) {
-            net.entry("tokens").or_insert_with(|| "rotation".into());
+            let both = net.remove("input_positions").and_then(|v| v.as_bool());
+            let old = if both == Some(true) {
+                "rotation_position"
+            } else {
+                "rotation"
+            };
+            net.entry("tokens").or_insert_with(|| old.into());
         }
         let config: IkConfig =
             serde_json::from_value(config).map_err(|e| bad("metadata.config", e.to_string()))?;
