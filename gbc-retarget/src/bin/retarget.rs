@@ -7,7 +7,8 @@
 //!   (`<robot>.learning_curve.png`), and prints train / val / held-out errors as JSON.
 //! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
 //!   `input` is what `run` takes (a BVH or AMASS `.npz` file, a folder, library clips). `floor=true` adds the errors of
-//!   per-frame optimisation IK (`val_floor`, `test_floor`): what the mapping table allows.
+//!   per-frame optimisation IK (`val_floor`, `test_floor`, `floor_iterations=N` Adam steps from
+//!   the network's answer, default 300): what the mapping table allows, and its jitter.
 //!
 //! - `replay [dataset=DIR] [clip=NAME,...|clip=FILE.safetensors] [backend=rapier|mujoco]`:
 //!   kinematic replay of dataset clips (default dataset `datasets/<robot>`) in the simulator (`gbc_envs::replay`), one JSON line per clip (contact consistency,
@@ -119,6 +120,12 @@ fn run() -> Result<i32> {
     let input = args.take_string("input");
     let udp = args.take_string("udp");
     let floor = args.take_string("floor").is_some_and(|v| v == "true");
+    let floor_iterations = match args.take_string("floor_iterations") {
+        Some(v) => v.parse::<usize>().map_err(|_| {
+            anyhow::anyhow!("`floor_iterations={v}`: expected a whole number of iterations")
+        })?,
+        None => OptimizeConfig::default().iterations,
+    };
     let dataset = args.take_string("dataset").map(PathBuf::from);
     let clip_names = args.take_string("clip");
     let backend = args.take_string("backend");
@@ -313,11 +320,20 @@ fn run() -> Result<i32> {
                 // Per-frame optimisation from the network's answer: what the mapping table and
                 // the calibration allow at all.
                 let va_q = model.predict(&va.pose);
-                let cfg = OptimizeConfig::default();
+                let cfg = OptimizeConfig {
+                    iterations: floor_iterations,
+                    ..Default::default()
+                };
                 for (name, set, init) in [("val_floor", &va, va_q), ("test_floor", &te, te_q)] {
                     let q = optimize(&robot, &losses, w, set, Some(&init), &cfg)?;
                     let e = end_effector_errors_of(&robot, &losses, &q, &set.target)?;
                     table[name] = serde_json::to_value(ErrorStats::of(&e, set.len()))?;
+                    if name == "test_floor"
+                        && let Some(a) = jitter(&q, &spans)
+                    {
+                        // Frame-by-frame solves do not know their neighbours: their jitter.
+                        table["test_floor_accel_rms_rad_s2"] = a.into();
+                    }
                 }
             }
             println!("{table}");
