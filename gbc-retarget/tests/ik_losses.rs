@@ -624,3 +624,35 @@ fn pelvis_tilt_turns_the_pelvis_children_together() {
         "{std}"
     );
 }
+
+/// `train.random_trunk_lean` turns spine1 alone, about the pelvis's x and z axes, at the given
+/// spread; the legs and every other joint's local rotation are untouched.
+#[test]
+fn trunk_lean_turns_spine1_alone() {
+    use gbc_retarget::human::frames::{axis_angle_to_quat, quat_to_axis_angle};
+    use gbc_retarget::ik::dataset::with_trunk_lean;
+    tch::manual_seed(9);
+    let n = 3000;
+    let pose = Tensor::randn([n, 22, 3], (Kind::Float, Device::Cpu)) * 0.4;
+    let leaned = with_trunk_lean(&pose, 0.3);
+    let (a, b) = (flat(&pose), flat(&leaned));
+    let v = |s: &[f64], i: usize, j: usize| {
+        let k = (i * 22 + j) * 3;
+        glam::DVec3::new(s[k], s[k + 1], s[k + 2])
+    };
+    let mut sq = glam::DVec3::ZERO;
+    for i in 0..n as usize {
+        for j in (0..22).filter(|&j| j != 3) {
+            assert_eq!(v(&a, i, j), v(&b, i, j), "pose {i} joint {j}");
+        }
+        let t = axis_angle_to_quat(v(&b, i, 3)) * axis_angle_to_quat(v(&a, i, 3)).inverse();
+        let t = quat_to_axis_angle(t);
+        assert!(t.y.abs() < 1e-4, "pose {i}: lean {t} has a yaw part");
+        sq += t * t;
+    }
+    let std = (sq / n as f64).map(f64::sqrt);
+    assert!(
+        (std.x - 0.3).abs() < 0.02 && (std.z - 0.3).abs() < 0.02,
+        "{std}"
+    );
+}

@@ -183,8 +183,26 @@ pub fn with_arm_range_of_motion(pose: &Tensor) -> Tensor {
 /// tilts 10-20 degrees against the legs and trunk (CMU 131_01) while the procedural library
 /// keeps it aligned with them. Uses the global tch generator.
 pub fn with_pelvis_tilt(pose: &Tensor, std: f64) -> Tensor {
-    use crate::human::frames::{axis_angle_to_quat, quat_to_axis_angle};
     use crate::human::skeleton::joint::{L_HIP, R_HIP, SPINE1};
+    turn_in_pelvis_frame(pose, std, &[L_HIP, R_HIP, SPINE1])
+}
+
+/// `pose` `[N, 22, 3]` with the upper body leaning against the pelvis: spine1's local rotation
+/// turned by a random rotation about the pelvis's lateral (x) and forward (z) axes, normal
+/// with `std` rad on each, so that the shoulders, arms and head move together while the legs
+/// stay. In the procedural library the shoulders sit at one place in the pelvis frame, so the
+/// network can read the needed robot elbow from the human elbow's bend; real mocap leans the
+/// trunk back and forth (CMU 131_01, standing: the shoulders 9 cm further back than the
+/// library puts them), and then only the wrist's place tells. Uses the global tch
+/// generator.
+pub fn with_trunk_lean(pose: &Tensor, std: f64) -> Tensor {
+    turn_in_pelvis_frame(pose, std, &[crate::human::skeleton::joint::SPINE1])
+}
+
+/// The local rotations of `joints` (children of the pelvis) turned by one random rotation per
+/// pose about the pelvis's x and z axes, normal with `std` rad on each.
+fn turn_in_pelvis_frame(pose: &Tensor, std: f64, joints: &[usize]) -> Tensor {
+    use crate::human::frames::{axis_angle_to_quat, quat_to_axis_angle};
     use glam::DVec3;
     let n = pose.size()[0];
     let axes = Tensor::from_slice(&[std as f32, 0.0, std as f32]).view([1, 3]);
@@ -196,7 +214,7 @@ pub fn with_pelvis_tilt(pose: &Tensor, std: f64) -> Tensor {
     let stride = 3 * NUM_BODY_JOINTS;
     for (p, t) in flat.chunks_exact_mut(stride).zip(tilt.chunks_exact(3)) {
         let t = axis_angle_to_quat(v(t));
-        for j in [L_HIP, R_HIP, SPINE1] {
+        for &j in joints {
             let r = &mut p[3 * j..3 * j + 3];
             let turned = quat_to_axis_angle(t * axis_angle_to_quat(v(r)));
             r.copy_from_slice(&turned.as_vec3().to_array());

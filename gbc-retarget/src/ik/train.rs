@@ -12,6 +12,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::dataset::{
     PoseSet, clip_poses, pose_set, random_poses, with_arm_range_of_motion, with_pelvis_tilt,
+    with_trunk_lean,
 };
 use super::inference::IkInference;
 use super::losses::{IkLosses, LossWeights};
@@ -42,6 +43,9 @@ pub struct TrainConfig {
     /// Std (rad) of a tilt of the pelvis against the legs and trunk given to every random
     /// pose ([`super::dataset::with_pelvis_tilt`]); 0 leaves the library's alignment.
     pub random_pelvis_tilt: f64,
+    /// Std (rad) of a lean of the upper body against the pelvis given to every random pose
+    /// ([`super::dataset::with_trunk_lean`]); 0 leaves the library's posture.
+    pub random_trunk_lean: f64,
     /// Knee and elbow noise about their hinge axes only.
     pub random_hinges: bool,
     /// A per-pose noise factor uniform in [0, 2) instead of 1.
@@ -102,6 +106,7 @@ impl Default for TrainConfig {
             random_scale: 1.0,
             random_trunk_scale: 1.0,
             random_pelvis_tilt: 0.0,
+            random_trunk_lean: 0.0,
             random_hinges: true,
             random_spread: false,
             random_arm_fraction: 0.5,
@@ -503,6 +508,11 @@ pub fn build_datasets(
     let rand = if n_arm > 0 {
         let arms = with_arm_range_of_motion(&rand.narrow(0, 0, n_arm));
         Tensor::cat(&[arms, rand.narrow(0, n_arm, cfg.random_poses - n_arm)], 0)
+    } else {
+        rand
+    };
+    let rand = if cfg.random_trunk_lean > 0.0 {
+        with_trunk_lean(&rand, cfg.random_trunk_lean)
     } else {
         rand
     };
