@@ -30,6 +30,13 @@ pub struct LossWeights {
     pub disturb_start: f64,
     pub disturb_end: f64,
     pub sym: f64,
+    /// Weight of `L_single`; 0 by default, which leaves it off (the term and its forms stay
+    /// one setting away). Where the human shoulder is not where the robot's is (a trunk
+    /// leaned back, as in CMU 131_01), the robot elbow that puts the wrist on its target is
+    /// not bent like the human's, and at the former default of 100 this term outweighed
+    /// `L_dist` and the teacher on the elbows: the network copied the human bend. Without it,
+    /// H1-2's CMU wrists 0.055 / 0.053 -> 0.037 / 0.044 m and the held-out library 0.027 /
+    /// 0.019 -> 0.023 / 0.015 (docs/experiments.md).
     pub single_dof: f64,
     /// Standard deviation of the input noise of `L_disturb` (rad).
     pub noise_std: f64,
@@ -67,7 +74,7 @@ impl Default for LossWeights {
             disturb_start: 100.0,
             disturb_end: 200.0,
             sym: 1000.0,
-            single_dof: 100.0,
+            single_dof: 0.0,
             noise_std: 0.02,
             disturb_margin: 1.0,
             single_dof_form: SingleDofForm::Limb,
