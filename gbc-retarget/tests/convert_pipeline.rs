@@ -4,14 +4,14 @@
 //! The IK network is untrained (the pipeline's plumbing does not depend on its weights) and the
 //! calibration neutral, so the test needs no training.
 
+mod common;
+
 use std::path::Path;
 
 use gbc_core::reference::ReferenceDataset;
 use gbc_core::robot::load_robot;
-use gbc_retarget::calibration::Calibration;
 use gbc_retarget::convert::ConvertConfig;
 use gbc_retarget::convert::pipeline::{RunSpec, run};
-use gbc_retarget::human::skeleton::{HumanSkeleton, NUM_SEGMENTS};
 use gbc_retarget::ik::train::{IkConfig, IkModel};
 use gbc_retarget::motion::amass::write_amass;
 use gbc_retarget::motion::library;
@@ -63,22 +63,7 @@ fn pipeline_converts_reports_failures_and_resumes() {
 
     // An untrained network with a neutral calibration, saved as the checkpoint to use.
     tch::manual_seed(0);
-    let cal = Calibration {
-        robot: robot.desc.name.clone(),
-        alpha: 1.0,
-        height: 1.7,
-        scales: vec![1.0; NUM_SEGMENTS],
-        offsets: HumanSkeleton::default()
-            .offsets
-            .iter()
-            .map(|v| v.to_array())
-            .collect(),
-        max_error: 0.0,
-        mean_error: 0.0,
-        num_poses: 0,
-        pair_max_error: vec![],
-        hash: "test".into(),
-    };
+    let cal = common::neutral_calibration(&robot, 1.0);
     let ckpt = tmp.path().join("ik.safetensors");
     IkModel::new(&robot, cal, IkConfig::default())
         .save(&ckpt)

@@ -2,12 +2,12 @@
 //! optimisation floor and the jitter of both answers. The network is untrained and the
 //! calibration neutral: the figures' plumbing does not depend on the weights.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
 use gbc_core::robot::load_robot;
-use gbc_retarget::calibration::Calibration;
-use gbc_retarget::human::skeleton::{HumanSkeleton, NUM_SEGMENTS};
 use gbc_retarget::ik::train::{IkConfig, IkModel};
 
 #[test]
@@ -19,22 +19,7 @@ fn eval_prints_errors_floor_and_jitter() {
     let robot = load_robot(toml).unwrap();
     let tmp = tempfile::tempdir().unwrap();
     tch::manual_seed(0);
-    let cal = Calibration {
-        robot: robot.desc.name.clone(),
-        alpha: 1.0,
-        height: 1.7,
-        scales: vec![1.0; NUM_SEGMENTS],
-        offsets: HumanSkeleton::default()
-            .offsets
-            .iter()
-            .map(|v| v.to_array())
-            .collect(),
-        max_error: 0.0,
-        mean_error: 0.0,
-        num_poses: 0,
-        pair_max_error: vec![],
-        hash: "test".into(),
-    };
+    let cal = common::neutral_calibration(&robot, 1.0);
     // A small evaluation set: 2,000 random poses instead of 12,000.
     let mut cfg = IkConfig::default();
     cfg.train.random_poses = 2000;

@@ -3,14 +3,15 @@
 //! the field named and leave the filters untouched, and the `retarget stream` CLI answers JSON
 //! lines on stdin with one JSON line per frame, and UDP datagrams with one datagram each.
 
+mod common;
+
 use std::io::Write;
 use std::path::Path;
 use std::process::{Command, Stdio};
 
 use gbc_core::robot::load_robot;
-use gbc_retarget::calibration::Calibration;
 use gbc_retarget::convert::Converter;
-use gbc_retarget::human::skeleton::{HumanSkeleton, NUM_SEGMENTS};
+use gbc_retarget::human::skeleton::HumanSkeleton;
 use gbc_retarget::ik::train::{IkConfig, IkModel};
 use gbc_retarget::motion::library;
 use gbc_retarget::postprocess::moving_average_262;
@@ -28,22 +29,7 @@ fn robot() -> gbc_core::robot::Robot {
 /// weights).
 fn model(robot: &gbc_core::robot::Robot) -> IkModel {
     tch::manual_seed(0);
-    let cal = Calibration {
-        robot: robot.desc.name.clone(),
-        alpha: 0.9,
-        height: 1.7,
-        scales: vec![1.0; NUM_SEGMENTS],
-        offsets: HumanSkeleton::default()
-            .offsets
-            .iter()
-            .map(|v| v.to_array())
-            .collect(),
-        max_error: 0.0,
-        mean_error: 0.0,
-        num_poses: 0,
-        pair_max_error: vec![],
-        hash: "test".into(),
-    };
+    let cal = common::neutral_calibration(robot, 0.9);
     IkModel::new(robot, cal, IkConfig::default())
 }
 

@@ -30,3 +30,25 @@ pub fn quick_cal(r: &Robot) -> Calibration {
     )
     .unwrap()
 }
+
+/// The skeleton's default offsets at global scale `alpha`, with no fit behind them: for tests
+/// whose plumbing does not depend on the calibration.
+pub fn neutral_calibration(r: &Robot, alpha: f64) -> Calibration {
+    use gbc_retarget::human::skeleton::{HumanSkeleton, NUM_SEGMENTS};
+    Calibration {
+        robot: r.desc.name.clone(),
+        alpha,
+        height: 1.7,
+        scales: vec![1.0; NUM_SEGMENTS],
+        offsets: HumanSkeleton::default()
+            .offsets
+            .iter()
+            .map(|v| v.to_array())
+            .collect(),
+        max_error: 0.0,
+        mean_error: 0.0,
+        num_poses: 0,
+        pair_max_error: vec![],
+        hash: "test".into(),
+    }
+}
