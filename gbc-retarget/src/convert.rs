@@ -27,6 +27,7 @@ use crate::error::{Result, RetargetError};
 use crate::human::frames::{SMPL_TO_WORLD, axis_angle_to_quat};
 use crate::ik::IkLosses;
 use crate::ik::dataset::{clip_poses, pose_set};
+use crate::ik::refine::{RefineConfig, Refiner};
 use crate::ik::train::{IkModel, end_effector_pairs};
 use crate::motion::MotionClip;
 use crate::postprocess::{PostprocessConfig, RobotTrajectory, find_cycle, postprocess};
@@ -39,6 +40,9 @@ pub struct ConvertConfig {
     pub signals: SignalOptions,
     /// Also produce the mirrored copy of each clip.
     pub mirror: bool,
+    /// Gauss-Newton refinement of the network's answer (`ik::refine`); `iterations = 0`
+    /// stores the network's answer itself.
+    pub refine: RefineConfig,
 }
 
 /// Default swing-foot clearance of the pipeline (m).
@@ -68,6 +72,7 @@ impl Default for ConvertConfig {
                 ..SignalOptions::default()
             },
             mirror: true,
+            refine: RefineConfig::default(),
         }
     }
 }
@@ -84,6 +89,9 @@ pub struct ClipReport {
     /// End-effector position error of the IK against the calibrated human targets (m).
     pub ee_error_mean_m: f64,
     pub ee_error_max_m: f64,
+    /// The same mean for the network's answer before `refine` (m).
+    #[serde(default)]
+    pub ee_error_network_mean_m: f64,
     /// Frames in contact and touch-downs, per foot (in `feet` order).
     pub contact_frames: Vec<usize>,
     pub touchdowns: Vec<usize>,
@@ -121,6 +129,8 @@ pub struct RawClip {
     pub traj: RobotTrajectory,
     pub ee_error_mean_m: f64,
     pub ee_error_max_m: f64,
+    /// The same mean for the network's answer before refinement.
+    pub ee_error_network_mean_m: f64,
     pub clamped_values: usize,
 }
 
@@ -135,6 +145,7 @@ pub struct Converter<'a> {
     pub upper: Vec<f32>,
     /// Mapping-pair indices of the end effectors (for the error metric).
     pub ee_pairs: Tensor,
+    pub refiner: Refiner,
 }
 
 fn core(name: &str, field: &str, e: gbc_core::CoreError) -> RetargetError {
@@ -157,6 +168,7 @@ type Indexed<R> = Vec<(usize, R)>;
 pub fn par_convert<T, R, F>(
     robot: &Robot,
     model: &IkModel,
+    refine: &RefineConfig,
     items: &[T],
     workers: usize,
     f: F,
@@ -168,7 +180,7 @@ where
 {
     let workers = workers.clamp(1, items.len().max(1));
     if workers == 1 {
-        let conv = Converter::new(robot, model)?;
+        let conv = Converter::new(robot, model, refine)?;
         return Ok(items.iter().map(|x| f(&conv, x)).collect());
     }
     let models = (0..workers)
@@ -186,7 +198,7 @@ where
                     // OpenMP's thread count is per thread: a new thread would start teams of
                     // every core.
                     tch::set_num_threads(1);
-                    let conv = Converter::new(robot, &m)?;
+                    let conv = Converter::new(robot, &m, refine)?;
                     let mut out = vec![];
                     loop {
                         let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -232,8 +244,9 @@ pub(crate) fn dof_limits(robot: &Robot) -> (Vec<f32>, Vec<f32>) {
 }
 
 impl<'a> Converter<'a> {
-    pub fn new(robot: &'a Robot, model: &'a IkModel) -> Result<Self> {
+    pub fn new(robot: &'a Robot, model: &'a IkModel, refine: &RefineConfig) -> Result<Self> {
         let losses = IkLosses::new(robot, tch::Device::Cpu)?;
+        let refiner = Refiner::new(robot, &losses, refine.clone())?;
         let map = MappingIndex::new(robot)?;
         let symmetry = Symmetry::from_resolved(&robot.resolved)
             .map_err(|e| core(&robot.desc.name, "symmetry", e))?;
@@ -258,6 +271,7 @@ impl<'a> Converter<'a> {
             symmetry,
             lower,
             upper,
+            refiner,
         })
     }
 
@@ -269,7 +283,9 @@ impl<'a> Converter<'a> {
         let n = clip.num_frames();
         let nd = self.robot.model.num_dofs();
         let poses = clip_poses(clip, 1);
-        let q_t = self.model.predict(&poses);
+        let set = pose_set(poses, &self.model.calibration, &self.map);
+        let q_net = self.model.predict(&set.pose);
+        let q_t = self.refiner.refine(&q_net, &set.target)?;
         let q: Vec<f32> = Vec::<f32>::try_from(q_t.to_kind(Kind::Float).flatten(0, -1))?;
         let alpha = self.model.calibration.alpha as f32;
         // Robot frame -> SMPL body frame: the canonical (upright, facing +x) pelvis rotation is
@@ -303,22 +319,29 @@ impl<'a> Converter<'a> {
             });
         }
         let clamped = traj.clamp(&self.lower, &self.upper);
-        // End-effector errors of the unclamped prediction (the Table VI metric), reusing it
-        // rather than running the network a second time.
-        let set = pose_set(poses, &self.model.calibration, &self.map);
-        let (mean, max) = tch::no_grad(|| -> Result<(f64, f64)> {
-            let r = self.losses.robot_pairs(self.robot, &q_t)?;
-            let d = (r - &set.target)
-                .index_select(1, &self.ee_pairs)
-                .square()
-                .sum_dim_intlist(-1, false, Kind::Float)
-                .sqrt()
-                .to_kind(Kind::Double);
-            Ok((
-                d.mean(Kind::Double).double_value(&[]),
-                d.max().double_value(&[]),
-            ))
-        })?;
+        // End-effector errors (the Table VI metric) of the answer before the clamp (the
+        // refined one is inside the limits already), and of the network's alone.
+        let ee_errors = |q: &Tensor| {
+            tch::no_grad(|| -> Result<Tensor> {
+                let r = self.losses.robot_pairs(self.robot, q)?;
+                Ok((r - &set.target)
+                    .index_select(1, &self.ee_pairs)
+                    .square()
+                    .sum_dim_intlist(-1, false, Kind::Float)
+                    .sqrt()
+                    .to_kind(Kind::Double))
+            })
+        };
+        let d = ee_errors(&q_t)?;
+        let (mean, max) = (
+            d.mean(Kind::Double).double_value(&[]),
+            d.max().double_value(&[]),
+        );
+        let network_mean = if self.refiner.cfg.iterations > 0 {
+            ee_errors(&q_net)?.mean(Kind::Double).double_value(&[])
+        } else {
+            mean
+        };
         let source = clip.source.as_ref().map_or_else(
             || format!("library:{}", clip.name),
             |p| p.display().to_string(),
@@ -331,6 +354,7 @@ impl<'a> Converter<'a> {
             traj,
             ee_error_mean_m: mean,
             ee_error_max_m: max,
+            ee_error_network_mean_m: network_mean,
             clamped_values: clamped,
         })
     }
@@ -428,6 +452,7 @@ pub fn finish_clip(fin: &Finisher, raw: RawClip, cfg: &ConvertConfig) -> Result<
         duration_s: out.duration_s(),
         ee_error_mean_m: raw.ee_error_mean_m,
         ee_error_max_m: raw.ee_error_max_m,
+        ee_error_network_mean_m: raw.ee_error_network_mean_m,
         contact_frames: info.contact_frames,
         touchdowns: info.touchdowns,
         cycle: out.cycle,

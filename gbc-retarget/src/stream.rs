@@ -1,6 +1,7 @@
 //! Streaming retargeting (paper III-A.3, the online path): human pose frames one at a time ->
-//! robot joint targets, through the IK network (joints clamped to their limits) and the causal
-//! 2:6:2 moving average (one frame of delay, no look-ahead).
+//! robot joint targets, through the IK network and its refinement (`convert.refine`, as
+//! offline; joints inside their limits) and the causal 2:6:2 moving average (one frame of
+//! delay, no look-ahead).
 //!
 //! A frame is one row of an AMASS clip in this crate's [`MotionClip`](crate::MotionClip)
 //! convention: `poses`, the axis-angle rotations of the SMPL joints (66 values for the 22 body
@@ -15,11 +16,15 @@ use glam::{DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use crate::calibration::canonical_root;
+use crate::calibration::{MappingIndex, canonical_root};
 use crate::convert::dof_limits;
 use crate::error::{Result, RetargetError};
+use crate::human::fk::forward_kinematics_quat;
 use crate::human::frames::{SMPL_TO_WORLD, axis_angle_to_quat};
 use crate::human::skeleton::NUM_BODY_JOINTS;
+use crate::human::skeleton::{HumanSkeleton, NUM_JOINTS};
+use crate::ik::IkLosses;
+use crate::ik::refine::{RefineConfig, Refiner};
 use crate::ik::train::IkModel;
 use crate::postprocess::MovingAverage262;
 use gbc_core::robot::description::Robot;
@@ -52,6 +57,10 @@ pub struct RobotFrame {
 /// The streaming retargeter of one robot: the IK network, the filters' state, the limits.
 pub struct Streamer<'a> {
     model: &'a IkModel,
+    map: MappingIndex,
+    /// The calibrated skeleton (before `alpha`), for the refinement's targets.
+    skeleton: HumanSkeleton,
+    refiner: Refiner,
     lower: Vec<f32>,
     upper: Vec<f32>,
     joints: MovingAverage262,
@@ -62,10 +71,18 @@ pub struct Streamer<'a> {
 }
 
 impl<'a> Streamer<'a> {
-    pub fn new(robot: &Robot, model: &'a IkModel) -> Self {
+    pub fn new(robot: &Robot, model: &'a IkModel, refine: &RefineConfig) -> Result<Self> {
         let (lower, upper) = dof_limits(robot);
-        Streamer {
+        let losses = IkLosses::new(robot, tch::Device::Cpu)?;
+        let refiner = Refiner::new(robot, &losses, refine.clone())?;
+        Ok(Streamer {
             model,
+            map: MappingIndex::new(robot)?,
+            skeleton: HumanSkeleton {
+                offsets: std::array::from_fn(|j| DVec3::from_array(model.calibration.offsets[j])),
+                ..HumanSkeleton::default()
+            },
+            refiner,
             lower,
             upper,
             joints: MovingAverage262::new(),
@@ -73,7 +90,7 @@ impl<'a> Streamer<'a> {
             frames: 0,
             input: Vec::with_capacity(3 * NUM_BODY_JOINTS),
             filtered: Vec::new(),
-        }
+        })
     }
 
     /// Starts a new stream (the filters forget their history).
@@ -113,7 +130,10 @@ impl<'a> Streamer<'a> {
         self.input
             .extend(f.poses[3..3 * NUM_BODY_JOINTS].iter().map(|&v| v as f32));
         let pose = Tensor::from_slice(&self.input).view([1, NUM_BODY_JOINTS as i64, 3]);
-        let q = self.model.predict(&pose).to_kind(Kind::Float);
+        let mut q = self.model.predict(&pose).to_kind(Kind::Float);
+        if self.refiner.cfg.iterations > 0 {
+            q = self.refiner.refine(&q, &self.targets())?;
+        }
         let mut q: Vec<f32> = Vec::try_from(q.view([-1]))?;
         // Limits before the filter, as offline: an average of values within limits stays within.
         for ((v, lo), hi) in q.iter_mut().zip(&self.lower).zip(&self.upper) {
@@ -139,6 +159,29 @@ impl<'a> Streamer<'a> {
         };
         self.filtered = dof_pos;
         Ok(out)
+    }
+
+    /// The calibrated human joints of the mapping table `[1, P, 3]` for the pose in `input`,
+    /// as `ik::dataset::targets` computes them (pelvis-relative, times `alpha`), by the f64 FK
+    /// on the CPU: one frame through libtorch's FK took ~0.8 ms of op dispatch.
+    fn targets(&self) -> Tensor {
+        let mut local = [DQuat::IDENTITY; NUM_JOINTS];
+        for (j, l) in local.iter_mut().enumerate().take(NUM_BODY_JOINTS) {
+            let v = &self.input[3 * j..3 * j + 3];
+            *l = axis_angle_to_quat(DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64));
+        }
+        let fk = forward_kinematics_quat(&self.skeleton, &local, DVec3::ZERO);
+        let alpha = self.model.calibration.alpha;
+        let t: Vec<f32> = self
+            .map
+            .human
+            .iter()
+            .flat_map(|&h| {
+                let p = (fk.positions[h] - fk.positions[0]) * alpha;
+                [p.x as f32, p.y as f32, p.z as f32]
+            })
+            .collect();
+        Tensor::from_slice(&t).view([1, -1, 3])
     }
 
     /// Parses one JSON line and retargets it.

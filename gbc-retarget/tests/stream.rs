@@ -12,6 +12,7 @@ use std::process::{Command, Stdio};
 use gbc_core::robot::load_robot;
 use gbc_retarget::convert::Converter;
 use gbc_retarget::human::skeleton::HumanSkeleton;
+use gbc_retarget::ik::refine::RefineConfig;
 use gbc_retarget::ik::train::{IkConfig, IkModel};
 use gbc_retarget::motion::library;
 use gbc_retarget::postprocess::moving_average_262;
@@ -51,14 +52,14 @@ fn streaming_matches_the_offline_ik_through_the_causal_filter() {
     let mut clip = library::generate("walk").unwrap();
     clip.rotations.truncate(40);
     clip.root_translation.truncate(40);
-    let conv = Converter::new(&robot, &model).unwrap();
+    let conv = Converter::new(&robot, &model, &RefineConfig::default()).unwrap();
     let raw = conv.raw_clip(&clip, "walk").unwrap();
     let nd = robot.model.num_dofs();
     // Offline: the clamped IK joints through the causal filter.
     let want = moving_average_262(&raw.traj.dof_pos, nd);
     let root: Vec<f32> = raw.traj.root_pos.iter().flatten().copied().collect();
     let want_root = moving_average_262(&root, 3);
-    let mut s = Streamer::new(&robot, &model);
+    let mut s = Streamer::new(&robot, &model, &RefineConfig::default()).unwrap();
     for f in 0..40 {
         let out = s.push(&frame(&clip, f)).unwrap();
         assert_eq!(out.frame, f as u64 + 1);
@@ -89,7 +90,10 @@ fn bad_frames_are_refused_and_leave_the_filters_alone() {
     let robot = robot();
     let model = model(&robot);
     let clip = library::generate("squat").unwrap();
-    let (mut a, mut b) = (Streamer::new(&robot, &model), Streamer::new(&robot, &model));
+    let (mut a, mut b) = (
+        Streamer::new(&robot, &model, &RefineConfig::default()).unwrap(),
+        Streamer::new(&robot, &model, &RefineConfig::default()).unwrap(),
+    );
     a.push(&frame(&clip, 0)).unwrap();
     b.push(&frame(&clip, 0)).unwrap();
     let mut short = frame(&clip, 1);
@@ -260,14 +264,19 @@ fn parallel_conversion_equals_the_sequential_one() {
         .iter()
         .map(|n| library::generate_with(n, &skel, 30.0).unwrap())
         .collect();
-    let conv = Converter::new(&robot, &model).unwrap();
+    let conv = Converter::new(&robot, &model, &RefineConfig::default()).unwrap();
     let one: Vec<Vec<f32>> = clips
         .iter()
         .map(|c| conv.raw_clip(c, &c.name).unwrap().traj.dof_pos)
         .collect();
-    let par = gbc_retarget::convert::par_convert(&robot, &model, &clips, 2, |c, clip| {
-        c.raw_clip(clip, &clip.name).map(|r| r.traj.dof_pos)
-    })
+    let par = gbc_retarget::convert::par_convert(
+        &robot,
+        &model,
+        &RefineConfig::default(),
+        &clips,
+        2,
+        |c, clip| c.raw_clip(clip, &clip.name).map(|r| r.traj.dof_pos),
+    )
     .unwrap();
     assert_eq!(par.len(), 3);
     for (i, (a, b)) in one.iter().zip(par).enumerate() {

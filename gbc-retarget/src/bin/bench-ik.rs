@@ -8,6 +8,10 @@
 //!   `ik_vs_tch_speed_ratio`;
 //! - `ik_latency_p50_ms`, `ik_latency_p99_ms`: one pose per call (the streaming use), 2,000
 //!   calls after 100 warm-up calls, on one thread;
+//! - `ik_refined_frames_per_s`, `ik_refined_latency_p50_ms`, `ik_refined_latency_p99_ms`: the
+//!   same for the answer the pipeline stores (the network's refined by `convert.refine`, with
+//!   the calibrated human targets it needs; [`gbc_retarget::ik::refine`]), the latency through
+//!   `Streamer::push` (with the causal filter);
 //! - peer `optimize_ik_frames_per_s`: per-frame optimisation IK through the same FK
 //!   ([`gbc_retarget::ik::optimize`], 300 Adam iterations per frame, 2,048 frames solved
 //!   together: the shape of GMR-style retargeters, which report 35-70 frames/s on desktop
@@ -27,12 +31,13 @@ use gbc_core::config::CliArgs;
 use gbc_core::robot::load_robot;
 use gbc_retarget::calibration::{CalibrationConfig, MappingIndex, calibrate_cached};
 use gbc_retarget::ik::IkLosses;
-use gbc_retarget::ik::dataset::{clip_poses, pose_set};
+use gbc_retarget::ik::dataset::{clip_poses, pose_set, targets};
 use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
+use gbc_retarget::ik::refine::{RefineConfig, Refiner};
 use gbc_retarget::ik::train::{
     IkConfig, IkModel, build_datasets, error_stats, library_split, train,
 };
-use gbc_retarget::stream::percentile;
+use gbc_retarget::stream::{PoseFrame, Streamer, percentile};
 use tch::{Device, Kind, Tensor};
 
 fn emit(figure: &str, value: f64, unit: &str) {
@@ -55,16 +60,16 @@ fn emit_median(figure: &str, mut runs: Vec<f64>, unit: &str) -> f64 {
 }
 
 /// Frames per second of `f` on a batch of `n` poses: 5 timings of 10 calls.
-fn frames_per_s(n: i64, f: impl Fn() -> Tensor) -> Vec<f64> {
-    let _ = f();
+fn frames_per_s(n: i64, f: impl Fn() -> Result<Tensor>) -> Result<Vec<f64>> {
+    let _ = f()?;
     (0..5)
         .map(|_| {
             let t = Instant::now();
             for _ in 0..10 {
-                let q = f();
+                let q = f()?;
                 assert_eq!(q.size()[0], n);
             }
-            (10 * n) as f64 / t.elapsed().as_secs_f64()
+            Ok((10 * n) as f64 / t.elapsed().as_secs_f64())
         })
         .collect()
 }
@@ -119,32 +124,66 @@ fn main() -> Result<()> {
     let n_batch = batch.size()[0];
     let ik_fps = emit_median(
         "ik_frames_per_s",
-        frames_per_s(n_batch, || model.predict(&batch)),
+        frames_per_s(n_batch, || Ok(model.predict(&batch)))?,
         "frames/s",
     );
     tch::set_num_threads(threads as i32);
     let tch_fps = emit_median(
         "ik_tch_frames_per_s",
-        frames_per_s(n_batch, || model.predict_tch(&batch)),
+        frames_per_s(n_batch, || Ok(model.predict_tch(&batch)))?,
         "frames/s",
     );
     emit("ik_vs_tch_speed_ratio", ik_fps / tch_fps, "x");
 
-    // Streaming: one pose per call, one thread.
+    // The answer the pipeline stores: the network's, refined (`convert.refine`): the human
+    // targets (calibrated FK) and the Gauss-Newton steps on top of the network.
+    let refiner = Refiner::new(&robot, &losses, RefineConfig::default())?;
+    let refined = |p: &Tensor| -> Result<Tensor> {
+        let target = targets(p, &model.calibration, &map);
+        Ok(refiner.refine(&model.predict(p), &target)?)
+    };
+    tch::set_num_threads(threads as i32);
+    emit_median(
+        "ik_refined_frames_per_s",
+        frames_per_s(n_batch, || refined(&batch))?,
+        "frames/s",
+    );
+
+    // Streaming: one pose per call, one thread: the network alone, and the stored answer
+    // through `Streamer::push` (network, refinement with the calibrated targets, the causal
+    // filter).
     tch::set_num_threads(1);
     let n = all.size()[0];
-    let mut lat = Vec::with_capacity(2000);
-    for i in 0..2100 {
-        let p = all.narrow(0, i % n, 1);
-        let t = Instant::now();
-        let q = model.predict(&p);
-        let _ = q.double_value(&[0, 0]);
-        if i >= 100 {
-            lat.push(t.elapsed().as_secs_f64() * 1e3);
+    let flat: Vec<f64> = Vec::try_from(all.to_kind(Kind::Double).flatten(0, -1))?;
+    let mut streamer = Streamer::new(&robot, &model, &RefineConfig::default())?;
+    for refine in [false, true] {
+        let mut lat = Vec::with_capacity(2000);
+        for i in 0..2100 {
+            let k = (i % n) as usize;
+            let t = Instant::now();
+            if refine {
+                let f = PoseFrame {
+                    poses: flat[k * 66..(k + 1) * 66].to_vec(),
+                    trans: [0.0; 3],
+                    t: None,
+                };
+                let _ = streamer.push(&f)?;
+            } else {
+                let q = model.predict(&all.narrow(0, k as i64, 1));
+                let _ = q.double_value(&[0, 0]);
+            }
+            if i >= 100 {
+                lat.push(t.elapsed().as_secs_f64() * 1e3);
+            }
         }
+        let name = if refine {
+            "ik_refined_latency"
+        } else {
+            "ik_latency"
+        };
+        emit(&format!("{name}_p50_ms"), percentile(&lat, 50.0), "ms");
+        emit(&format!("{name}_p99_ms"), percentile(&lat, 99.0), "ms");
     }
-    emit("ik_latency_p50_ms", percentile(&lat, 50.0), "ms");
-    emit("ik_latency_p99_ms", percentile(&lat, 99.0), "ms");
 
     tch::set_num_threads(threads as i32);
     // Peer: per-frame optimisation of the same objective.

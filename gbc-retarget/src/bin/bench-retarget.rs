@@ -1,9 +1,12 @@
 //! Retargeting throughput and dataset load time. Prints one JSON line per figure:
 //!
-//! - `convert_s_per_motion_min`: seconds of compute (IK network + post-processing + reference
+//! - `convert_s_per_motion_min`: seconds of compute (IK network and its refinement +
+//!   post-processing + reference
 //!   signals + mirror) per minute of 60 fps motion, over the whole built-in library at 60 fps;
 //!   the IK network is the cached checkpoint when `checkpoint=PATH` is given, else an untrained
 //!   one of the default architecture (the cost does not depend on the weights);
+//! - `ik_network_s_per_motion_min`, `ik_refine_s_per_motion_min`: the network alone and its
+//!   refinement (`convert.refine`) alone, one thread;
 //! - `stream_latency_p50_ms`, `stream_latency_p99_ms`: per-frame latency of streaming
 //!   retargeting (JSON line in -> JSON line out, in process) over every library frame at 60 fps;
 //! - `contact_consistency`: agreement of the converted clips' foot-contact labels with the
@@ -91,11 +94,32 @@ fn main() -> Result<()> {
         t.elapsed().as_secs_f64() / motion_min,
         "s/min",
     );
-    let conv = Converter::new(&robot, &model)?;
     let cfg = ConvertConfig::default();
+    let conv = Converter::new(&robot, &model, &cfg.refine)?;
+    // The refinement of the network's answer alone (`convert.refine`), on the same clips.
+    let answers = clips
+        .iter()
+        .map(|c| {
+            let set = gbc_retarget::ik::dataset::pose_set(
+                gbc_retarget::ik::dataset::clip_poses(c, 1),
+                &model.calibration,
+                &conv.map,
+            );
+            (model.predict(&set.pose), set.target)
+        })
+        .collect::<Vec<_>>();
+    let t = Instant::now();
+    for (q, target) in &answers {
+        let _ = conv.refiner.refine(q, target)?;
+    }
+    emit(
+        "ik_refine_s_per_motion_min",
+        t.elapsed().as_secs_f64() / motion_min,
+        "s/min",
+    );
     // Clips in parallel as `retarget` converts them (`workers=`, default one per core).
     let t = Instant::now();
-    let raws = par_convert(&robot, &model, &clips, workers, |c, clip| {
+    let raws = par_convert(&robot, &model, &cfg.refine, &clips, workers, |c, clip| {
         c.raw_clip(clip, &clip.name)
     })?
     .into_iter()
@@ -152,9 +176,9 @@ fn main() -> Result<()> {
     );
 
     // Streaming: every library frame at 60 fps as a JSON line through `Streamer::push_json`
-    // (parse, IK network on one frame, causal filter, limits) and back to a JSON line; the
+    // (parse, IK network on one frame and its refinement, causal filter, limits) and back to a JSON line; the
     // latency per frame, after 60 warm-up frames.
-    let mut s = gbc_retarget::stream::Streamer::new(&robot, &model);
+    let mut s = gbc_retarget::stream::Streamer::new(&robot, &model, &cfg.refine)?;
     let mut lat = Vec::new();
     let lines: Vec<String> = clips
         .iter()

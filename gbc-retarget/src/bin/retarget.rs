@@ -8,7 +8,10 @@
 //! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
 //!   `input` is what `run` takes (a BVH or AMASS `.npz` file, a folder, library clips). `floor=true` adds the errors of
 //!   per-frame optimisation IK (`val_floor`, `test_floor`, `floor_iterations=N` Adam steps from
-//!   the network's answer, default 300): what the mapping table allows, and its jitter.
+//!   the network's answer, default 300): what the mapping table allows, and its jitter. The
+//!   network's own answer is `train` / `val` / `test`; the answer the pipeline stores, refined
+//!   by `convert.refine` (Gauss-Newton steps from it, `ik::refine`), is `val_refined` /
+//!   `test_refined` with its jitter (`convert.refine.iterations=0` leaves them out).
 //!
 //! - `replay [dataset=DIR] [clip=NAME,...|clip=FILE.safetensors] [backend=rapier|mujoco]`:
 //!   kinematic replay of dataset clips (default dataset `datasets/<robot>`) in the simulator (`gbc_envs::replay`), one JSON line per clip (contact consistency,
@@ -324,7 +327,10 @@ fn run() -> Result<i32> {
                     iterations: floor_iterations,
                     ..Default::default()
                 };
-                for (name, set, init) in [("val_floor", &va, va_q), ("test_floor", &te, te_q)] {
+                for (name, set, init) in [
+                    ("val_floor", &va, va_q),
+                    ("test_floor", &te, te_q.shallow_clone()),
+                ] {
                     let q = optimize(&robot, &losses, w, set, Some(&init), &cfg)?;
                     let e = end_effector_errors_of(&robot, &losses, &q, &set.target)?;
                     table[name] = serde_json::to_value(ErrorStats::of(&e, set.len()))?;
@@ -334,6 +340,36 @@ fn run() -> Result<i32> {
                         // Frame-by-frame solves do not know their neighbours: their jitter.
                         table["test_floor_accel_rms_rad_s2"] = a.into();
                     }
+                }
+            }
+            if cfg.convert.refine.iterations > 0 {
+                // The answer the pipeline stores: the network's, refined (`convert.refine`).
+                let refiner = gbc_retarget::ik::refine::Refiner::new(
+                    &robot,
+                    &losses,
+                    cfg.convert.refine.clone(),
+                )?;
+                let va_q = model.predict(&va.pose);
+                let q = refiner.refine(&va_q, &va.target)?;
+                let e = end_effector_errors_of(&robot, &losses, &q, &va.target)?;
+                table["val_refined"] = serde_json::to_value(ErrorStats::of(&e, va.len()))?;
+                let q = refiner.refine(&te_q, &te.target)?;
+                let e = end_effector_errors_of(&robot, &losses, &q, &te.target)?;
+                table["test_refined"] = serde_json::to_value(ErrorStats::of(&e, te.len()))?;
+                let e = e
+                    .view([-1, ee.len() as i64])
+                    .mean_dim(0, false, tch::Kind::Double);
+                let per_link: serde_json::Map<String, serde_json::Value> = ee
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &p)| {
+                        let name = robot.model.links[losses.map.link[p]].name.clone();
+                        (name, e.double_value(&[i as i64]).into())
+                    })
+                    .collect();
+                table["test_refined_mean_per_link"] = per_link.into();
+                if let Some(a) = jitter(&q, &spans) {
+                    table["test_refined_accel_rms_rad_s2"] = a.into();
                 }
             }
             println!("{table}");
@@ -357,7 +393,7 @@ fn run() -> Result<i32> {
                 output: &output,
             })?;
             tracing::info!("streaming with the IK network {}", path.display());
-            stream(&robot, &model, udp.as_deref())?;
+            stream(&robot, &model, &cfg.convert.refine, udp.as_deref())?;
         }
         other => bail!("unknown stage `{other}`; use fit, train, eval, stream or run"),
     }
@@ -372,10 +408,15 @@ type PoseSetRef = gbc_retarget::ik::dataset::PoseSet;
 /// closed; for UDP, an empty datagram) the per-frame latency, from the frame read to its answer
 /// written, is printed to stderr as benchmark JSON lines (`stream_latency_p50_ms`,
 /// `stream_latency_p99_ms`).
-fn stream(robot: &Robot, model: &IkModel, udp: Option<&str>) -> Result<()> {
+fn stream(
+    robot: &Robot,
+    model: &IkModel,
+    refine: &gbc_retarget::ik::refine::RefineConfig,
+    udp: Option<&str>,
+) -> Result<()> {
     use std::io::{BufRead, Write};
     use std::time::Instant;
-    let mut s = gbc_retarget::stream::Streamer::new(robot, model);
+    let mut s = gbc_retarget::stream::Streamer::new(robot, model, refine)?;
     let mut latency_ms = Vec::new();
     let answer = |s: &mut gbc_retarget::stream::Streamer, line: &str| -> String {
         match s.push_json(line.trim()) {

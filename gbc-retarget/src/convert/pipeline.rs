@@ -425,12 +425,13 @@ pub fn run(spec: &RunSpec) -> Result<RunReport> {
 
     // Stage 1: reading and IK, clips in parallel (one network copy per core, see
     // `par_convert`), results in job order.
-    let conv = Converter::new(robot, &model)?;
+    let conv = Converter::new(robot, &model, &spec.convert.refine)?;
     let t_ik = Instant::now();
     let bar = gbc_core::logging::progress_bar(pending.len() as u64, "IK");
     let results = crate::convert::par_convert(
         robot,
         &model,
+        &spec.convert.refine,
         &pending,
         rayon::current_num_threads(),
         |c, job| {

@@ -6,6 +6,7 @@
 //! - [`losses`]: `L_dist`, `L_limit`, `L_disturb`, `L_sym` and the single-DoF joint loss.
 //! - [`dataset`]: clip frames and random poses with their calibrated targets.
 //! - [`optimize`]: per-frame optimisation IK, the floor of the network's error.
+//! - [`refine`]: damped Gauss-Newton steps from the network's answer.
 //! - [`train`]: AdamW training, end-effector evaluation and the safetensors checkpoint.
 //! - [`curve`]: the learning curve training records, and its PNG.
 
@@ -15,6 +16,7 @@ pub mod inference;
 pub mod losses;
 pub mod network;
 pub mod optimize;
+pub mod refine;
 pub mod train;
 
 pub use losses::{IkLosses, LossWeights, SingleDofForm};

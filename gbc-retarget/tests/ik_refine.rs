@@ -1,0 +1,158 @@
+//! The refinement of the IK network's answer (`ik::refine`): its analytic Jacobian, that its
+//! steps lower `L_dist` while the proximal term holds the answer near the start, and that bad
+//! settings are refused.
+mod common;
+
+use gbc_core::robot::model::Pose;
+use gbc_retarget::ik::IkLosses;
+use gbc_retarget::ik::refine::{RefineConfig, Refiner, refine};
+use tch::{Device, Kind, Tensor};
+
+#[test]
+fn pair_jacobian_matches_finite_differences_and_the_tch_fk() {
+    for name in ["h1_2", "g1"] {
+        let robot = common::robot(name);
+        let losses = IkLosses::new(&robot, Device::Cpu).unwrap();
+        let r = Refiner::new(&robot, &losses, RefineConfig::default()).unwrap();
+        let dof = robot.model.num_dofs();
+        let mut poses = vec![Pose::IDENTITY; robot.model.links.len()];
+        let q: Vec<f64> = (0..dof).map(|i| 0.6 * ((i as f64 * 1.7).sin())).collect();
+        let (x, j) = r.pairs_and_jacobian(&q, &mut poses).unwrap();
+        // The pair positions are those of the losses' (tch) FK.
+        let qt = Tensor::from_slice(&q)
+            .to_kind(Kind::Float)
+            .view([1, dof as i64]);
+        let x_ref = common::flat(&losses.robot_pairs(&robot, &qt).unwrap());
+        for (k, p) in x.iter().enumerate() {
+            for c in 0..3 {
+                let d = (p.to_array()[c] - x_ref[3 * k + c]).abs();
+                assert!(d < 1e-5, "{name} pair {k}: {d} m from the tch FK");
+            }
+        }
+        let eps = 1e-6;
+        for i in 0..dof {
+            let (mut a, mut b) = (q.clone(), q.clone());
+            a[i] += eps;
+            b[i] -= eps;
+            let (xa, _) = r.pairs_and_jacobian(&a, &mut poses).unwrap();
+            let (xb, _) = r.pairs_and_jacobian(&b, &mut poses).unwrap();
+            for k in 0..x.len() {
+                let fd = (xa[k] - xb[k]) / (2.0 * eps);
+                for c in 0..3 {
+                    let err = (fd.to_array()[c] - j[(3 * k + c, i)]).abs();
+                    assert!(err < 1e-6, "{name} DoF {i} pair {k}: Jacobian off by {err}");
+                }
+            }
+        }
+    }
+}
+
+/// From answers 0.1 rad off a reachable pose, three steps recover most of the pair distance;
+/// a proximal weight far above the FK's curvature keeps the answer where it was.
+#[test]
+fn refinement_lowers_the_distance_and_the_proximal_term_holds_it() {
+    let robot = common::robot("h1_2");
+    let losses = IkLosses::new(&robot, Device::Cpu).unwrap();
+    tch::manual_seed(5);
+    let dof = robot.model.num_dofs() as i64;
+    // Inside the limits, so that the exact answer is reachable.
+    let q_star = losses
+        .clamp_to_limits(&((Tensor::rand([64, dof], (Kind::Float, Device::Cpu)) - 0.5) * 0.8));
+    let target = losses.robot_pairs(&robot, &q_star).unwrap();
+    let q_net = &q_star + Tensor::randn([64, dof], (Kind::Float, Device::Cpu)) * 0.1;
+    let dist = |q: &Tensor| {
+        losses
+            .dist(&robot, q, &target)
+            .unwrap()
+            .double_value(&[])
+            .sqrt()
+    };
+    let before = dist(&losses.clamp_to_limits(&q_net));
+    let cfg = RefineConfig {
+        iterations: 3,
+        proximal: 1e-6,
+        damping: 1e-4,
+    };
+    let q = refine(&robot, &losses, &q_net, &target, &cfg).unwrap();
+    let after = dist(&q);
+    assert!(
+        after.is_finite() && after < 0.05 * before,
+        "distance {before} -> {after}"
+    );
+    // Inside the limits.
+    assert!(losses.out_of_limits_fraction(&q) == 0.0);
+    let held = refine(
+        &robot,
+        &losses,
+        &q_net,
+        &target,
+        &RefineConfig {
+            proximal: 1e3,
+            ..cfg.clone()
+        },
+    )
+    .unwrap();
+    let moved = f64::try_from((held - losses.clamp_to_limits(&q_net)).abs().max()).unwrap();
+    assert!(
+        moved < 1e-3,
+        "a proximal weight of 1e3 still moved the answer {moved} rad"
+    );
+    // No steps: the answer as it is.
+    let none = RefineConfig {
+        iterations: 0,
+        ..cfg.clone()
+    };
+    let same = refine(&robot, &losses, &q_net, &target, &none).unwrap();
+    assert!(same.equal(&q_net));
+    // Each frame on its own: a frame refined alone gets the same bits as in the batch.
+    let one = refine(
+        &robot,
+        &losses,
+        &q_net.narrow(0, 7, 1),
+        &target.narrow(0, 7, 1),
+        &cfg,
+    );
+    assert!(one.unwrap().equal(&q.narrow(0, 7, 1)));
+}
+
+#[test]
+fn bad_settings_and_inputs_are_refused_by_name() {
+    let robot = common::robot("h1_2");
+    let losses = IkLosses::new(&robot, Device::Cpu).unwrap();
+    for (cfg, field) in [
+        (
+            RefineConfig {
+                proximal: -1.0,
+                ..Default::default()
+            },
+            "proximal",
+        ),
+        (
+            RefineConfig {
+                damping: f64::NAN,
+                ..Default::default()
+            },
+            "damping",
+        ),
+        (
+            RefineConfig {
+                iterations: 1,
+                proximal: 0.0,
+                damping: 0.0,
+            },
+            "damping",
+        ),
+    ] {
+        let e = Refiner::new(&robot, &losses, cfg).unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+    let r = Refiner::new(&robot, &losses, RefineConfig::default()).unwrap();
+    let dof = robot.model.num_dofs() as i64;
+    let q = Tensor::zeros([2, dof], (Kind::Float, Device::Cpu));
+    let e = r.refine(&q, &Tensor::zeros([2, 3, 3], (Kind::Float, Device::Cpu)));
+    assert!(e.unwrap_err().to_string().contains("shapes"));
+    let p = losses.robot_pairs(&robot, &q).unwrap();
+    let _ = p.narrow(0, 1, 1).fill_(f64::NAN);
+    let e = r.refine(&q, &p).unwrap_err().to_string();
+    assert!(e.contains("answer"), "{e}");
+}
