@@ -45,6 +45,7 @@ use gbc_retarget::MotionClip;
 use gbc_retarget::calibration::MappingIndex;
 use gbc_retarget::calibration::{CalibrationConfig, calibrate_cached};
 use gbc_retarget::convert::pipeline::RunSpec;
+use gbc_retarget::human::skeleton::NUM_BODY_JOINTS;
 use gbc_retarget::ik::dataset::{clip_poses, pose_set};
 use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
 use gbc_retarget::ik::train::end_effector_errors_of;
@@ -316,7 +317,7 @@ fn run() -> Result<i32> {
             if let Some(a) = jitter(&te_q, &spans) {
                 table["test_accel_rms_rad_s2"] = a.into();
             }
-            if let Some(a) = jitter(&te.pose.narrow(1, 1, 21), &spans) {
+            if let Some(a) = jitter(&te.pose.narrow(1, 1, NUM_BODY_JOINTS as i64 - 1), &spans) {
                 table["test_input_accel_rms_rad_s2"] = a.into();
             }
             if floor {

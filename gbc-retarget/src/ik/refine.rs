@@ -11,9 +11,10 @@
 //!
 //! In plain f64 Rust, one frame at a time on rayon's threads (the same bits whatever the thread
 //! count): the robot FK of `gbc_core`, the analytic Jacobian of the root-relative pair
-//! positions and a Cholesky solve of the normal equations (`nalgebra`). Through libtorch the
-//! same steps ran at a third of the network's speed and 1.7 ms per single frame, op dispatch
-//! on 27 x 27 matrices.
+//! positions and a Cholesky solve of the normal equations (`nalgebra`), ~20 us a frame. A
+//! first version in libtorch (finite-difference, then analytic Jacobian) ran the refined answer
+//! at 5,800 frames/s against 9,800 here, and a streamed frame at 1.7 ms against 0.30: op
+//! dispatch on 27 x 27 matrices.
 
 use gbc_core::kinematics::fk::forward_f64_into;
 use gbc_core::robot::description::Robot;
