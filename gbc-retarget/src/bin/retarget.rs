@@ -279,20 +279,24 @@ fn run() -> Result<i32> {
                 "test": ErrorStats::of(&te_errors, te.len())});
             // Which end effector carries the error (mean per link, test input).
             let ee = gbc_retarget::ik::train::end_effector_pairs(&robot, &losses.map);
-            let e = te_errors
-                .view([-1, ee.len() as i64])
-                .mean_dim(0, false, tch::Kind::Double);
-            let per_link: serde_json::Map<String, serde_json::Value> = ee
-                .iter()
-                .enumerate()
-                .map(|(i, &p)| {
-                    let name = robot.model.links[losses.map.link[p]].name.clone();
-                    (name, e.double_value(&[i as i64]).into())
-                })
-                .collect();
-            table["test_mean_per_link"] = per_link.into();
-            // The network's answer as the dataset stores it: clamped to the URDF limits. A
-            // network trained without `L_limit` can look better unclamped than it is.
+            let mean_per_link = |errors: &tch::Tensor| -> serde_json::Value {
+                let e = errors
+                    .view([-1, ee.len() as i64])
+                    .mean_dim(0, false, tch::Kind::Double);
+                let per_link: serde_json::Map<String, serde_json::Value> = ee
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &p)| {
+                        let name = robot.model.links[losses.map.link[p]].name.clone();
+                        (name, e.double_value(&[i as i64]).into())
+                    })
+                    .collect();
+                per_link.into()
+            };
+            table["test_mean_per_link"] = mean_per_link(&te_errors);
+            // The network's answer clamped to the URDF limits (what the dataset stores with
+            // `convert.refine.iterations=0`). A network trained without `L_limit` can look
+            // better unclamped than it is.
             let clamped = losses.clamp_to_limits(&te_q);
             let e = end_effector_errors_of(&robot, &losses, &clamped, &te.target)?;
             table["test_clamped"] = serde_json::to_value(ErrorStats::of(&e, te.len()))?;
@@ -357,18 +361,7 @@ fn run() -> Result<i32> {
                 let q = refiner.refine(&te_q, &te.target)?;
                 let e = end_effector_errors_of(&robot, &losses, &q, &te.target)?;
                 table["test_refined"] = serde_json::to_value(ErrorStats::of(&e, te.len()))?;
-                let e = e
-                    .view([-1, ee.len() as i64])
-                    .mean_dim(0, false, tch::Kind::Double);
-                let per_link: serde_json::Map<String, serde_json::Value> = ee
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &p)| {
-                        let name = robot.model.links[losses.map.link[p]].name.clone();
-                        (name, e.double_value(&[i as i64]).into())
-                    })
-                    .collect();
-                table["test_refined_mean_per_link"] = per_link.into();
+                table["test_refined_mean_per_link"] = mean_per_link(&e);
                 if let Some(a) = jitter(&q, &spans) {
                     table["test_refined_accel_rms_rad_s2"] = a.into();
                 }
