@@ -246,8 +246,8 @@ pub(crate) fn dof_limits(robot: &Robot) -> (Vec<f32>, Vec<f32>) {
 impl<'a> Converter<'a> {
     pub fn new(robot: &'a Robot, model: &'a IkModel, refine: &RefineConfig) -> Result<Self> {
         let losses = IkLosses::new(robot, tch::Device::Cpu)?;
-        let refiner = Refiner::new(robot, &losses, refine.clone())?;
         let map = MappingIndex::new(robot)?;
+        let refiner = Refiner::new(robot, &map, refine.clone())?;
         let symmetry = Symmetry::from_resolved(&robot.resolved)
             .map_err(|e| core(&robot.desc.name, "symmetry", e))?;
         let (lower, upper) = dof_limits(robot);

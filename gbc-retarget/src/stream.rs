@@ -23,7 +23,6 @@ use crate::human::fk::forward_kinematics_quat;
 use crate::human::frames::{SMPL_TO_WORLD, axis_angle_to_quat};
 use crate::human::skeleton::NUM_BODY_JOINTS;
 use crate::human::skeleton::{HumanSkeleton, NUM_JOINTS};
-use crate::ik::IkLosses;
 use crate::ik::refine::{RefineConfig, Refiner};
 use crate::ik::train::IkModel;
 use crate::postprocess::MovingAverage262;
@@ -73,11 +72,11 @@ pub struct Streamer<'a> {
 impl<'a> Streamer<'a> {
     pub fn new(robot: &Robot, model: &'a IkModel, refine: &RefineConfig) -> Result<Self> {
         let (lower, upper) = dof_limits(robot);
-        let losses = IkLosses::new(robot, tch::Device::Cpu)?;
-        let refiner = Refiner::new(robot, &losses, refine.clone())?;
+        let map = MappingIndex::new(robot)?;
+        let refiner = Refiner::new(robot, &map, refine.clone())?;
         Ok(Streamer {
             model,
-            map: MappingIndex::new(robot)?,
+            map,
             skeleton: HumanSkeleton {
                 offsets: std::array::from_fn(|j| DVec3::from_array(model.calibration.offsets[j])),
                 ..HumanSkeleton::default()

@@ -13,7 +13,7 @@ fn pair_jacobian_matches_finite_differences_and_the_tch_fk() {
     for name in ["h1_2", "g1"] {
         let robot = common::robot(name);
         let losses = IkLosses::new(&robot, Device::Cpu).unwrap();
-        let r = Refiner::new(&robot, &losses, RefineConfig::default()).unwrap();
+        let r = Refiner::new(&robot, &losses.map, RefineConfig::default()).unwrap();
         let dof = robot.model.num_dofs();
         let mut poses = vec![Pose::IDENTITY; robot.model.links.len()];
         let q: Vec<f64> = (0..dof).map(|i| 0.6 * ((i as f64 * 1.7).sin())).collect();
@@ -73,7 +73,7 @@ fn refinement_lowers_the_distance_and_the_proximal_term_holds_it() {
         proximal: 1e-6,
         damping: 1e-4,
     };
-    let q = refine(&robot, &losses, &q_net, &target, &cfg).unwrap();
+    let q = refine(&robot, &losses.map, &q_net, &target, &cfg).unwrap();
     let after = dist(&q);
     assert!(
         after.is_finite() && after < 0.05 * before,
@@ -83,7 +83,7 @@ fn refinement_lowers_the_distance_and_the_proximal_term_holds_it() {
     assert!(losses.out_of_limits_fraction(&q) == 0.0);
     let held = refine(
         &robot,
-        &losses,
+        &losses.map,
         &q_net,
         &target,
         &RefineConfig {
@@ -102,12 +102,12 @@ fn refinement_lowers_the_distance_and_the_proximal_term_holds_it() {
         iterations: 0,
         ..cfg.clone()
     };
-    let same = refine(&robot, &losses, &q_net, &target, &none).unwrap();
+    let same = refine(&robot, &losses.map, &q_net, &target, &none).unwrap();
     assert!(same.equal(&q_net));
     // Each frame on its own: a frame refined alone gets the same bits as in the batch.
     let one = refine(
         &robot,
-        &losses,
+        &losses.map,
         &q_net.narrow(0, 7, 1),
         &target.narrow(0, 7, 1),
         &cfg,
@@ -143,10 +143,12 @@ fn bad_settings_and_inputs_are_refused_by_name() {
             "damping",
         ),
     ] {
-        let e = Refiner::new(&robot, &losses, cfg).unwrap_err().to_string();
+        let e = Refiner::new(&robot, &losses.map, cfg)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(field), "{e}");
     }
-    let r = Refiner::new(&robot, &losses, RefineConfig::default()).unwrap();
+    let r = Refiner::new(&robot, &losses.map, RefineConfig::default()).unwrap();
     let dof = robot.model.num_dofs() as i64;
     let q = Tensor::zeros([2, dof], (Kind::Float, Device::Cpu));
     let e = r.refine(&q, &Tensor::zeros([2, 3, 3], (Kind::Float, Device::Cpu)));

@@ -137,7 +137,7 @@ fn main() -> Result<()> {
 
     // The answer the pipeline stores: the network's, refined (`convert.refine`): the human
     // targets (calibrated FK) and the Gauss-Newton steps on top of the network.
-    let refiner = Refiner::new(&robot, &losses, RefineConfig::default())?;
+    let refiner = Refiner::new(&robot, &map, RefineConfig::default())?;
     let refined = |p: &Tensor| -> Result<Tensor> {
         let target = targets(p, &model.calibration, &map);
         Ok(refiner.refine(&model.predict(p), &target)?)

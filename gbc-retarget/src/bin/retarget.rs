@@ -271,11 +271,14 @@ fn run() -> Result<i32> {
             let poses: Vec<_> = clips.iter().map(|c| clip_poses(c, 1)).collect();
             let te = pose_set(tch::Tensor::cat(&poses, 0), &model.calibration, &map);
             let row = |s: &PoseSetRef| error_stats(&model, &robot, &losses, s);
-            // The network's answer on the test input, predicted once for every figure below.
+            // The network's answer on the validation and test poses, predicted once for every
+            // figure below (the floor and the refinement start from it).
+            let va_q = model.predict(&va.pose);
             let te_q = model.predict(&te.pose);
+            let va_errors = end_effector_errors_of(&robot, &losses, &va_q, &va.target)?;
             let te_errors = end_effector_errors_of(&robot, &losses, &te_q, &te.target)?;
             let mut table = serde_json::json!({"robot": robot.desc.name, "unit": "m",
-                "train": row(&tr)?, "val": row(&va)?,
+                "train": row(&tr)?, "val": ErrorStats::of(&va_errors, va.len()),
                 "test": ErrorStats::of(&te_errors, te.len())});
             // Which end effector carries the error (mean per link, test input).
             let ee = gbc_retarget::ik::train::end_effector_pairs(&robot, &losses.map);
@@ -327,13 +330,12 @@ fn run() -> Result<i32> {
             if floor {
                 // Per-frame optimisation from the network's answer: what the mapping table and
                 // the calibration allow at all.
-                let va_q = model.predict(&va.pose);
                 let cfg = OptimizeConfig {
                     iterations: floor_iterations,
                     ..Default::default()
                 };
                 for (name, set, init) in [
-                    ("val_floor", &va, va_q),
+                    ("val_floor", &va, va_q.shallow_clone()),
                     ("test_floor", &te, te_q.shallow_clone()),
                 ] {
                     let q = optimize(&robot, &losses, w, set, Some(&init), &cfg)?;
@@ -351,10 +353,9 @@ fn run() -> Result<i32> {
                 // The answer the pipeline stores: the network's, refined (`convert.refine`).
                 let refiner = gbc_retarget::ik::refine::Refiner::new(
                     &robot,
-                    &losses,
+                    &losses.map,
                     cfg.convert.refine.clone(),
                 )?;
-                let va_q = model.predict(&va.pose);
                 let q = refiner.refine(&va_q, &va.target)?;
                 let e = end_effector_errors_of(&robot, &losses, &q, &va.target)?;
                 table["val_refined"] = serde_json::to_value(ErrorStats::of(&e, va.len()))?;

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
-use super::losses::IkLosses;
+use crate::calibration::MappingIndex;
 use crate::error::{Result, RetargetError};
 
 /// Settings of [`refine`]: the pipeline's `convert.refine` (dataset conversion, streaming,
@@ -84,7 +84,7 @@ struct DofInfo {
 }
 
 impl Refiner {
-    pub fn new(robot: &Robot, losses: &IkLosses, cfg: RefineConfig) -> Result<Self> {
+    pub fn new(robot: &Robot, map: &MappingIndex, cfg: RefineConfig) -> Result<Self> {
         let bad = |field: &str, msg: String| RetargetError::Invalid {
             path: "<convert.refine>".into(),
             field: field.into(),
@@ -104,7 +104,6 @@ impl Refiner {
             ));
         }
         let m = &robot.model;
-        let map = &losses.map;
         let under = |link: usize, above: usize| {
             let mut l = Some(link);
             while let Some(x) = l {
@@ -303,10 +302,10 @@ impl Refiner {
 /// one call).
 pub fn refine(
     robot: &Robot,
-    losses: &IkLosses,
+    map: &MappingIndex,
     q_net: &Tensor,
     target: &Tensor,
     cfg: &RefineConfig,
 ) -> Result<Tensor> {
-    Refiner::new(robot, losses, cfg.clone())?.refine(q_net, target)
+    Refiner::new(robot, map, cfg.clone())?.refine(q_net, target)
 }
