@@ -9,10 +9,11 @@ use std::collections::BTreeMap;
 use gbc_core::vec_env::{
     ObsGroupSpec, ObservationSpec, Observations, POLICY_GROUP, ReferenceObservation, VecEnv,
 };
-use gbc_rl::algorithms::PpoConfig;
+use gbc_rl::algorithms::{AuxiliaryLoss, PpoConfig};
 use gbc_rl::envs::toy::{PointMassConfig, PointMassTracking};
 use gbc_rl::export::{ExportSpec, export_torchscript, load_torchscript, run_module};
-use gbc_rl::modules::dagger::{DaggerConfig, DaggerImitation, LoraTeacher};
+use gbc_rl::modules::dagger::{DaggerConfig, DaggerImitation, LoraTeacher, imitation_loss};
+use gbc_rl::modules::distribution::Gaussian;
 use gbc_rl::modules::{
     ActorCritic, MlpActorCritic, MlpActorCriticConfig, MmTransformerActorCritic,
     MmTransformerConfig, TokenizerConfig,
@@ -146,6 +147,74 @@ fn the_imitation_loss_pulls_the_ppo_actor_to_the_teacher() {
         dagger < 0.3 * plain,
         "distance to the teacher: {dagger} with DAgger vs {plain} without"
     );
+}
+
+/// The imitation term as it was computed before it was skipped at zero weight: the teacher's
+/// negative log-likelihood times 0, added to the actor's loss.
+struct ZeroWeighted(LoraTeacher);
+impl AuxiliaryLoss for ZeroWeighted {
+    fn name(&self) -> &str {
+        "zero"
+    }
+    fn loss(
+        &mut self,
+        _: &dyn ActorCritic,
+        obs: &Observations,
+        actor: &Gaussian,
+    ) -> gbc_rl::Result<Option<Tensor>> {
+        let target = self.0.actions(obs)?;
+        let held = Gaussian {
+            mean: actor.mean.shallow_clone(),
+            std: actor.std.detach(),
+        };
+        Ok(Some(imitation_loss(&held, &target) * 0.0))
+    }
+}
+
+/// Once `w_im` is zero and the teacher frozen (`rho = 1`), the term is skipped, which gives the
+/// same bits as computing it at weight zero (and as plain PPO), and its figures read NaN.
+#[test]
+fn a_frozen_teacher_at_zero_weight_is_skipped_without_changing_the_run() {
+    let spec = tracking_env(3).observation_spec();
+    let probe = tracking_env(5).reset().unwrap();
+    let dagger = DaggerConfig {
+        imitation_weight: 0.0,
+        rho_start: 1.0,
+        rho_end: 1.0,
+        ..Default::default()
+    };
+    let run = |aux: Option<Box<dyn AuxiliaryLoss>>| {
+        let cfg = RunnerConfig {
+            progress: false,
+            save_interval: 0,
+            num_steps_per_env: 8,
+            ..Default::default()
+        };
+        let mut r =
+            OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+        if let Some(a) = aux {
+            r.add_auxiliary_loss(a);
+        }
+        let stats = r.learn(3).unwrap();
+        let figures = stats[2].update.auxiliary.clone();
+        (
+            tch::no_grad(|| r.policy.act_inference(&probe).unwrap()),
+            figures,
+        )
+    };
+    let teacher = || LoraTeacher::new(Box::new(mlp(&spec, 11)), dagger.clone(), 0).unwrap();
+    let (plain, _) = run(None);
+    let (computed, _) = run(Some(Box::new(ZeroWeighted(teacher()))));
+    let (skipped, figures) = run(Some(Box::new(DaggerImitation::new(teacher()))));
+    assert!(
+        computed.equal(&plain),
+        "a zero-weighted term changed the run"
+    );
+    assert!(skipped.equal(&computed), "skipping changed the run");
+    for name in ["dagger/imitation_nll", "dagger/teacher_actor_rms"] {
+        let v = figures.iter().find(|(n, _)| n == name).map(|(_, v)| *v);
+        assert!(v.is_some_and(f64::is_nan), "{name}: {v:?}");
+    }
 }
 
 fn check_round_trip(policy: &dyn ActorCritic, spec: &ObservationSpec, dir: &std::path::Path) {

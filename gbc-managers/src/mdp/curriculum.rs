@@ -46,6 +46,12 @@ pub fn register(r: &mut Registry<dyn CurriculumTerm>) {
             && p.window > 0
             && p.step >= 0.0
             && p.raise_above.is_none_or(|r| r >= p.fall_rate_threshold);
+        if !(0.0..1.0).contains(&p.unassisted_fraction) {
+            return Err(b.error(
+                "params.unassisted_fraction",
+                format!("{} must be in [0, 1)", p.unassisted_fraction),
+            ));
+        }
         if !ok {
             return Err(b.error(
                 "params",
@@ -151,6 +157,9 @@ struct FallRateParams {
     /// run. Off when absent.
     #[serde(default)]
     raise_above: Option<f32>,
+    /// The `toddler_assist`'s `unassisted_fraction`: those envs' episodes are not counted.
+    #[serde(default)]
+    unassisted_fraction: f32,
 }
 
 fn one() -> f32 {
@@ -173,7 +182,9 @@ impl CurriculumTerm for FallRateAnneal {
         for &e in ctx.env_ids {
             // The start-up reset (and any reset before a step) ends no episode: counted, the
             // 4,096 start-up resets of a large batch would anneal 0.3 before anything ran.
-            if ctx.env.episode.length[e] == 0 {
+            if ctx.env.episode.length[e] == 0
+                || super::physics_modifiers::unassisted_env(e, self.p.unassisted_fraction)
+            {
                 continue;
             }
             self.episodes += 1;
@@ -385,6 +396,28 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(e.contains("raise_above"), "{e}");
+    }
+
+    #[test]
+    fn fall_rate_anneal_does_not_count_the_unassisted_envs() {
+        // With a fraction of 1/4, env 3 of 4 has no assist and its episodes are not counted:
+        // each call fills the window of 3 with envs 0-2, and the level drops although env 3
+        // fell.
+        let mut run = fall_rate_windows(
+            "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 3\nunassisted_fraction = 0.25",
+        );
+        assert_eq!(run([false, false, false, true]), 0.75);
+        assert_eq!(run([true, false, false, true]), 0.75); // 1 / 3 >= 0.3
+        let mut fx = Fixture::new(4, 2, 3);
+        let mut reg = Registry::new("curriculum");
+        register(&mut reg);
+        let bad = "level = \"a\"\nstep = 0.1\nfall_rate_threshold = 0.3\nwindow = 4\nunassisted_fraction = 1.0";
+        let e = reg
+            .build("fall_rate_anneal", &table(bad), &mut fx.build())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("params.unassisted_fraction"), "{e}");
     }
 
     #[test]

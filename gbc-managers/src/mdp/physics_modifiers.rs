@@ -44,6 +44,12 @@ pub fn register(r: &mut Registry<dyn PhysicsModifierTerm>) {
         if !p.offset.is_finite() {
             return Err(b.error("params.offset", "must be finite"));
         }
+        if !(0.0..1.0).contains(&p.unassisted_fraction) {
+            return Err(b.error(
+                "params.unassisted_fraction",
+                format!("{} must be in [0, 1)", p.unassisted_fraction),
+            ));
+        }
         let link = match &p.link {
             Some(name) => {
                 let l = b.select_links(std::slice::from_ref(name))?;
@@ -103,6 +109,19 @@ struct ToddlerParams {
     /// Bound on the guide force's norm (N).
     #[serde(default)]
     guide_f_max: f32,
+    /// Fraction of the envs that never get the assist (spread evenly over the env indices, see
+    /// [`unassisted_env`]): they keep meeting unassisted physics while the level anneals.
+    /// `fall_rate_anneal` must be given the same fraction so that their falls do not hold the
+    /// level up. Default 0.
+    #[serde(default)]
+    unassisted_fraction: f32,
+}
+
+/// Whether env `e` is one of the `fraction` of envs left without the toddler assist: the envs
+/// where `floor((e + 1) f) > floor(e f)`, i.e. every `1 / f`-th env (env 7, 15, ... for 1/8).
+pub fn unassisted_env(e: usize, fraction: f32) -> bool {
+    fraction > 0.0
+        && ((e + 1) as f64 * fraction as f64).floor() > (e as f64 * fraction as f64).floor()
 }
 
 /// The toddler assist (paper IV): an upward force on the torso/root while it is below the
@@ -140,6 +159,9 @@ impl PhysicsModifierTerm for ToddlerAssist {
         let l = ctx.comps.num_links;
         let r = &ctx.env.reference;
         for e in 0..ctx.num_envs() {
+            if unassisted_env(e, self.p.unassisted_fraction) {
+                continue;
+            }
             let h = ctx.comps.root.pos_w[3 * e + 2];
             let vz = ctx.comps.root.lin_vel_w[3 * e + 2];
             let has_ref = r.mask.get(e).copied().unwrap_or(false) && !r.frames.is_empty();
@@ -269,6 +291,47 @@ mod tests {
         force.fill(0.0);
         t.apply(&fx.ctx(), &mut force, &mut torque);
         assert!((force[2 * 9 + 2] - 100.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn unassisted_envs_are_spread_evenly_and_get_nothing() {
+        let picked: Vec<usize> = (0..32).filter(|&e| unassisted_env(e, 0.125)).collect();
+        assert_eq!(picked, [7, 15, 23, 31]);
+        assert_eq!((0..128).filter(|&e| unassisted_env(e, 0.1)).count(), 12);
+        assert!(!(0..128).any(|e| unassisted_env(e, 0.0)));
+        // Every env sags 0.35 m below the threshold; env 1 of 2 (fraction 0.5) gets no force.
+        let mut fx = Fixture::new(2, 2, 3);
+        let p = "stiffness = 1000.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\nlevel = \"assist\"\n\
+                 upright_stiffness = 100.0\ntorque_max = 1000.0\nunassisted_fraction = 0.5";
+        let (mut t, _) = build_leveled(&mut fx, p);
+        let a = 0.2f32;
+        for e in 0..2 {
+            fx.comps.root.pos_w[3 * e + 2] = 0.5;
+            fx.comps.root.quat_w[4 * e..4 * e + 4].copy_from_slice(&[
+                (a / 2.0).cos(),
+                (a / 2.0).sin(),
+                0.0,
+                0.0,
+            ]);
+        }
+        let mut force = vec![0.0; 2 * 3 * 3];
+        let mut torque = vec![0.0; 2 * 3 * 3];
+        t.apply(&fx.ctx(), &mut force, &mut torque);
+        assert!(
+            force[2] > 100.0 && torque[0] < -10.0,
+            "{force:?} {torque:?}"
+        );
+        assert!(force[9..].iter().chain(&torque[9..]).all(|&f| f == 0.0));
+        // Out of [0, 1) is refused by name.
+        let mut reg = Registry::new("physics modifier");
+        register(&mut reg);
+        let bad = "stiffness = 0.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\nunassisted_fraction = -0.1";
+        let e = reg
+            .build("toddler_assist", &table(bad), &mut fx.build())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains("params.unassisted_fraction"), "{e}");
     }
 
     #[test]

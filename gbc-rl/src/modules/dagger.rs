@@ -198,27 +198,46 @@ impl LoraTeacher {
         tch::no_grad(|| self.net.act_inference(obs))
     }
 
-    /// One adapter step on eq. 7 against the actor's actions; returns the loss before the step.
-    pub fn update(&mut self, obs: &Observations, actor_actions: &Tensor, rho: f64) -> Result<f64> {
-        let a = self.net.act_inference(obs)?;
-        let mut loss = teacher_alignment_loss(&a, actor_actions, rho);
+    /// Eq. 7 plus the adapter penalty for the teacher's actions `a`.
+    fn alignment_loss(&self, a: &Tensor, actor_actions: &Tensor, rho: f64) -> Tensor {
+        let mut loss = teacher_alignment_loss(a, actor_actions, rho);
         if self.config.adapter_penalty > 0.0 {
             loss += self.adapter_norm() * self.config.adapter_penalty;
         }
-        let value = loss.double_value(&[]);
-        if !value.is_finite() {
-            return Err(RlError::NonFinite {
-                iteration: 0,
-                what: format!("teacher alignment loss {value}"),
+        loss
+    }
+
+    /// One adapter step on eq. 7 against the actor's actions; returns the loss before the step.
+    /// At `rho >= 1` there is no step, and the loss is evaluated without a graph.
+    pub fn update(&mut self, obs: &Observations, actor_actions: &Tensor, rho: f64) -> Result<f64> {
+        if rho >= 1.0 {
+            return tch::no_grad(|| {
+                let a = self.net.act_inference(obs)?;
+                finite_alignment(
+                    self.alignment_loss(&a, actor_actions, rho)
+                        .double_value(&[]),
+                )
             });
         }
-        if rho < 1.0 {
-            self.optimizer.zero_grad();
-            loss.backward();
-            clip_grad_norm(&self.adapters, self.config.teacher_max_grad_norm);
-            self.optimizer.step(self.config.teacher_learning_rate);
-        }
+        let a = self.net.act_inference(obs)?;
+        let loss = self.alignment_loss(&a, actor_actions, rho);
+        let value = finite_alignment(loss.double_value(&[]))?;
+        self.optimizer.zero_grad();
+        loss.backward();
+        clip_grad_norm(&self.adapters, self.config.teacher_max_grad_norm);
+        self.optimizer.step(self.config.teacher_learning_rate);
         Ok(value)
+    }
+}
+
+fn finite_alignment(value: f64) -> Result<f64> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(RlError::NonFinite {
+            iteration: 0,
+            what: format!("teacher alignment loss {value}"),
+        })
     }
 }
 
@@ -351,6 +370,14 @@ impl AuxiliaryLoss for DaggerImitation {
         obs: &Observations,
         actor: &Gaussian,
     ) -> Result<Option<Tensor>> {
+        let w = self
+            .teacher
+            .config
+            .imitation_weight_at(self.stage_iteration);
+        if w == 0.0 {
+            // Annealed away: the term would add exactly zero to the loss and its gradients.
+            return Ok(None);
+        }
         let target = self.teacher.actions(obs)?;
         // The std is held fixed in this term: actor and teacher start identical, and a
         // learnable std would collapse towards their (near-zero) distance, killing PPO's
@@ -362,27 +389,46 @@ impl AuxiliaryLoss for DaggerImitation {
         let l = imitation_loss(&held, &target);
         self.sums[0] += l.double_value(&[]);
         self.loss_calls += 1;
-        Ok(Some(
-            l * self
-                .teacher
-                .config
-                .imitation_weight_at(self.stage_iteration),
-        ))
+        Ok(Some(l * w))
     }
 
     fn after_step(&mut self, obs: &Observations, actor_mean: &Tensor) -> Result<()> {
         let rho = self.rho();
-        let l = self.teacher.update(obs, actor_mean, rho)?;
-        self.sums[1] += l;
-        self.sums[2] += tch::no_grad(|| {
-            self.teacher.actions(obs).map(|a| {
-                (a - actor_mean)
-                    .square()
-                    .mean(Kind::Float)
-                    .sqrt()
-                    .double_value(&[])
-            })
-        })?;
+        let frozen = rho >= 1.0;
+        if frozen
+            && self
+                .teacher
+                .config
+                .imitation_weight_at(self.stage_iteration)
+                == 0.0
+        {
+            // A frozen teacher that no loss reads: nothing to step and nothing to report
+            // (two forward passes per mini-batch saved, a third of a long run's update).
+            return Ok(());
+        }
+        let rms = |a: Tensor| {
+            (a - actor_mean)
+                .square()
+                .mean(Kind::Float)
+                .sqrt()
+                .double_value(&[])
+        };
+        if frozen {
+            // No step: one forward pass gives both figures.
+            let (l, r) = tch::no_grad(|| -> Result<(f64, f64)> {
+                let a = self.teacher.net.act_inference(obs)?;
+                let l = self
+                    .teacher
+                    .alignment_loss(&a, actor_mean, rho)
+                    .double_value(&[]);
+                Ok((finite_alignment(l)?, rms(a)))
+            })?;
+            self.sums[1] += l;
+            self.sums[2] += r;
+        } else {
+            self.sums[1] += self.teacher.update(obs, actor_mean, rho)?;
+            self.sums[2] += tch::no_grad(|| self.teacher.actions(obs).map(rms))?;
+        }
         self.count += 1;
         Ok(())
     }
@@ -428,14 +474,21 @@ impl AuxiliaryLoss for DaggerImitation {
     }
 
     fn end_update(&mut self) -> Vec<(String, f64)> {
-        let k = self.count.max(1) as f64;
+        // NaN once the term is annealed away and the teacher frozen: not computed.
+        let mean = |sum: f64, n: usize| if n > 0 { sum / n as f64 } else { f64::NAN };
         let out = vec![
             (
                 "imitation_nll".to_string(),
-                self.sums[0] / self.loss_calls.max(1) as f64,
+                mean(self.sums[0], self.loss_calls),
             ),
-            ("teacher_alignment".to_string(), self.sums[1] / k),
-            ("teacher_actor_rms".to_string(), self.sums[2] / k),
+            (
+                "teacher_alignment".to_string(),
+                mean(self.sums[1], self.count),
+            ),
+            (
+                "teacher_actor_rms".to_string(),
+                mean(self.sums[2], self.count),
+            ),
             ("rho".to_string(), self.rho()),
             (
                 "imitation_weight".to_string(),
