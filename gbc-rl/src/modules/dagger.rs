@@ -207,17 +207,27 @@ impl LoraTeacher {
         loss
     }
 
+    /// Eq. 7's loss and the teacher's actions, without a graph (nothing to step at `rho >= 1`).
+    fn evaluate(
+        &self,
+        obs: &Observations,
+        actor_actions: &Tensor,
+        rho: f64,
+    ) -> Result<(f64, Tensor)> {
+        tch::no_grad(|| {
+            let a = self.net.act_inference(obs)?;
+            let l = self
+                .alignment_loss(&a, actor_actions, rho)
+                .double_value(&[]);
+            Ok((finite_alignment(l)?, a))
+        })
+    }
+
     /// One adapter step on eq. 7 against the actor's actions; returns the loss before the step.
     /// At `rho >= 1` there is no step, and the loss is evaluated without a graph.
     pub fn update(&mut self, obs: &Observations, actor_actions: &Tensor, rho: f64) -> Result<f64> {
         if rho >= 1.0 {
-            return tch::no_grad(|| {
-                let a = self.net.act_inference(obs)?;
-                finite_alignment(
-                    self.alignment_loss(&a, actor_actions, rho)
-                        .double_value(&[]),
-                )
-            });
+            return self.evaluate(obs, actor_actions, rho).map(|(l, _)| l);
         }
         let a = self.net.act_inference(obs)?;
         let loss = self.alignment_loss(&a, actor_actions, rho);
@@ -415,16 +425,9 @@ impl AuxiliaryLoss for DaggerImitation {
         };
         if frozen {
             // No step: one forward pass gives both figures.
-            let (l, r) = tch::no_grad(|| -> Result<(f64, f64)> {
-                let a = self.teacher.net.act_inference(obs)?;
-                let l = self
-                    .teacher
-                    .alignment_loss(&a, actor_mean, rho)
-                    .double_value(&[]);
-                Ok((finite_alignment(l)?, rms(a)))
-            })?;
+            let (l, a) = self.teacher.evaluate(obs, actor_mean, rho)?;
             self.sums[1] += l;
-            self.sums[2] += r;
+            self.sums[2] += rms(a);
         } else {
             self.sums[1] += self.teacher.update(obs, actor_mean, rho)?;
             self.sums[2] += tch::no_grad(|| self.teacher.actions(obs).map(rms))?;
