@@ -53,6 +53,23 @@ fn tracking_env(seed: u64) -> PointMassTracking {
     })
 }
 
+/// PPO on `tracking_env(3)` from `mlp(&spec, 4)`, `steps` steps per env and iteration, no
+/// progress bar, saving only where `log_dir` asks for it.
+fn tracking_runner(
+    spec: &ObservationSpec,
+    steps: usize,
+    log_dir: Option<std::path::PathBuf>,
+) -> OnPolicyRunner<PointMassTracking, MlpActorCritic> {
+    let cfg = RunnerConfig {
+        progress: false,
+        save_interval: 0,
+        num_steps_per_env: steps,
+        log_dir,
+        ..Default::default()
+    };
+    OnPolicyRunner::new(tracking_env(3), mlp(spec, 4), PpoConfig::default(), cfg).unwrap()
+}
+
 #[test]
 fn the_mlp_teacher_learns_through_its_adapters_only() {
     let mut env = tracking_env(1);
@@ -110,14 +127,7 @@ fn the_imitation_loss_pulls_the_ppo_actor_to_the_teacher() {
     let teacher_net = mlp(&spec, 11);
     let target = tch::no_grad(|| teacher_net.act_inference(&probe).unwrap());
     let run = |with_dagger: bool| -> f64 {
-        let cfg = RunnerConfig {
-            progress: false,
-            save_interval: 0,
-            num_steps_per_env: 16,
-            ..Default::default()
-        };
-        let mut r =
-            OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+        let mut r = tracking_runner(&spec, 16, None);
         if with_dagger {
             let dagger = DaggerConfig {
                 imitation_weight: 1.0,
@@ -184,14 +194,7 @@ fn a_frozen_teacher_at_zero_weight_is_skipped_without_changing_the_run() {
         ..Default::default()
     };
     let run = |aux: Option<Box<dyn AuxiliaryLoss>>| {
-        let cfg = RunnerConfig {
-            progress: false,
-            save_interval: 0,
-            num_steps_per_env: 8,
-            ..Default::default()
-        };
-        let mut r =
-            OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+        let mut r = tracking_runner(&spec, 8, None);
         if let Some(a) = aux {
             r.add_auxiliary_loss(a);
         }
@@ -353,15 +356,7 @@ fn the_teacher_and_its_schedule_resume_from_a_checkpoint() {
         ..Default::default()
     };
     let runner = |dir: Option<std::path::PathBuf>| {
-        let cfg = RunnerConfig {
-            progress: false,
-            save_interval: 0,
-            num_steps_per_env: 8,
-            log_dir: dir,
-            ..Default::default()
-        };
-        let mut r =
-            OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+        let mut r = tracking_runner(&spec, 8, dir);
         let t = LoraTeacher::new(Box::new(mlp(&spec, 4)), dagger.clone(), 0).unwrap();
         r.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
         r
@@ -428,14 +423,7 @@ fn the_imitation_weight_anneals_to_its_final_value() {
             .collect::<Vec<_>>(),
         [1.0, 0.5, 0.0, 0.0]
     );
-    let cfg = RunnerConfig {
-        progress: false,
-        save_interval: 0,
-        num_steps_per_env: 8,
-        ..Default::default()
-    };
-    let mut r =
-        OnPolicyRunner::new(tracking_env(3), mlp(&spec, 4), PpoConfig::default(), cfg).unwrap();
+    let mut r = tracking_runner(&spec, 8, None);
     let t = LoraTeacher::new(Box::new(mlp(&spec, 4)), dagger.clone(), 0).unwrap();
     r.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
     let logged: Vec<f64> = r

@@ -46,12 +46,7 @@ pub fn register(r: &mut Registry<dyn CurriculumTerm>) {
             && p.window > 0
             && p.step >= 0.0
             && p.raise_above.is_none_or(|r| r >= p.fall_rate_threshold);
-        if !(0.0..1.0).contains(&p.unassisted_fraction) {
-            return Err(b.error(
-                "params.unassisted_fraction",
-                format!("{} must be in [0, 1)", p.unassisted_fraction),
-            ));
-        }
+        super::physics_modifiers::check_unassisted_fraction(b, p.unassisted_fraction)?;
         if !ok {
             return Err(b.error(
                 "params",
@@ -385,17 +380,21 @@ mod tests {
         }
         assert_eq!(run([true; 4]), 1.0); // clamped at initial
         // A back-off below the lowering threshold is refused.
+        let e = fall_rate_error("raise_above = 0.2");
+        assert!(e.contains("raise_above"), "{e}");
+    }
+
+    /// The error of a `fall_rate_anneal` whose params are valid but for `extra`.
+    fn fall_rate_error(extra: &str) -> String {
         let mut fx = Fixture::new(4, 2, 3);
         let mut reg = Registry::new("curriculum");
         register(&mut reg);
         let bad =
-            "level = \"a\"\nstep = 0.1\nfall_rate_threshold = 0.3\nwindow = 4\nraise_above = 0.2";
-        let e = reg
-            .build("fall_rate_anneal", &table(bad), &mut fx.build())
+            format!("level = \"a\"\nstep = 0.1\nfall_rate_threshold = 0.3\nwindow = 4\n{extra}");
+        reg.build("fall_rate_anneal", &table(&bad), &mut fx.build())
             .err()
             .unwrap()
-            .to_string();
-        assert!(e.contains("raise_above"), "{e}");
+            .to_string()
     }
 
     #[test]
@@ -408,15 +407,7 @@ mod tests {
         );
         assert_eq!(run([false, false, false, true]), 0.75);
         assert_eq!(run([true, false, false, true]), 0.75); // 1 / 3 >= 0.3
-        let mut fx = Fixture::new(4, 2, 3);
-        let mut reg = Registry::new("curriculum");
-        register(&mut reg);
-        let bad = "level = \"a\"\nstep = 0.1\nfall_rate_threshold = 0.3\nwindow = 4\nunassisted_fraction = 1.0";
-        let e = reg
-            .build("fall_rate_anneal", &table(bad), &mut fx.build())
-            .err()
-            .unwrap()
-            .to_string();
+        let e = fall_rate_error("unassisted_fraction = 1.0");
         assert!(e.contains("params.unassisted_fraction"), "{e}");
     }
 

@@ -8,7 +8,7 @@ use glam::{Quat, Vec2, Vec3};
 use crate::components::LevelId;
 use crate::reference::RefKey;
 use crate::registry::Registry;
-use crate::term::{PhysicsModifierTerm, TermCtx};
+use crate::term::{BuildCtx, PhysicsModifierTerm, TermCtx};
 
 pub fn register(r: &mut Registry<dyn PhysicsModifierTerm>) {
     r.register("toddler_assist", |p: ToddlerParams, b| {
@@ -44,12 +44,7 @@ pub fn register(r: &mut Registry<dyn PhysicsModifierTerm>) {
         if !p.offset.is_finite() {
             return Err(b.error("params.offset", "must be finite"));
         }
-        if !(0.0..1.0).contains(&p.unassisted_fraction) {
-            return Err(b.error(
-                "params.unassisted_fraction",
-                format!("{} must be in [0, 1)", p.unassisted_fraction),
-            ));
-        }
+        check_unassisted_fraction(b, p.unassisted_fraction)?;
         let link = match &p.link {
             Some(name) => {
                 let l = b.select_links(std::slice::from_ref(name))?;
@@ -115,6 +110,18 @@ struct ToddlerParams {
     /// level up. Default 0.
     #[serde(default)]
     unassisted_fraction: f32,
+}
+
+/// `params.unassisted_fraction` of `toddler_assist` and `fall_rate_anneal`: in `[0, 1)`.
+pub(crate) fn check_unassisted_fraction(b: &BuildCtx, f: f32) -> gbc_core::Result<()> {
+    if (0.0..1.0).contains(&f) {
+        Ok(())
+    } else {
+        Err(b.error(
+            "params.unassisted_fraction",
+            format!("{f} must be in [0, 1)"),
+        ))
+    }
 }
 
 /// Whether env `e` is one of the `fraction` of envs left without the toddler assist: the envs
@@ -322,16 +329,6 @@ mod tests {
             "{force:?} {torque:?}"
         );
         assert!(force[9..].iter().chain(&torque[9..]).all(|&f| f == 0.0));
-        // Out of [0, 1) is refused by name.
-        let mut reg = Registry::new("physics modifier");
-        register(&mut reg);
-        let bad = "stiffness = 0.0\ndamping = 0.0\nh_max = 0.2\nf_max = 300.0\nunassisted_fraction = -0.1";
-        let e = reg
-            .build("toddler_assist", &table(bad), &mut fx.build())
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(e.contains("params.unassisted_fraction"), "{e}");
     }
 
     #[test]
@@ -402,7 +399,7 @@ mod tests {
     }
 
     #[test]
-    fn a_torque_or_guide_without_its_bound_is_refused_by_name() {
+    fn bad_assist_params_are_refused_by_name() {
         let mut fx = Fixture::new(1, 2, 3);
         let mut reg = Registry::new("physics modifier");
         register(&mut reg);
@@ -414,6 +411,7 @@ mod tests {
                 "guide_stiffness = -1.0\nguide_f_max = 1.0",
                 "params.guide_stiffness",
             ),
+            ("unassisted_fraction = -0.1", "params.unassisted_fraction"),
         ] {
             let err = reg
                 .build(

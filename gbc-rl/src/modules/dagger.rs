@@ -413,7 +413,7 @@ impl AuxiliaryLoss for DaggerImitation {
                 == 0.0
         {
             // A frozen teacher that no loss reads: nothing to step and nothing to report
-            // (two forward passes per mini-batch saved, a third of a long run's update).
+            // (the teacher's forward passes of every mini-batch saved).
             return Ok(());
         }
         let rms = |a: Tensor| {
