@@ -4,6 +4,10 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
+/// Monospace: plotters clips glyphs with a negative left bearing (the `j` of DejaVu Sans, so
+/// `sigma_joint_pos` read `sigma_oint_pos`), and term names are identifiers anyway.
+const FONT: &str = "monospace";
+
 /// The y range of the finite `ys` padded by 5 % (+-1 around a constant, `[0, 1]` for none).
 fn padded_range(ys: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = ys
@@ -28,7 +32,7 @@ pub fn plot_curves(path: &Path, title: &str, series: &[(&str, Vec<f64>)]) -> any
         let root =
             BitMapBackend::new(&tmp, (900, 300 * series.len().max(1) as u32)).into_drawing_area();
         root.fill(&WHITE)?;
-        let root = root.titled(title, ("sans-serif", 22))?;
+        let root = root.titled(title, (FONT, 22))?;
         let panels = root.split_evenly((series.len().max(1), 1));
         for ((name, ys), area) in series.iter().zip(panels.iter()) {
             let pts: Vec<(f64, f64)> = ys
@@ -39,12 +43,16 @@ pub fn plot_curves(path: &Path, title: &str, series: &[(&str, Vec<f64>)]) -> any
                 .collect();
             let (lo, hi) = padded_range(pts.iter().map(|p| p.1));
             let mut chart = ChartBuilder::on(area)
-                .caption(*name, ("sans-serif", 16))
+                .caption(*name, (FONT, 16))
                 .margin(8)
                 .x_label_area_size(30)
                 .y_label_area_size(60)
                 .build_cartesian_2d(0.0..(ys.len().max(2) - 1) as f64, lo..hi)?;
-            chart.configure_mesh().x_desc("iteration").draw()?;
+            chart
+                .configure_mesh()
+                .x_desc("iteration")
+                .label_style((FONT, 13))
+                .draw()?;
             chart.draw_series(LineSeries::new(pts, &BLUE))?;
         }
         root.present()?;
@@ -63,12 +71,16 @@ pub fn plot_lines(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> an
         let n = series.iter().map(|(_, ys)| ys.len()).fold(2, usize::max);
         let (lo, hi) = padded_range(series.iter().flat_map(|(_, ys)| ys.iter().copied()));
         let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 20))
+            .caption(title, (FONT, 20))
             .margin(10)
             .x_label_area_size(30)
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..(n - 1) as f64, lo..hi)?;
-        chart.configure_mesh().x_desc("iteration").draw()?;
+        chart
+            .configure_mesh()
+            .x_desc("iteration")
+            .label_style((FONT, 13))
+            .draw()?;
         for (i, (name, ys)) in series.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
             let pts: Vec<(f64, f64)> = ys
@@ -86,6 +98,7 @@ pub fn plot_lines(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> an
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
+            .label_font((FONT, 13))
             .position(SeriesLabelPosition::UpperLeft)
             .draw()?;
         root.present()?;

@@ -35,6 +35,9 @@ use glam::DQuat;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
+/// Monospace: plotters clips glyphs with a negative left bearing (the `j` of DejaVu Sans).
+const FONT: &str = "monospace";
+
 struct Args {
     out: PathBuf,
     robot_toml: PathBuf,
@@ -204,7 +207,7 @@ fn plot(path: &Path, title: &str, samples: &[Sample], stand_s: f64) -> Result<()
     {
         let root = BitMapBackend::new(&tmp, (900, 900)).into_drawing_area();
         root.fill(&WHITE)?;
-        let root = root.titled(title, ("sans-serif", 20))?;
+        let root = root.titled(title, (FONT, 20))?;
         let panels = root.split_evenly((3, 1));
         type Figure = fn(&Sample) -> f64;
         let series: [(&str, Figure); 3] = [
@@ -222,12 +225,16 @@ fn plot(path: &Path, title: &str, samples: &[Sample], stand_s: f64) -> Result<()
             let hi = pts.iter().map(|p| p.1).fold(0.0f64, f64::max);
             let hi = if hi > 0.0 { 1.05 * hi } else { 1.0 };
             let mut chart = ChartBuilder::on(area)
-                .caption(*name, ("sans-serif", 16))
+                .caption(*name, (FONT, 16))
                 .margin(8)
                 .x_label_area_size(30)
                 .y_label_area_size(70)
                 .build_cartesian_2d(0.0..t_end, 0.0..hi)?;
-            chart.configure_mesh().x_desc("time (s)").draw()?;
+            chart
+                .configure_mesh()
+                .x_desc("time (s)")
+                .label_style((FONT, 13))
+                .draw()?;
             chart.draw_series(LineSeries::new(pts, &BLUE))?;
             // Where the random targets start.
             chart.draw_series(LineSeries::new(
