@@ -315,7 +315,9 @@ impl Managers {
         for (k, v) in &mine {
             match state.get(k) {
                 None => return Err(bad(k, "missing from the checkpoint".into())),
-                Some(s) if s.len() != v.len() => {
+                // A curriculum term checks its own state (its format may have grown: it reads
+                // the older, shorter one too).
+                Some(s) if s.len() != v.len() && !k.starts_with("curriculum.term.") => {
                     return Err(bad(k, format!("{} values, expected {}", s.len(), v.len())));
                 }
                 Some(s) if s.iter().any(|x| !x.is_finite()) => {

@@ -53,11 +53,20 @@ pub fn register(r: &mut Registry<dyn CurriculumTerm>) {
                 "needs min <= initial, window >= 1, step >= 0, raise_above >= fall_rate_threshold",
             ));
         }
+        if let Some(r) = p.release_at
+            && !(r >= p.min && r < p.initial)
+        {
+            return Err(b.error(
+                "params.release_at",
+                format!("{r} must be in [min, initial) = [{}, {})", p.min, p.initial),
+            ));
+        }
         let level = b.curriculum.declare(&p.level, p.initial);
         Ok(Box::new(FallRateAnneal {
             level,
             episodes: 0,
             falls: 0,
+            released: false,
             p,
         }))
     });
@@ -155,6 +164,13 @@ struct FallRateParams {
     /// The `toddler_assist`'s `unassisted_fraction`: those envs' episodes are not counted.
     #[serde(default)]
     unassisted_fraction: f32,
+    /// Letting go: a window with few falls at a level at or below this takes the level to `min`
+    /// instead of one step down, and it stays there, falls or not (no back-off). Measured on
+    /// H1-2 stage 2 (walking clips, docs/experiments.md section 4): policies annealed to 0.1-0.3
+    /// fall within ~1 s without the assist and stop needing less of it, and once the assist is
+    /// dropped they learn to walk without it. Off when absent.
+    #[serde(default)]
+    release_at: Option<f32>,
 }
 
 fn one() -> f32 {
@@ -170,10 +186,16 @@ pub struct FallRateAnneal {
     level: LevelId,
     episodes: u32,
     falls: u32,
+    /// `release_at` was reached: the level stays at `min`.
+    released: bool,
     p: FallRateParams,
 }
 impl CurriculumTerm for FallRateAnneal {
     fn update(&mut self, ctx: &CurriculumCtx, levels: &mut CurriculumState) {
+        if self.released {
+            levels.set(self.level, self.p.min);
+            return;
+        }
         for &e in ctx.env_ids {
             // The start-up reset (and any reset before a step) ends no episode: counted, the
             // 4,096 start-up resets of a large batch would anneal 0.3 before anything ran.
@@ -187,8 +209,15 @@ impl CurriculumTerm for FallRateAnneal {
             if self.episodes >= self.p.window {
                 let rate = self.falls as f32 / self.episodes as f32;
                 if rate < self.p.fall_rate_threshold {
-                    let v = (levels.get(self.level) - self.p.step).max(self.p.min);
-                    levels.set(self.level, v);
+                    let now = levels.get(self.level);
+                    // Mastered at or below `release_at` (the levels are sums of f32 steps,
+                    // 0.3 - 0.1 = 0.19999993: a tolerance): let go instead of stepping down.
+                    if self.p.release_at.is_some_and(|r| now <= r + 1e-4) {
+                        self.released = true;
+                        levels.set(self.level, self.p.min);
+                        return;
+                    }
+                    levels.set(self.level, (now - self.p.step).max(self.p.min));
                 } else if self.p.raise_above.is_some_and(|r| rate > r) {
                     let v = (levels.get(self.level) + self.p.step).min(self.p.initial);
                     levels.set(self.level, v);
@@ -199,16 +228,28 @@ impl CurriculumTerm for FallRateAnneal {
         }
     }
     fn state(&self) -> Vec<f64> {
-        vec![self.episodes as f64, self.falls as f64]
+        vec![
+            self.episodes as f64,
+            self.falls as f64,
+            self.released as u8 as f64,
+        ]
     }
     fn load_state(&mut self, s: &[f64]) -> std::result::Result<(), String> {
-        match *s {
-            [e, f] if e >= 0.0 && f >= 0.0 && f <= e && e <= u32::MAX as f64 => {
-                self.episodes = e as u32;
-                self.falls = f as u32;
-                Ok(())
-            }
-            _ => Err(format!("expected [episodes, falls <= episodes], got {s:?}")),
+        // Checkpoints from before `release_at` hold [episodes, falls].
+        let (e, f, r) = match *s {
+            [e, f] => (e, f, 0.0),
+            [e, f, r] => (e, f, r),
+            _ => (-1.0, 0.0, 0.0),
+        };
+        if e >= 0.0 && f >= 0.0 && f <= e && e <= u32::MAX as f64 && (r == 0.0 || r == 1.0) {
+            self.episodes = e as u32;
+            self.falls = f as u32;
+            self.released = r == 1.0;
+            Ok(())
+        } else {
+            Err(format!(
+                "expected [episodes, falls <= episodes, released 0 or 1], got {s:?}"
+            ))
         }
     }
 }
@@ -395,6 +436,46 @@ mod tests {
             .err()
             .unwrap()
             .to_string()
+    }
+
+    #[test]
+    fn fall_rate_anneal_lets_go_at_release_at() {
+        let mut run = fall_rate_windows(
+            "level = \"assist\"\nstep = 0.25\nfall_rate_threshold = 0.3\nwindow = 4\nraise_above = 0.6\nrelease_at = 0.5",
+        );
+        assert_eq!(run([false; 4]), 0.75);
+        assert_eq!(run([false; 4]), 0.5); // a step down to release_at
+        assert_eq!(run([true, true, false, false]), 0.5); // 2 / 4 fell: no change
+        assert_eq!(run([false; 4]), 0.0); // mastered at release_at: straight to min
+        // Released: every env falling does not bring the assist back.
+        for _ in 0..3 {
+            assert_eq!(run([true; 4]), 0.0);
+        }
+        for bad in ["release_at = 1.0", "release_at = -0.1"] {
+            let e = fall_rate_error(bad);
+            assert!(e.contains("params.release_at"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn fall_rate_anneal_state_round_trips_the_release() {
+        let p = "level = \"assist\"\nstep = 0.5\nfall_rate_threshold = 0.3\nwindow = 4\nrelease_at = 0.5";
+        let mut fx = Fixture::new(4, 2, 3);
+        let mut reg = Registry::new("curriculum");
+        register(&mut reg);
+        let mut a = reg
+            .build("fall_rate_anneal", &table(p), &mut fx.build())
+            .unwrap();
+        let mut b = reg
+            .build("fall_rate_anneal", &table(p), &mut fx.build())
+            .unwrap();
+        b.load_state(&[3.0, 1.0, 1.0]).unwrap();
+        assert_eq!(b.state(), vec![3.0, 1.0, 1.0]);
+        // A checkpoint from before the release flag.
+        a.load_state(&[2.0, 1.0]).unwrap();
+        assert_eq!(a.state(), vec![2.0, 1.0, 0.0]);
+        assert!(a.load_state(&[2.0, 1.0, 0.5]).is_err());
+        assert!(a.load_state(&[1.0, 2.0]).is_err());
     }
 
     #[test]
