@@ -283,7 +283,8 @@ fn env_training_state_round_trips() {
     assert_eq!(state["common_step"], vec![5.0]);
     assert!((state["curriculum.level.toddler"][0] - 0.35).abs() < 1e-6);
     assert_eq!(state["curriculum.term.sigma_joint_pos"].len(), 2);
-    assert_eq!(state["curriculum.term.fall_rate_anneal"].len(), 2);
+    // [episodes, falls, released]
+    assert_eq!(state["curriculum.term.fall_rate_anneal"].len(), 3);
 
     let mut b = tasks::build_env(&t, &robot).unwrap();
     b.load_state_dict(&state).unwrap();
@@ -301,6 +302,17 @@ fn env_training_state_round_trips() {
     let e = c.load_state_dict(&bad).unwrap_err().to_string();
     assert!(e.contains("sigma_joint_pos"), "{e}");
     assert_eq!(c.state_dict(), fresh, "a refused state changes nothing");
+    // A checkpoint from before `release_at` kept [episodes, falls]: it loads, not released.
+    let mut old = state.clone();
+    let counters = state["curriculum.term.fall_rate_anneal"][..2].to_vec();
+    old.insert("curriculum.term.fall_rate_anneal".into(), counters.clone());
+    let mut d = tasks::build_env(&t, &robot).unwrap();
+    d.load_state_dict(&old).unwrap();
+    let back: std::collections::BTreeMap<String, Vec<f64>> = d.state_dict().into_iter().collect();
+    assert_eq!(
+        back["curriculum.term.fall_rate_anneal"],
+        [counters, vec![0.0]].concat()
+    );
 }
 
 /// DAgger stage 1's expert group holds the action whose PD target is the reference pose:
