@@ -154,6 +154,10 @@ pub struct RewardTermCfg {
     /// Optional curriculum level multiplying the weight.
     #[serde(default)]
     pub weight_level: Option<String>,
+    /// The envs it rewards (0 elsewhere): every env when unset; `"no_reference"` for command
+    /// following in an imitation task, whose masked envs the imitation terms score 0.
+    #[serde(default)]
+    pub envs: Option<MetricEnvs>,
     #[serde(default)]
     pub params: toml::Table,
 }
@@ -441,6 +445,13 @@ key = "feet_phase"
 [[reference.terms]]
 key = "link_pos_b"
 links = [".*_ankle_roll_link", ".*_wrist_yaw_link"]
+# Where the reference root is, seen from the robot (heading frame, clipped at 1 m), and the
+# heading error: without them the policy cannot tell that it has drifted off the path.
+[[reference.terms]]
+key = "root_pos_rel_h"
+clip = [-1.0, 1.0]
+[[reference.terms]]
+key = "heading_rel"
 
 # Standard-deviation curriculum (sigma levels, threshold ratio 0.7 held for 2000 control steps)
 # and the toddler assist annealing.
@@ -487,6 +498,16 @@ name = "tracking_link_pos"
 weight = 1.0
 params = { std = 0.3, reduce = "mean", links = [".*_ankle_roll_link", ".*_wrist_yaw_link"] }
 [[rewards]]
+term = "track_heading_exp"
+name = "tracking_heading"
+weight = 1.0
+params = { std = 0.5 }
+[[rewards]]
+term = "track_root_pos_exp"
+name = "tracking_root_pos"
+weight = 0.5
+params = { std = 0.5 }
+[[rewards]]
 term = "track_link_vel_exp"
 name = "tracking_link_vel"
 weight = 0.5
@@ -496,6 +517,21 @@ term = "track_root_height_exp"
 name = "target_height"
 weight = 0.5
 params = { std = 0.1 }
+# Command following of the envs without a reference (the masked-reference mode), which the
+# imitation terms score 0: without these they learn only to stay up (measured: command error
+# 0.57 m/s with the reference masked, standing still scores 0.58).
+[[rewards]]
+term = "track_lin_vel_xy_exp"
+name = "cmd_lin_vel"
+weight = 2.0
+envs = "no_reference"
+params = { std = 0.5 }
+[[rewards]]
+term = "track_ang_vel_z_exp"
+name = "cmd_ang_vel"
+weight = 2.0
+envs = "no_reference"
+params = { std = 0.5 }
 [[rewards]]
 term = "gravity_orientation_l2"
 weight = -1.0

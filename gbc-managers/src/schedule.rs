@@ -460,7 +460,7 @@ impl Managers {
         self.reset_envs(physics, comps)?;
         if let Some(r) = &mut self.reference {
             r.override_commands(&mut self.state);
-            r.compute(&mut self.state);
+            r.compute(&mut self.state, comps);
         }
         self.observation
             .compute(&Self::ctx(&self.state, &self.robot, comps, self.dt));
@@ -606,7 +606,7 @@ impl Managers {
                 }
                 Stage::Rewards => {
                     let ctx = Self::ctx(&self.state, &self.robot, comps, self.dt);
-                    self.reward.compute(&ctx);
+                    self.reward.compute(&ctx, self.reference.is_some());
                     self.metrics.compute(&ctx, self.reference.is_some());
                 }
                 Stage::Resets => {
@@ -635,7 +635,7 @@ impl Managers {
                 }
                 Stage::Observations => {
                     if let Some(r) = &mut self.reference {
-                        r.compute(&mut self.state);
+                        r.compute(&mut self.state, comps);
                     }
                     self.observation
                         .compute(&Self::ctx(&self.state, &self.robot, comps, self.dt));

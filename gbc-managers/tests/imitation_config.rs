@@ -116,10 +116,10 @@ fn imitation_config_builds_and_runs_on_h1_2_and_g1() {
         .with_reference(ds)
         .unwrap();
         // dof_pos and root_lin_vel_b at 3 offsets, ang vel, gravity, height, 2 feet x [sin, cos],
-        // 4 links x 3.
+        // 4 links x 3, the reference root relative to the robot (3) and the heading error (2).
         assert_eq!(
             m.reference_dim(),
-            Some(3 * d + 9 + 3 + 3 + 1 + 4 + 12),
+            Some(3 * d + 9 + 3 + 3 + 1 + 4 + 12 + 3 + 2),
             "{name}"
         );
         let mut p = Kinematic {
@@ -135,6 +135,24 @@ fn imitation_config_builds_and_runs_on_h1_2_and_g1() {
             m.step(&vec![0.0; n * d], &mut p, &mut c).unwrap();
             assert!(m.reward.reward().iter().all(|r| r.is_finite()));
             assert!(m.reference_obs().unwrap().iter().all(|x| x.is_finite()));
+        }
+        // The root stays where it was reset while the reference walks forward at 0.3 m/s and
+        // turns left at 0.1 rad/s: after 1 s the reference root is ~0.3 m ahead and the heading
+        // error ~0.1 rad, to the left.
+        let r = m.reference.as_ref().unwrap();
+        let pos = r.term_values("root_pos_rel_h").unwrap();
+        let head = r.term_values("heading_rel").unwrap();
+        let mask = m.reference_mask().to_vec();
+        assert!(mask.iter().any(|&k| k), "{name}");
+        for e in (0..n).filter(|&e| mask[e]) {
+            let (x, y) = (pos[3 * e], pos[3 * e + 1]);
+            assert!((0.2..0.4).contains(&x), "{name} env {e}: x {x}");
+            assert!(y.abs() < 0.1, "{name} env {e}: y {y}");
+            let (s, co) = (head[2 * e], head[2 * e + 1]);
+            assert!(
+                (0.05..0.15).contains(&s) && co > 0.98,
+                "{name} env {e}: {s} {co}"
+            );
         }
         let extras = m.extras();
         assert!(

@@ -9,7 +9,7 @@
 use gbc_core::Result;
 
 use crate::components::{CurriculumState, LevelId};
-use crate::config::RewardTermCfg;
+use crate::config::{MetricEnvs, RewardTermCfg};
 use crate::registry::Registry;
 use crate::term::{BuildCtx, RewardTerm, TermCtx};
 
@@ -18,6 +18,8 @@ pub struct RewardManager {
     terms: Vec<Box<dyn RewardTerm>>,
     weights: Vec<f32>,
     weight_levels: Vec<Option<LevelId>>,
+    /// The envs each term rewards (`None`: all).
+    envs: Vec<Option<MetricEnvs>>,
     num_envs: usize,
     /// `[N]` scratch for one term's unweighted value.
     scratch: Vec<f32>,
@@ -42,6 +44,7 @@ impl RewardManager {
     ) -> Result<Self> {
         let n = b.num_envs;
         let (mut names, mut terms, mut weights, mut levels) = (vec![], vec![], vec![], vec![]);
+        let mut envs = vec![];
         for (i, c) in cfgs.iter().enumerate() {
             b.field = format!("rewards[{i}]");
             let name = c.name.clone().unwrap_or_else(|| c.term.clone());
@@ -59,6 +62,7 @@ impl RewardManager {
             names.push(name);
             weights.push(c.weight);
             levels.push(level);
+            envs.push(c.envs);
         }
         let t = names.len();
         Ok(RewardManager {
@@ -68,6 +72,7 @@ impl RewardManager {
             terms,
             weights,
             weight_levels: levels,
+            envs,
             num_envs: n,
             scratch: vec![0.0; n],
             reward: vec![0.0; n],
@@ -87,8 +92,11 @@ impl RewardManager {
 
     /// Computes the step reward `[N]`. A non-finite term value counts as 0 and is logged (the
     /// count is in [`RewardManager::non_finite_counts`]), so one bad env cannot poison the batch.
-    pub fn compute(&mut self, ctx: &TermCtx) -> &[f32] {
+    /// `has_reference_stream`: the task has one (else `envs = "no_reference"` rewards none and
+    /// `"reference"` every env, as for metrics).
+    pub fn compute(&mut self, ctx: &TermCtx, has_reference_stream: bool) -> &[f32] {
         let n = self.num_envs;
+        let mask = &ctx.env.reference.mask;
         self.reward.fill(0.0);
         for t in 0..self.terms.len() {
             let w = self.effective_weight(t, &ctx.env.curriculum) * ctx.dt;
@@ -100,6 +108,19 @@ impl RewardManager {
             self.terms[t].compute(ctx, &mut self.scratch);
             let sums = &mut self.episode_sums[t * n..(t + 1) * n];
             let mut bad = 0u64;
+            if let Some(over) = self.envs[t] {
+                for (e, x) in self.scratch.iter_mut().enumerate() {
+                    let has = mask.get(e).copied().unwrap_or(false);
+                    let counted = match over {
+                        MetricEnvs::All => true,
+                        MetricEnvs::Reference => !has_reference_stream || has,
+                        MetricEnvs::NoReference => has_reference_stream && !has,
+                    };
+                    if !counted {
+                        *x = 0.0;
+                    }
+                }
+            }
             for e in 0..n {
                 let mut v = self.scratch[e] * w;
                 if !v.is_finite() {
@@ -196,5 +217,48 @@ impl gbc_core::snapshot::Stateful for RewardManager {
             t.restore(&mut r.scope(&format!("term.{n}")))?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{Fixture, table};
+
+    #[test]
+    fn rewards_only_their_envs() {
+        let mut fx = Fixture::new(2, 2, 3);
+        // Command errors: 1 m/s for env 0 (has a reference), 3 m/s for env 1 (none).
+        fx.env.commands.vel = vec![1.0, 0.0, 0.0, 3.0, 0.0, 0.0];
+        fx.comps.root.lin_vel_b = vec![0.0; 6];
+        fx.env.reference.mask = vec![true, false];
+        let mut reg = Registry::<dyn RewardTerm>::new("reward");
+        crate::mdp::rewards::register(&mut reg);
+        let cfg = |name: &str, envs: Option<MetricEnvs>| RewardTermCfg {
+            term: "lin_vel_xy_command_error".into(),
+            name: Some(name.into()),
+            weight: 1.0,
+            weight_level: None,
+            envs,
+            params: table(""),
+        };
+        let cfgs = [
+            cfg("all", None),
+            cfg("masked", Some(MetricEnvs::NoReference)),
+            cfg("ref", Some(MetricEnvs::Reference)),
+        ];
+        let mut m = RewardManager::build(&cfgs, &reg, &mut fx.build()).unwrap();
+        let dt = fx.ctx().dt;
+        let r = m.compute(&fx.ctx(), true).to_vec();
+        assert!(
+            (r[0] - 2.0 * dt).abs() < 1e-6 && (r[1] - 6.0 * dt).abs() < 1e-6,
+            "{r:?}"
+        );
+        assert_eq!(m.step_values(1), [0.0, 3.0 * dt]);
+        assert_eq!(m.step_values(2), [dt, 0.0]);
+        // Without a reference stream `no_reference` rewards nobody, `reference` everybody.
+        m.compute(&fx.ctx(), false);
+        assert_eq!(m.step_values(1), [0.0, 0.0]);
+        assert_eq!(m.step_values(2), [dt, 3.0 * dt]);
     }
 }

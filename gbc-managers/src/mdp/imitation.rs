@@ -11,7 +11,7 @@ use gbc_core::components::Components;
 use serde::Deserialize;
 
 use crate::components::LevelId;
-use crate::reference::{RefKey, parse_key, select_columns};
+use crate::reference::{RefKey, heading, parse_key, select_columns};
 use crate::registry::Registry;
 use crate::term::{BuildCtx, ObservationTerm, RewardTerm, TermCtx, TerminationTerm};
 
@@ -63,6 +63,20 @@ pub fn register_rewards(r: &mut Registry<dyn RewardTerm>) {
             Ok(Box::new(TrackExp::build(key, &p, b)?))
         });
     }
+    r.register("track_heading_exp", |p: HeadingParams, b| {
+        let std = match (p.std, &p.std_level) {
+            (Some(s), None) if s > 0.0 && s.is_finite() => Std::Fixed(s),
+            (Some(s), None) => return Err(b.error("params.std", format!("{s} must be > 0"))),
+            (None, Some(l)) => Std::Level(b.level(l)?),
+            _ => return Err(b.error("params", "set exactly one of `std` and `std_level`")),
+        };
+        b.use_reference_key(RefKey::RootQuatW);
+        Ok(Box::new(TrackHeadingExp { std }))
+    });
+    r.register("root_pos_error", |_: super::NoParams, b| {
+        b.use_reference_key(RefKey::RootPosW);
+        Ok(Box::new(RootPosError))
+    });
     r.register("gravity_orientation_l2", |_: super::NoParams, b| {
         b.use_reference_key(RefKey::ProjectedGravityB);
         Ok(Box::new(GravityOrientationL2))
@@ -238,6 +252,62 @@ impl RewardTerm for TrackExp {
             let y = r.frames.row(self.key, e);
             let err: f32 = self.cols.iter().map(|&c| (x[c] - y[c]).powi(2)).sum();
             *o = (-err * k / (std * std)).exp();
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HeadingParams {
+    /// Fixed kernel width (rad).
+    #[serde(default)]
+    std: Option<f32>,
+    #[serde(default)]
+    std_level: Option<String>,
+}
+
+/// `exp(-dpsi^2 / std^2)` of the heading error `dpsi` (wrapped to `[-pi, pi]`) between the
+/// robot's root and the reference root (world frame, re-integrated from the reset pose). The
+/// body-frame velocity terms are blind to a heading offset; this one is not.
+pub struct TrackHeadingExp {
+    std: Std,
+}
+impl RewardTerm for TrackHeadingExp {
+    fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
+        let r = &ctx.env.reference;
+        let std = match self.std {
+            Std::Fixed(s) => s,
+            Std::Level(l) => ctx.env.curriculum.get(l),
+        };
+        for (e, o) in out.iter_mut().enumerate() {
+            if !r.mask[e] {
+                *o = 0.0;
+                continue;
+            }
+            let q = robot_row(ctx.comps, RefKey::RootQuatW, e);
+            let qr = r.frames.row(RefKey::RootQuatW, e);
+            let d = heading([qr[0], qr[1], qr[2], qr[3]]) - heading([q[0], q[1], q[2], q[3]]);
+            // Wrapped through atan2 so that +pi and -pi are the same error.
+            let d = d.sin().atan2(d.cos());
+            *o = (-d * d / (std * std)).exp();
+        }
+    }
+}
+
+/// `||p_xy - p_ref_xy||` (m): how far the root is from the reference root on the ground plane
+/// (a metric of drift; as a reward, a penalty with a negative weight).
+pub struct RootPosError;
+impl RewardTerm for RootPosError {
+    fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
+        let r = &ctx.env.reference;
+        for (e, o) in out.iter_mut().enumerate() {
+            *o = if r.mask[e] {
+                let p = robot_row(ctx.comps, RefKey::RootPosW, e);
+                let pr = r.frames.row(RefKey::RootPosW, e);
+                (p[0] - pr[0]).hypot(p[1] - pr[1])
+            } else {
+                0.0
+            };
         }
     }
 }
@@ -588,6 +658,20 @@ mod tests {
         assert_relative_eq!(r[0], (-0.25f32).exp(), epsilon = 1e-5);
         let r = eval(&mut fx, "track_link_pos_exp", "std = 0.3\nlinks = [\"l1\"]");
         assert_relative_eq!(r[0], (-1.0f32).exp(), epsilon = 1e-5);
+        // Heading 0.25 rad off, the short way across the +-pi seam; root 0.3 m, 0.4 m off.
+        fx.comps.root.quat_w[0..4].copy_from_slice(&quat_from_yaw(3.0));
+        let f = &mut fx.env.reference.frames;
+        f.row_mut(RefKey::RootQuatW, 0)
+            .copy_from_slice(&quat_from_yaw(-3.033_185_3));
+        f.row_mut(RefKey::RootPosW, 0)
+            .copy_from_slice(&[0.3, 0.4, fx.comps.root.pos_w[2]]);
+        fx.comps.root.pos_w[0..2].copy_from_slice(&[0.0, 0.0]);
+        let r = eval(&mut fx, "track_heading_exp", "std = 0.5");
+        assert_relative_eq!(r[0], (-0.25f32).exp(), epsilon = 1e-4);
+        assert_eq!(r[1], 0.0);
+        let r = eval(&mut fx, "root_pos_error", "");
+        assert_relative_eq!(r[0], 0.5, epsilon = 1e-6);
+        assert_eq!(r[1], 0.0);
     }
 
     #[test]

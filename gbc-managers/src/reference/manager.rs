@@ -13,15 +13,24 @@ use gbc_core::physics::RobotStateBatch;
 use gbc_core::reference::ReferenceDataset;
 use gbc_core::{CoreError, Result};
 
-use super::{RefDataBuffer, RefKey, RefKeySet};
+use super::{RefDataBuffer, RefKey, RefKeySet, RelKey};
 use crate::components::{EnvState, RobotInfo};
 use crate::config::{ClipWeighting, NoiseCfg, ReferenceCfg};
 use crate::rng::EnvRngs;
 use crate::term::BuildCtx;
 
+/// Where a term's row comes from.
+#[derive(Clone, Copy)]
+enum Source {
+    /// A dataset key of the frames (or of the buffer at a look-ahead time).
+    Key(RefKey),
+    /// The reference root against the robot's root.
+    Rel(RelKey),
+}
+
 struct Slot {
     name: String,
-    key: RefKey,
+    source: Source,
     /// Columns of the key's row taken, in order.
     cols: Vec<usize>,
     offsets: Vec<f32>,
@@ -44,6 +53,8 @@ pub struct ReferenceObservationManager {
     noise_rngs: EnvRngs,
     /// One key row at a look-ahead time.
     scratch: Vec<f32>,
+    /// One [`RelKey`] row.
+    rel_scratch: [f32; 3],
     /// Cumulative clip weights for the draw.
     cdf: Vec<f32>,
     keys: RefKeySet,
@@ -63,28 +74,42 @@ impl ReferenceObservationManager {
         let mut max_w = 0;
         for (i, c) in cfg.terms.iter().enumerate() {
             b.field = format!("reference.terms[{i}]");
-            let key = super::parse_key(b, "key", &c.key)?;
             let name = c.name.clone().unwrap_or_else(|| c.key.clone());
             if slots.iter().any(|s| s.name == name) {
                 return Err(b.error("name", format!("duplicate reference term `{name}`")));
             }
-            let width = key.width(d, l, f);
-            max_w = max_w.max(width);
-            let cols = super::select_columns(b, key, &c.links, &c.joints)?;
             if c.offsets_s.is_empty() {
                 return Err(b.error("offsets_s", "needs at least one offset"));
             }
+            let (source, cols, world) = match RelKey::from_name(&c.key) {
+                Some(rk) => {
+                    if !(c.links.is_empty() && c.joints.is_empty()) {
+                        return Err(
+                            b.error("links", format!("`{}` has no columns to select", c.key))
+                        );
+                    }
+                    b.use_reference_key(RefKey::RootPosW);
+                    b.use_reference_key(RefKey::RootQuatW);
+                    (Source::Rel(rk), (0..rk.width()).collect(), true)
+                }
+                None => {
+                    let key = parse_ref_term_key(b, &c.key)?;
+                    max_w = max_w.max(key.width(d, l, f));
+                    let cols = super::select_columns(b, key, &c.links, &c.joints)?;
+                    (Source::Key(key), cols, key.is_world())
+                }
+            };
             for &o in &c.offsets_s {
                 if !(o.is_finite() && o >= 0.0) {
                     return Err(b.error("offsets_s", format!("{o} must be finite and >= 0")));
                 }
-                if o != 0.0 && key.is_world() {
+                if o != 0.0 && world {
                     return Err(b.error(
                         "offsets_s",
                         format!(
                             "world-frame key `{}` only at offset 0 (its future pose is not \
                              integrated); use a body-frame key for look-ahead",
-                            key.name()
+                            c.key
                         ),
                     ));
                 }
@@ -96,7 +121,7 @@ impl ReferenceObservationManager {
             let dim = cols.len() * c.offsets_s.len();
             slots.push(Slot {
                 name,
-                key,
+                source,
                 cols,
                 offsets: c.offsets_s.clone(),
                 observe: c.observe,
@@ -126,6 +151,7 @@ impl ReferenceObservationManager {
             assign_rngs: EnvRngs::new(n, b.seed, "reference.assign"),
             noise_rngs: EnvRngs::new(n, b.seed, "reference.noise"),
             scratch: vec![0.0; max_w],
+            rel_scratch: [0.0; 3],
             cdf: Vec::new(),
             keys,
         })
@@ -300,7 +326,11 @@ impl ReferenceObservationManager {
         };
         let mut off = 0;
         for s in self.slots.iter().filter(|s| s.observe) {
-            let t = crate::term::Mirror::select(&m.key_row(s.key)?, &s.cols)?;
+            let row = match s.source {
+                Source::Key(k) => m.key_row(k)?,
+                Source::Rel(k) => k.mirror(),
+            };
+            let t = crate::term::Mirror::select(&row, &s.cols)?;
             let nc = s.cols.len();
             for k in 0..s.offsets.len() {
                 for &(c, sign) in &t {
@@ -313,15 +343,15 @@ impl ReferenceObservationManager {
         Some(map)
     }
 
-    /// Computes every term and writes the reference observation stream into `env.reference.obs`.
-    pub fn compute(&mut self, env: &mut EnvState) {
+    /// Computes every term and writes the reference observation stream into `env.reference.obs`
+    /// (`comps`: the robot's root, for the [`RelKey`] terms).
+    pub fn compute(&mut self, env: &mut EnvState, comps: &Components) {
         let n = self.num_envs;
         let r = &mut env.reference;
         r.base_from_reference = self.cfg.base_state_from_reference;
         let row = self.dim;
         let mut col = 0;
         for s in &mut self.slots {
-            let kw = r.frames.width(s.key).max(1);
             let nc = s.cols.len();
             for e in 0..n {
                 let v = &mut s.value[e * s.dim..(e + 1) * s.dim];
@@ -331,14 +361,28 @@ impl ReferenceObservationManager {
                 }
                 for (k, &o) in s.offsets.iter().enumerate() {
                     let dst = &mut v[k * nc..(k + 1) * nc];
-                    let src: &[f32] = match (&self.buffer, o == 0.0) {
-                        (Some(b), false) => {
-                            let loc = b.locate(b.clip_of(e), b.time_of(e) + o);
-                            let w = &mut self.scratch[..kw];
-                            b.sample(s.key, loc, w);
+                    let src: &[f32] = match (s.source, &self.buffer, o == 0.0) {
+                        (Source::Rel(k), _, _) => {
+                            let p = &comps.root.pos_w[3 * e..3 * e + 3];
+                            let q = &comps.root.quat_w[4 * e..4 * e + 4];
+                            let w = &mut self.rel_scratch[..k.width()];
+                            k.compute(
+                                &r.frames,
+                                e,
+                                [p[0], p[1], p[2]],
+                                [q[0], q[1], q[2], q[3]],
+                                r.base_from_reference,
+                                w,
+                            );
                             w
                         }
-                        _ => r.frames.row(s.key, e),
+                        (Source::Key(key), Some(b), false) => {
+                            let loc = b.locate(b.clip_of(e), b.time_of(e) + o);
+                            let w = &mut self.scratch[..r.frames.width(key).max(1)];
+                            b.sample(key, loc, w);
+                            w
+                        }
+                        (Source::Key(key), _, _) => r.frames.row(key, e),
                     };
                     for (d, &c) in dst.iter_mut().zip(&s.cols) {
                         *d = src[c];
@@ -371,6 +415,28 @@ impl ReferenceObservationManager {
             }
         }
     }
+}
+
+/// A dataset key or a [`RelKey`] by name, or an error listing both.
+fn parse_ref_term_key(b: &BuildCtx, name: &str) -> Result<RefKey> {
+    if let Some(k) = RefKey::from_name(name) {
+        return Ok(k);
+    }
+    let known: Vec<&str> = RefKey::ALL
+        .iter()
+        .map(|k| k.name())
+        .chain(RelKey::ALL.iter().map(|k| k.name()))
+        .collect();
+    let hint = gbc_core::config::closest(name, known.iter().copied())
+        .map(|s| format!(" (did you mean `{s}`?)"))
+        .unwrap_or_default();
+    Err(b.error(
+        "key",
+        format!(
+            "unknown reference key `{name}`{hint}; known: {}",
+            known.join(", ")
+        ),
+    ))
 }
 
 fn check_noise(noise: Option<NoiseCfg>, b: &BuildCtx) -> Result<()> {

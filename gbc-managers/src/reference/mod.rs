@@ -182,6 +182,87 @@ impl RefKey {
     }
 }
 
+/// Reference observation keys computed against the robot's own root (not dataset keys): where
+/// the reference root is as seen from the robot. The body-frame keys say how the reference
+/// moves, not where it is, so a policy fed only those drifts off the reference's path with
+/// nothing in its input to correct it; these close that loop. World-frame reference root
+/// ([`RefKey::RootPosW`], [`RefKey::RootQuatW`], re-integrated from the reset pose) against the
+/// robot's root; offset 0 only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RelKey {
+    /// `p_ref - p_robot` in the robot's heading frame (yaw only; x forward, z up), m.
+    RootPosRelH,
+    /// `[sin, cos]` of the heading error `heading(q_ref) - heading(q_robot)`.
+    HeadingRel,
+}
+
+impl RelKey {
+    pub const ALL: [RelKey; 2] = [RelKey::RootPosRelH, RelKey::HeadingRel];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RelKey::RootPosRelH => "root_pos_rel_h",
+            RelKey::HeadingRel => "heading_rel",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<RelKey> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    pub fn width(self) -> usize {
+        match self {
+            RelKey::RootPosRelH => 3,
+            RelKey::HeadingRel => 2,
+        }
+    }
+
+    /// The left-right mirror of a row: the position is a polar vector in a yaw frame (`y`
+    /// flips), the heading error changes sign (`sin` flips).
+    pub fn mirror(self) -> Vec<(usize, f32)> {
+        match self {
+            RelKey::RootPosRelH => crate::term::Mirror::vector(false),
+            RelKey::HeadingRel => vec![(0, -1.0), (1, 1.0)],
+        }
+    }
+
+    /// The row for env `e`: the reference root of `frames` against the robot root `(p, q)`
+    /// (world frame). `base_from_reference` (the fixed-base stage) stands the robot's base in
+    /// the reference's, so the row is the zero offset.
+    pub fn compute(
+        self,
+        frames: &ReferenceFrames,
+        e: usize,
+        p: [f32; 3],
+        q: [f32; 4],
+        base_from_reference: bool,
+        out: &mut [f32],
+    ) {
+        if base_from_reference {
+            match self {
+                RelKey::RootPosRelH => out.fill(0.0),
+                RelKey::HeadingRel => out.copy_from_slice(&[0.0, 1.0]),
+            }
+            return;
+        }
+        let psi = heading(q);
+        match self {
+            RelKey::RootPosRelH => {
+                let pr = frames.row(RefKey::RootPosW, e);
+                let d = [pr[0] - p[0], pr[1] - p[1], pr[2] - p[2]];
+                let (s, c) = psi.sin_cos();
+                out.copy_from_slice(&[c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]]);
+            }
+            RelKey::HeadingRel => {
+                let qr = frames.row(RefKey::RootQuatW, e);
+                let dpsi = heading([qr[0], qr[1], qr[2], qr[3]]) - psi;
+                let (s, c) = dpsi.sin_cos();
+                out.copy_from_slice(&[s, c]);
+            }
+        }
+    }
+}
+
 /// Columns of `key`'s row selected by link (`link_*` keys) or joint (`dof_*` keys) regexes; all
 /// columns when both are empty.
 ///
@@ -437,5 +518,43 @@ mod tests {
         let p = quat_from_axis_angle([0.0, 1.0, 0.0], 0.3);
         let r = heading_rate(p, [0.0, 0.0, 0.5]);
         assert!((r - 0.5 / 0.3f32.cos()).abs() < 1e-5, "{r}");
+    }
+
+    #[test]
+    fn reference_root_relative_to_the_robot() {
+        let mut f = ReferenceFrames::new(1, 2, 1, 2);
+        // Robot at (1, 0, 1) facing +y; the reference root 2 m ahead of it, 0.5 m to its left,
+        // 0.1 m lower, turned 0.3 rad further left.
+        let psi = std::f32::consts::FRAC_PI_2;
+        f.row_mut(RefKey::RootPosW, 0)
+            .copy_from_slice(&[0.5, 2.0, 0.9]);
+        f.row_mut(RefKey::RootQuatW, 0)
+            .copy_from_slice(&quat_from_yaw(psi + 0.3));
+        let q = quat_mul(
+            quat_from_yaw(psi),
+            quat_from_axis_angle([0.0, 1.0, 0.0], 0.2),
+        );
+        let mut out = [0.0; 3];
+        RelKey::RootPosRelH.compute(&f, 0, [1.0, 0.0, 1.0], q, false, &mut out);
+        for (a, b) in out.iter().zip([2.0, 0.5, -0.1]) {
+            assert!((a - b).abs() < 1e-5, "{out:?}");
+        }
+        let mut h = [0.0; 2];
+        RelKey::HeadingRel.compute(&f, 0, [1.0, 0.0, 1.0], q, false, &mut h);
+        assert!((h[0] - 0.3f32.sin()).abs() < 1e-5 && (h[1] - 0.3f32.cos()).abs() < 1e-5);
+        // Across the +-pi seam the error is still the short way round.
+        f.row_mut(RefKey::RootQuatW, 0)
+            .copy_from_slice(&quat_from_yaw(-3.1));
+        RelKey::HeadingRel.compute(&f, 0, [0.0; 3], quat_from_yaw(3.1), false, &mut h);
+        let d = h[0].atan2(h[1]);
+        assert!((d - (2.0 * std::f32::consts::PI - 6.2)).abs() < 1e-4, "{d}");
+        // In the fixed-base stage the robot's base is the reference's.
+        RelKey::RootPosRelH.compute(&f, 0, [1.0, 0.0, 1.0], q, true, &mut out);
+        assert_eq!(out, [0.0; 3]);
+        RelKey::HeadingRel.compute(&f, 0, [1.0, 0.0, 1.0], q, true, &mut h);
+        assert_eq!(h, [0.0, 1.0]);
+        // Mirrored: left becomes right, a left turn a right one.
+        assert_eq!(RelKey::RootPosRelH.mirror()[1], (1, -1.0));
+        assert_eq!(RelKey::HeadingRel.mirror(), vec![(0, -1.0), (1, 1.0)]);
     }
 }
