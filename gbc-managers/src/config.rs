@@ -324,6 +324,30 @@ pub enum ClipWeighting {
     Duration,
 }
 
+/// `[reference.adaptive_sampling]`: a clip's draw weight is its `clip_weighting` weight times
+/// `floor + failure_rate`, the failure rate a running mean over the clip's last `memory`
+/// episodes (an episode fails when it ends terminated, not timed out). Every clip starts at 0:
+/// the plain weighting until the first episodes end. The rates are part of the training state
+/// (checkpointed with the curricula).
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptiveSamplingCfg {
+    /// Weight of a clip that never fails, against `floor + 1` for one that always does.
+    #[serde(default = "d_floor")]
+    pub floor: f32,
+    /// Episodes of a clip the running mean remembers (its rate is `1 / memory`).
+    #[serde(default = "d_memory")]
+    pub memory: f32,
+}
+
+fn d_floor() -> f32 {
+    0.2
+}
+
+fn d_memory() -> f32 {
+    50.0
+}
+
 /// `[reference]`: the reference data buffer and the reference observation stream.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -344,6 +368,9 @@ pub struct ReferenceCfg {
     pub random_start: bool,
     #[serde(default)]
     pub clip_weighting: ClipWeighting,
+    /// Failure-weighted clip draw: the clips the policy falls on are drawn more often.
+    #[serde(default)]
+    pub adaptive_sampling: Option<AdaptiveSamplingCfg>,
     /// Where a reference is available, the velocity command is the reference's body-frame
     /// `[v_x, v_y, w_z]`.
     #[serde(default = "yes")]

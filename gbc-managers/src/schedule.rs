@@ -76,6 +76,10 @@ pub const STEP_ORDER: [Stage; 10] = [
     Stage::Observations,
 ];
 
+/// The [`Managers::state_dict`] entry of the per-clip failure rates of
+/// `reference.adaptive_sampling`.
+const FAILURE_STATE: &str = "reference.clip_failure_rate";
+
 /// All managers of one env plus the state they share.
 pub struct Managers {
     pub state: EnvState,
@@ -252,13 +256,16 @@ impl Managers {
                 out.push((format!("Metrics/{n}"), *v));
             }
         }
-        if self.reference.is_some() {
+        if let Some(r) = &self.reference {
             let m = &self.state.reference.mask;
             let k = m.iter().filter(|&&x| x).count();
             out.push((
                 "Reference/available_fraction".into(),
                 k as f32 / m.len().max(1) as f32,
             ));
+            for (c, f) in r.clip_failure_rates() {
+                out.push((format!("Reference/failure_rate/{c}"), f));
+            }
         }
         out
     }
@@ -297,6 +304,12 @@ impl Managers {
                 .into_iter()
                 .map(|(n, s)| (format!("curriculum.term.{n}"), s)),
         );
+        if let Some(f) = self.reference.as_ref().and_then(|r| r.failure_state()) {
+            v.push((
+                FAILURE_STATE.to_string(),
+                f.iter().map(|&x| x as f64).collect(),
+            ));
+        }
         v
     }
 
@@ -314,6 +327,11 @@ impl Managers {
         let mine = self.state_dict();
         for (k, v) in &mine {
             match state.get(k) {
+                // Clip failure rates are a sampling aid: a checkpoint without them starts from
+                // the plain weighting.
+                None if k == FAILURE_STATE => tracing::warn!(
+                    "no {FAILURE_STATE} in the checkpoint: adaptive sampling starts afresh"
+                ),
                 None => return Err(bad(k, "missing from the checkpoint".into())),
                 // A curriculum term checks its own state (its format may have grown: it reads
                 // the older, shorter one too).
@@ -326,8 +344,34 @@ impl Managers {
                 _ => {}
             }
         }
-        if let Some(k) = state.keys().find(|k| !mine.iter().any(|(m, _)| m == *k)) {
+        if let Some(k) = state
+            .keys()
+            .find(|k| *k != FAILURE_STATE && !mine.iter().any(|(m, _)| m == *k))
+        {
             return Err(bad(k, "not kept by this environment's config".into()));
+        }
+        // Checked before anything is loaded; applied last.
+        let failure = match (state.get(FAILURE_STATE), &self.reference) {
+            (Some(s), Some(r)) if r.failure_state().is_some() => Some(s),
+            (Some(_), _) => {
+                tracing::warn!(
+                    "{FAILURE_STATE} in the checkpoint ignored: adaptive sampling is off"
+                );
+                None
+            }
+            _ => None,
+        };
+        if let (Some(s), Some(r)) = (failure, &self.reference)
+            && let Some(cur) = r.failure_state()
+            && (s.len() != cur.len() || s.iter().any(|x| !(0.0..=1.0).contains(x)))
+        {
+            return Err(bad(
+                FAILURE_STATE,
+                format!(
+                    "expected {} clip failure rates in [0, 1], got {s:?}",
+                    cur.len()
+                ),
+            ));
         }
         // The terms check their own counters; a refusal rolls back the ones already loaded.
         let backup = self.curriculum.term_states();
@@ -340,6 +384,9 @@ impl Managers {
                 }
                 return Err(bad(k, m));
             }
+        }
+        if let (Some(s), Some(r)) = (failure, &mut self.reference) {
+            r.load_failure_state(s).map_err(|m| bad(FAILURE_STATE, m))?;
         }
         for (k, s) in state {
             if let Some(name) = k.strip_prefix("curriculum.level.")
@@ -495,7 +542,7 @@ impl Managers {
             );
             // One draw per env, before the reset state is built from it.
             if let Some(r) = &mut self.reference {
-                r.assign(&ids);
+                r.assign(&ids, &self.state.episode.terminated);
             }
             self.reset_ids = ids;
             self.fill_reset_state();

@@ -313,6 +313,33 @@ fn env_training_state_round_trips() {
         back["curriculum.term.fall_rate_anneal"],
         [counters, vec![0.0]].concat()
     );
+    // Adaptive sampling keeps one failure rate per clip; a checkpoint without them (older, or
+    // trained with it off) loads and starts from 0; a count that does not fit is refused.
+    let rates = &state["reference.clip_failure_rate"];
+    let clips = a
+        .managers_mut()
+        .reference
+        .as_ref()
+        .unwrap()
+        .buffer()
+        .unwrap()
+        .clips()
+        .len();
+    assert_eq!(rates.len(), clips);
+    let mut old = state.clone();
+    old.remove("reference.clip_failure_rate");
+    tasks::build_env(&t, &robot)
+        .unwrap()
+        .load_state_dict(&old)
+        .unwrap();
+    let mut bad = state.clone();
+    bad.insert("reference.clip_failure_rate".into(), vec![0.5; clips + 1]);
+    let e = tasks::build_env(&t, &robot)
+        .unwrap()
+        .load_state_dict(&bad)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("clip_failure_rate"), "{e}");
 }
 
 /// DAgger stage 1's expert group holds the action whose PD target is the reference pose:

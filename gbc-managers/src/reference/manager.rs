@@ -57,6 +57,12 @@ pub struct ReferenceObservationManager {
     rel_scratch: [f32; 3],
     /// Cumulative clip weights for the draw.
     cdf: Vec<f32>,
+    /// `clip_weighting` weight of each clip.
+    base_weights: Vec<f32>,
+    /// Running failure rate of each clip (`adaptive_sampling`).
+    fail_rate: Vec<f32>,
+    /// The env has run an episode with its current assignment (its end is an outcome).
+    started: Vec<bool>,
     keys: RefKeySet,
 }
 
@@ -69,6 +75,15 @@ impl ReferenceObservationManager {
         if !(0.0..=1.0).contains(&cfg.no_reference_fraction) {
             b.field = "reference".into();
             return Err(b.error("no_reference_fraction", "must be in [0, 1]"));
+        }
+        if let Some(a) = &cfg.adaptive_sampling {
+            b.field = "reference.adaptive_sampling".into();
+            if !(a.floor > 0.0 && a.floor.is_finite()) {
+                return Err(b.error("floor", format!("{} must be > 0", a.floor)));
+            }
+            if !(a.memory >= 1.0 && a.memory.is_finite()) {
+                return Err(b.error("memory", format!("{} must be >= 1", a.memory)));
+            }
         }
         let mut slots: Vec<Slot> = Vec::new();
         let mut max_w = 0;
@@ -153,6 +168,9 @@ impl ReferenceObservationManager {
             scratch: vec![0.0; max_w],
             rel_scratch: [0.0; 3],
             cdf: Vec::new(),
+            base_weights: Vec::new(),
+            fail_rate: Vec::new(),
+            started: vec![false; n],
             keys,
         })
     }
@@ -181,19 +199,17 @@ impl ReferenceObservationManager {
                 keys: self.keys,
             },
         )?;
-        let mut acc = 0.0;
-        self.cdf = buf
+        self.base_weights = buf
             .clips()
             .iter()
-            .map(|c| {
-                acc += match self.cfg.clip_weighting {
-                    ClipWeighting::Uniform => 1.0,
-                    ClipWeighting::Duration => c.duration_s(),
-                };
-                acc
+            .map(|c| match self.cfg.clip_weighting {
+                ClipWeighting::Uniform => 1.0,
+                ClipWeighting::Duration => c.duration_s(),
             })
             .collect();
-        if acc <= 0.0 {
+        self.fail_rate = vec![0.0; self.base_weights.len()];
+        self.update_cdf();
+        if self.cdf.last().is_none_or(|&acc| acc <= 0.0) {
             return Err(CoreError::Invalid {
                 context: "reference.clip_weighting".into(),
                 message: "every clip has zero duration".into(),
@@ -232,9 +248,69 @@ impl ReferenceObservationManager {
             .map(|s| s.value.as_slice())
     }
 
+    fn update_cdf(&mut self) {
+        let floor = self.cfg.adaptive_sampling.map(|a| a.floor);
+        let mut acc = 0.0;
+        self.cdf = self
+            .base_weights
+            .iter()
+            .zip(&self.fail_rate)
+            .map(|(&w, &f)| {
+                acc += floor.map_or(w, |fl| w * (fl + f));
+                acc
+            })
+            .collect();
+    }
+
+    /// Per clip `(name, failure rate)` of `adaptive_sampling` (empty without it or a dataset).
+    pub fn clip_failure_rates(&self) -> Vec<(&str, f32)> {
+        match (&self.buffer, &self.cfg.adaptive_sampling) {
+            (Some(b), Some(_)) => b
+                .clips()
+                .iter()
+                .map(|c| c.name.as_str())
+                .zip(self.fail_rate.iter().copied())
+                .collect(),
+            _ => Vec::new(),
+        }
+    }
+
+    /// The training state of `adaptive_sampling` (per-clip failure rates); `None` without it.
+    pub fn failure_state(&self) -> Option<&[f32]> {
+        self.cfg
+            .adaptive_sampling
+            .and(self.buffer.as_ref())
+            .map(|_| self.fail_rate.as_slice())
+    }
+
+    /// Restores [`Self::failure_state`]; an error when the clip count differs or a rate is
+    /// outside `[0, 1]`.
+    pub fn load_failure_state(&mut self, s: &[f64]) -> std::result::Result<(), String> {
+        if s.len() != self.fail_rate.len() || s.iter().any(|x| !(0.0..=1.0).contains(x)) {
+            return Err(format!(
+                "expected {} failure rates in [0, 1] (one per clip), got {s:?}",
+                self.fail_rate.len()
+            ));
+        }
+        self.fail_rate = s.iter().map(|&x| x as f32).collect();
+        self.update_cdf();
+        Ok(())
+    }
+
     /// Draws the assignment of each env in `ids` (has-reference, clip, start time). Without a
-    /// dataset every env is without reference.
-    pub fn assign(&mut self, ids: &[usize]) {
+    /// dataset every env is without reference. `terminated`: `[N]` how the envs' episodes
+    /// ended, which `adaptive_sampling` counts for the clips they ran before it draws.
+    pub fn assign(&mut self, ids: &[usize], terminated: &[bool]) {
+        if let (Some(a), Some(buf)) = (self.cfg.adaptive_sampling, &self.buffer) {
+            for &e in ids {
+                if self.started[e] && buf.has_reference(e) {
+                    let c = buf.clip_of(e);
+                    let fail = terminated.get(e).copied().unwrap_or(false) as u8 as f32;
+                    self.fail_rate[c] += (fail - self.fail_rate[c]) / a.memory;
+                }
+            }
+            self.update_cdf();
+        }
         let Some(buf) = &mut self.buffer else {
             return;
         };
@@ -256,6 +332,7 @@ impl ReferenceObservationManager {
                 0.0
             };
             buf.assign(e, clip, start, has);
+            self.started[e] = true;
         }
     }
 
@@ -470,6 +547,9 @@ impl gbc_core::snapshot::Stateful for ReferenceObservationManager {
         for s in &self.slots {
             w.put(&format!("term.{}.value", s.name), &s.value);
         }
+        if self.cfg.adaptive_sampling.is_some() {
+            w.put("started", &self.started);
+        }
         if let Some(b) = &self.buffer {
             w.put("buffer", b);
         }
@@ -481,9 +561,80 @@ impl gbc_core::snapshot::Stateful for ReferenceObservationManager {
         for s in self.slots.iter_mut() {
             r.get(&format!("term.{}.value", s.name), &mut s.value)?;
         }
+        if self.cfg.adaptive_sampling.is_some() {
+            r.get("started", &mut self.started)?;
+        }
         if let Some(b) = &mut self.buffer {
             r.get("buffer", b)?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{Fixture, reference_clip, reference_dataset};
+
+    #[test]
+    fn adaptive_sampling_draws_the_failing_clip_more() {
+        let n = 64;
+        let mut fx = Fixture::new(n, 2, 3);
+        let cfg: ReferenceCfg =
+            toml::from_str("adaptive_sampling = { floor = 0.25, memory = 20.0 }").unwrap();
+        let robot = fx.robot.clone();
+        let clip = |name: &str| {
+            reference_clip(&robot, name, 10.0, 21, None, &|k, _, _, row| {
+                if k == RefKey::RootHeight {
+                    row[0] = 1.0;
+                }
+            })
+        };
+        let ds = reference_dataset(&robot, vec![clip("easy"), clip("hard")]);
+        let mut m = ReferenceObservationManager::build(&cfg, &mut fx.build()).unwrap();
+        m.attach(ds, &robot, 0.02).unwrap();
+        let ids: Vec<usize> = (0..n).collect();
+        let on_hard = |m: &ReferenceObservationManager| -> Vec<bool> {
+            let b = m.buffer().unwrap();
+            ids.iter().map(|&e| b.clip_of(e) == 1).collect()
+        };
+        // The first draw has no outcomes yet (nothing ran): the plain weighting.
+        m.assign(&ids, &vec![true; n]);
+        let first = on_hard(&m).iter().filter(|&&h| h).count();
+        assert!((16..48).contains(&first), "{first}");
+        assert_eq!(m.clip_failure_rates()[1].1, 0.0);
+        // Every episode on "hard" fails, none on "easy".
+        for _ in 0..40 {
+            let fails = on_hard(&m);
+            m.assign(&ids, &fails);
+        }
+        let rates = m.clip_failure_rates();
+        assert_eq!(rates[0], ("easy", 0.0));
+        assert!(rates[1].1 > 0.95, "{rates:?}");
+        // Weights 0.25 : 1.25, so ~5/6 of the draws go to "hard".
+        let hard = on_hard(&m).iter().filter(|&&h| h).count();
+        assert!(hard > 44, "{hard} of {n}");
+        // The rates round-trip through the training state; bad ones are refused.
+        let s: Vec<f64> = m
+            .failure_state()
+            .unwrap()
+            .iter()
+            .map(|&x| x as f64)
+            .collect();
+        let mut m2 = ReferenceObservationManager::build(&cfg, &mut fx.build()).unwrap();
+        m2.attach(
+            reference_dataset(&robot, vec![clip("easy"), clip("hard")]),
+            &robot,
+            0.02,
+        )
+        .unwrap();
+        m2.load_failure_state(&s).unwrap();
+        assert_eq!(m2.cdf, m.cdf);
+        assert!(m2.load_failure_state(&[0.5]).is_err());
+        assert!(m2.load_failure_state(&[0.5, 1.5]).is_err());
+        // Off by default: no state, no rates.
+        let plain: ReferenceCfg = toml::from_str("").unwrap();
+        let m3 = ReferenceObservationManager::build(&plain, &mut fx.build()).unwrap();
+        assert!(m3.failure_state().is_none() && m3.clip_failure_rates().is_empty());
     }
 }
