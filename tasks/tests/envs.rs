@@ -266,7 +266,12 @@ fn env_training_state_round_trips() {
         gbc_core::robot::description::load_robot(&tasks::config::robot_toml("h1_2")).unwrap();
     common::write_dataset(&robot, dir.path(), 2, 2.0);
     let ds = format!("dataset.path=\"{}\"", dir.path().display());
-    let (t, robot) = task(&["task=h1_2_imitate", "env.num_envs=4", &ds]);
+    let (t, robot) = task(&[
+        "task=h1_2_imitate",
+        "env.num_envs=4",
+        &ds,
+        "managers.reference.adaptive_sampling={floor=0.2,memory=50.0}",
+    ]);
     let mut a = tasks::build_env(&t, &robot).unwrap();
     a.reset().unwrap();
     for _ in 0..5 {
@@ -313,8 +318,9 @@ fn env_training_state_round_trips() {
         back["curriculum.term.fall_rate_anneal"],
         [counters, vec![0.0]].concat()
     );
-    // Adaptive sampling keeps one failure rate per clip; a checkpoint without them (older, or
-    // trained with it off) loads and starts from 0; a count that does not fit is refused.
+    // Adaptive sampling (on here, off by default) keeps one failure rate per clip; a checkpoint
+    // without them (older, or trained with it off) loads and starts from 0; a count that does
+    // not fit is refused.
     let rates = &state["reference.clip_failure_rate"];
     let clips = a
         .managers_mut()
