@@ -131,6 +131,18 @@ pub enum MetricEnvs {
     All,
 }
 
+impl MetricEnvs {
+    /// Whether an env whose reference mask is `has` belongs to the set, in a task that has a
+    /// reference stream or not.
+    pub fn includes(self, has: bool, has_reference_stream: bool) -> bool {
+        match self {
+            MetricEnvs::All => true,
+            MetricEnvs::Reference => !has_reference_stream || has,
+            MetricEnvs::NoReference => has_reference_stream && !has,
+        }
+    }
+}
+
 /// A term without extra settings (terminations, curriculum).
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -361,17 +361,9 @@ impl Managers {
             }
             _ => None,
         };
-        if let (Some(s), Some(r)) = (failure, &self.reference)
-            && let Some(cur) = r.failure_state()
-            && (s.len() != cur.len() || s.iter().any(|x| !(0.0..=1.0).contains(x)))
-        {
-            return Err(bad(
-                FAILURE_STATE,
-                format!(
-                    "expected {} clip failure rates in [0, 1], got {s:?}",
-                    cur.len()
-                ),
-            ));
+        if let (Some(s), Some(r)) = (failure, &self.reference) {
+            r.check_failure_state(s)
+                .map_err(|m| bad(FAILURE_STATE, m))?;
         }
         // The terms check their own counters; a refusal rolls back the ones already loaded.
         let backup = self.curriculum.term_states();

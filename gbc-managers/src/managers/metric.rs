@@ -56,12 +56,7 @@ impl MetricManager {
             let over = self.envs[t];
             for (e, &v) in self.scratch.iter().enumerate() {
                 let has = mask.get(e).copied().unwrap_or(false);
-                let counted = match over {
-                    MetricEnvs::All => true,
-                    MetricEnvs::Reference => !has_reference_stream || has,
-                    MetricEnvs::NoReference => has_reference_stream && !has,
-                };
-                if counted && v.is_finite() {
+                if over.includes(has, has_reference_stream) && v.is_finite() {
                     sum += v as f64;
                     k += 1;
                 }

@@ -111,12 +111,7 @@ impl RewardManager {
             if let Some(over) = self.envs[t] {
                 for (e, x) in self.scratch.iter_mut().enumerate() {
                     let has = mask.get(e).copied().unwrap_or(false);
-                    let counted = match over {
-                        MetricEnvs::All => true,
-                        MetricEnvs::Reference => !has_reference_stream || has,
-                        MetricEnvs::NoReference => has_reference_stream && !has,
-                    };
-                    if !counted {
+                    if !over.includes(has, has_reference_stream) {
                         *x = 0.0;
                     }
                 }

@@ -64,12 +64,7 @@ pub fn register_rewards(r: &mut Registry<dyn RewardTerm>) {
         });
     }
     r.register("track_heading_exp", |p: HeadingParams, b| {
-        let std = match (p.std, &p.std_level) {
-            (Some(s), None) if s > 0.0 && s.is_finite() => Std::Fixed(s),
-            (Some(s), None) => return Err(b.error("params.std", format!("{s} must be > 0"))),
-            (None, Some(l)) => Std::Level(b.level(l)?),
-            _ => return Err(b.error("params", "set exactly one of `std` and `std_level`")),
-        };
+        let std = Std::parse(p.std, &p.std_level, b)?;
         b.use_reference_key(RefKey::RootQuatW);
         Ok(Box::new(TrackHeadingExp { std }))
     });
@@ -204,6 +199,26 @@ enum Std {
     Level(LevelId),
 }
 
+impl Std {
+    /// Exactly one of a fixed width `std` (> 0) and a curriculum level `std_level`.
+    fn parse(std: Option<f32>, level: &Option<String>, b: &mut BuildCtx) -> Result<Std> {
+        match (std, level) {
+            (Some(s), None) if s > 0.0 && s.is_finite() => Ok(Std::Fixed(s)),
+            (Some(s), None) => Err(b.error("params.std", format!("{s} must be > 0"))),
+            (None, Some(l)) => Ok(Std::Level(b.level(l)?)),
+            _ => Err(b.error("params", "set exactly one of `std` and `std_level`")),
+        }
+    }
+
+    /// The width this step.
+    fn get(&self, ctx: &TermCtx) -> f32 {
+        match *self {
+            Std::Fixed(s) => s,
+            Std::Level(l) => ctx.env.curriculum.get(l),
+        }
+    }
+}
+
 /// `exp(-err / std^2)`, `err = sum_c (x_c - x_ref_c)^2` (or the mean) over the selected
 /// columns of the key: joint positions / velocities, body-frame root velocities, root or link
 /// world positions, link world velocities, root height. `std` fixed or from a curriculum level.
@@ -216,12 +231,7 @@ pub struct TrackExp {
 
 impl TrackExp {
     fn build(key: RefKey, p: &TrackParams, b: &mut BuildCtx) -> Result<Self> {
-        let std = match (p.std, &p.std_level) {
-            (Some(s), None) if s > 0.0 && s.is_finite() => Std::Fixed(s),
-            (Some(s), None) => return Err(b.error("params.std", format!("{s} must be > 0"))),
-            (None, Some(l)) => Std::Level(b.level(l)?),
-            _ => return Err(b.error("params", "set exactly one of `std` and `std_level`")),
-        };
+        let std = Std::parse(p.std, &p.std_level, b)?;
         Ok(TrackExp {
             key,
             cols: select_columns(b, key, &p.links, &p.joints)?,
@@ -234,10 +244,7 @@ impl TrackExp {
 impl RewardTerm for TrackExp {
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
         let r = &ctx.env.reference;
-        let std = match self.std {
-            Std::Fixed(s) => s,
-            Std::Level(l) => ctx.env.curriculum.get(l),
-        };
+        let std = self.std.get(ctx);
         let k = if self.mean {
             1.0 / self.cols.len().max(1) as f32
         } else {
@@ -275,10 +282,7 @@ pub struct TrackHeadingExp {
 impl RewardTerm for TrackHeadingExp {
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
         let r = &ctx.env.reference;
-        let std = match self.std {
-            Std::Fixed(s) => s,
-            Std::Level(l) => ctx.env.curriculum.get(l),
-        };
+        let std = self.std.get(ctx);
         for (e, o) in out.iter_mut().enumerate() {
             if !r.mask[e] {
                 *o = 0.0;

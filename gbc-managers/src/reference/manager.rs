@@ -61,8 +61,6 @@ pub struct ReferenceObservationManager {
     base_weights: Vec<f32>,
     /// Running failure rate of each clip (`adaptive_sampling`).
     fail_rate: Vec<f32>,
-    /// The env has run an episode with its current assignment (its end is an outcome).
-    started: Vec<bool>,
     keys: RefKeySet,
 }
 
@@ -170,7 +168,6 @@ impl ReferenceObservationManager {
             cdf: Vec::new(),
             base_weights: Vec::new(),
             fail_rate: Vec::new(),
-            started: vec![false; n],
             keys,
         })
     }
@@ -283,15 +280,20 @@ impl ReferenceObservationManager {
             .map(|_| self.fail_rate.as_slice())
     }
 
-    /// Restores [`Self::failure_state`]; an error when the clip count differs or a rate is
-    /// outside `[0, 1]`.
-    pub fn load_failure_state(&mut self, s: &[f64]) -> std::result::Result<(), String> {
+    /// Whether `s` fits [`Self::failure_state`]: one rate in `[0, 1]` per clip.
+    pub fn check_failure_state(&self, s: &[f64]) -> std::result::Result<(), String> {
         if s.len() != self.fail_rate.len() || s.iter().any(|x| !(0.0..=1.0).contains(x)) {
             return Err(format!(
                 "expected {} failure rates in [0, 1] (one per clip), got {s:?}",
                 self.fail_rate.len()
             ));
         }
+        Ok(())
+    }
+
+    /// Restores [`Self::failure_state`] ([`Self::check_failure_state`] first).
+    pub fn load_failure_state(&mut self, s: &[f64]) -> std::result::Result<(), String> {
+        self.check_failure_state(s)?;
         self.fail_rate = s.iter().map(|&x| x as f32).collect();
         self.update_cdf();
         Ok(())
@@ -302,8 +304,9 @@ impl ReferenceObservationManager {
     /// ended, which `adaptive_sampling` counts for the clips they ran before it draws.
     pub fn assign(&mut self, ids: &[usize], terminated: &[bool]) {
         if let (Some(a), Some(buf)) = (self.cfg.adaptive_sampling, &self.buffer) {
+            // An env that has had no reference yet (the first reset included) ran no clip.
             for &e in ids {
-                if self.started[e] && buf.has_reference(e) {
+                if buf.has_reference(e) {
                     let c = buf.clip_of(e);
                     let fail = terminated.get(e).copied().unwrap_or(false) as u8 as f32;
                     self.fail_rate[c] += (fail - self.fail_rate[c]) / a.memory;
@@ -332,7 +335,6 @@ impl ReferenceObservationManager {
                 0.0
             };
             buf.assign(e, clip, start, has);
-            self.started[e] = true;
         }
     }
 
@@ -547,9 +549,6 @@ impl gbc_core::snapshot::Stateful for ReferenceObservationManager {
         for s in &self.slots {
             w.put(&format!("term.{}.value", s.name), &s.value);
         }
-        if self.cfg.adaptive_sampling.is_some() {
-            w.put("started", &self.started);
-        }
         if let Some(b) = &self.buffer {
             w.put("buffer", b);
         }
@@ -560,9 +559,6 @@ impl gbc_core::snapshot::Stateful for ReferenceObservationManager {
         r.get("noise_rng", &mut self.noise_rngs)?;
         for s in self.slots.iter_mut() {
             r.get(&format!("term.{}.value", s.name), &mut s.value)?;
-        }
-        if self.cfg.adaptive_sampling.is_some() {
-            r.get("started", &mut self.started)?;
         }
         if let Some(b) = &mut self.buffer {
             r.get("buffer", b)?;
