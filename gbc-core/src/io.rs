@@ -23,6 +23,32 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// The font of every PNG plot: monospace, because plotters clips glyphs with a negative left
+/// bearing (the `j` of DejaVu Sans, so `sigma_joint_pos` read `sigma_oint_pos`).
+pub const PLOT_FONT: &str = "monospace";
+
+/// Atomically replaces `path` with a file that `write` produces at a temporary path beside it,
+/// for writers that take a path instead of bytes (plotters' bitmap backend). The temporary
+/// path keeps `path`'s extension, since such writers pick the format by it, and is removed when
+/// `write` or the rename fails: never half a file at `path`, nothing left beside it.
+pub fn atomic_write_with<E: From<std::io::Error>>(
+    path: &Path,
+    write: impl FnOnce(&Path) -> std::result::Result<(), E>,
+) -> std::result::Result<(), E> {
+    let name = path
+        .file_stem()
+        .map_or_else(|| "out".into(), |s| s.to_string_lossy().into_owned());
+    let ext = path
+        .extension()
+        .map_or_else(String::new, |e| format!(".{}", e.to_string_lossy()));
+    let tmp = path.with_file_name(format!(".{name}.partial{}{ext}", std::process::id()));
+    let done = write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(E::from));
+    if done.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    done
+}
+
 /// Atomically writes a value as pretty JSON.
 pub fn atomic_write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<()> {
     let text = serde_json::to_vec_pretty(value).map_err(|e| CoreError::Invalid {
@@ -68,6 +94,29 @@ mod tests {
         assert_eq!(super::civil_from_days(0), (1970, 1, 1));
         assert_eq!(super::civil_from_days(20_434), (2025, 12, 12));
         assert_eq!(super::civil_from_days(11_016), (2000, 2, 29));
+    }
+
+    #[test]
+    fn atomic_write_with_cleans_up_on_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("plot.png");
+        super::atomic_write_with(&p, |tmp| {
+            assert_eq!(tmp.extension().unwrap(), "png");
+            std::fs::write(tmp, b"one")
+        })
+        .unwrap();
+        let failed: std::io::Result<()> = super::atomic_write_with(&p, |tmp| {
+            std::fs::write(tmp, b"half")?;
+            Err(std::io::Error::other("drawing failed"))
+        });
+        assert!(failed.is_err());
+        assert_eq!(
+            std::fs::read(&p).unwrap(),
+            b"one",
+            "the old file was replaced"
+        );
+        let n = std::fs::read_dir(dir.path()).unwrap().count();
+        assert_eq!(n, 1, "temporary files left behind");
     }
 
     #[test]

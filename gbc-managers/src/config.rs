@@ -387,6 +387,11 @@ pub struct ReferenceCfg {
     /// `[v_x, v_y, w_z]`.
     #[serde(default = "yes")]
     pub override_commands: bool,
+    /// The overriding command is the reference's velocity averaged over this window (s),
+    /// centred on the current time: a command is a gait's velocity, while the pelvis yaw rate
+    /// swings with every step. 0 (the default): the current frame's velocity.
+    #[serde(default)]
+    pub command_window_s: f32,
     /// Turns the terms' noise off.
     #[serde(default = "yes")]
     pub enable_noise: bool,
@@ -459,11 +464,12 @@ ang_vel_z = [-1.0, 1.0]
 [reference]
 mode = "recurrent"
 root_integration = "yaw_aligned"
-no_reference_fraction = 0.1
+no_reference_fraction = 0.2
 reset_from_reference = true
 random_start = true
 clip_weighting = "duration"
 override_commands = true
+command_window_s = 1.0
 include_mirrored = true
 enable_noise = true
 [[reference.terms]]

@@ -796,6 +796,67 @@ fn reset_state_and_every_consumer_follow_one_reference_assignment() {
     assert!(keys.contains(&"Reference/available_fraction"), "{keys:?}");
 }
 
+/// A gait's command: the pelvis yaw rate and forward speed swing with every step (period 0.5 s
+/// here); `command_window_s` averages the swing out of the overriding command, 0 keeps it.
+#[test]
+fn command_override_averages_the_gait_over_the_window() {
+    use std::f32::consts::TAU;
+    let n = 8;
+    let reg = TermRegistry::with_builtins();
+    let robot = testing::robot(2, 3);
+    let swing = |t: f32| (TAU * t / 0.5).sin();
+    let clip = testing::reference_clip(&robot, "gait", 50.0, 101, None, &|k, _, t, row| match k {
+        RefKey::RootHeight => row[0] = 0.8,
+        RefKey::RootLinVelB => row.copy_from_slice(&[0.5 + 0.3 * swing(t), 0.1 * swing(t), 0.0]),
+        RefKey::RootAngVelB => row[2] = 0.2 + 0.5 * swing(t),
+        RefKey::RootQuatW => row.copy_from_slice(&gbc_managers::reference::quat_from_yaw(0.0)),
+        _ => {}
+    });
+    let ds = testing::reference_dataset(&robot, vec![clip]);
+    let text = |window: f32| {
+        format!(
+            "episode_length_s = 10.0\n[[terminations]]\nterm = \"time_out\"\n\
+             [reference]\ncommand_window_s = {window}\n[[reference.terms]]\nkey = \"dof_pos\"\n"
+        )
+    };
+    let (mut swung, mut checked) = (0.0f32, 0);
+    for window in [0.0, 1.0] {
+        let mut m = build(&text(window), n, &reg)
+            .unwrap()
+            .with_reference(ds.clone())
+            .unwrap();
+        let mut p = physics(vec![0.0; n]);
+        let mut c = p.new_components();
+        m.reset_all(&mut p, &mut c).unwrap();
+        for _ in 0..60 {
+            m.step(&vec![0.0; 2 * n], &mut p, &mut c).unwrap();
+            let b = m.reference.as_ref().unwrap().buffer().unwrap();
+            for e in 0..n {
+                let t = b.time_of(e).rem_euclid(2.0);
+                let cmd = &m.state.commands.vel[3 * e..3 * e + 3];
+                if window == 0.0 {
+                    // The current frame (interpolated between the 50 fps frames).
+                    assert!(
+                        (cmd[2] - (0.2 + 0.5 * swing(t))).abs() < 0.03,
+                        "{cmd:?} at {t}"
+                    );
+                    swung = swung.max((cmd[2] - 0.2).abs());
+                } else if b.time_of(e) >= 0.5 {
+                    // 21 samples over two periods: the swing averages out but for one end.
+                    let want = [0.5, 0.0, 0.2];
+                    let err = (0..3).map(|i| (cmd[i] - want[i]).abs()).fold(0.0, f32::max);
+                    assert!(err < 0.03, "window {window}: {cmd:?} at {t}");
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(swung > 0.4, "the instantaneous command swings ({swung})");
+    assert!(checked > 100, "{checked}");
+    let bad = build(&text(-1.0), n, &reg).err().unwrap().to_string();
+    assert!(bad.contains("command_window_s"), "{bad}");
+}
+
 #[test]
 fn reference_config_errors_are_named() {
     let reg = TermRegistry::with_builtins();

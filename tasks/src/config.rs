@@ -98,6 +98,10 @@ pub struct StageSection {
     /// replayed through the PD drives); off unless its weight is set.
     #[serde(default)]
     pub reference_bc: gbc_rl::algorithms::ReferenceBcConfig,
+    /// The policy with its reference masked pulled towards its own action with the reference
+    /// (command following in the masked-reference mode); off unless its weight is set.
+    #[serde(default)]
+    pub masked_distill: gbc_rl::algorithms::MaskedDistillConfig,
 }
 
 impl TaskConfig {

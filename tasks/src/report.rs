@@ -4,9 +4,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-/// Monospace: plotters clips glyphs with a negative left bearing (the `j` of DejaVu Sans, so
-/// `sigma_joint_pos` read `sigma_oint_pos`), and term names are identifiers anyway.
-const FONT: &str = "monospace";
+use gbc_core::io::{PLOT_FONT as FONT, atomic_write_with};
 
 /// The y range of the finite `ys` padded by 5 % (+-1 around a constant, `[0, 1]` for none).
 fn padded_range(ys: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -27,10 +25,9 @@ fn padded_range(ys: impl Iterator<Item = f64>) -> (f64, f64) {
 /// Plots `series` (name, per-iteration values; NaN = no value yet) against the iteration into
 /// `path`, one panel per series. Written to a temporary file and renamed.
 pub fn plot_curves(path: &Path, title: &str, series: &[(&str, Vec<f64>)]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp.png");
-    {
+    atomic_write_with(path, |tmp| {
         let root =
-            BitMapBackend::new(&tmp, (900, 300 * series.len().max(1) as u32)).into_drawing_area();
+            BitMapBackend::new(tmp, (900, 300 * series.len().max(1) as u32)).into_drawing_area();
         root.fill(&WHITE)?;
         let root = root.titled(title, (FONT, 22))?;
         let panels = root.split_evenly((series.len().max(1), 1));
@@ -56,17 +53,15 @@ pub fn plot_curves(path: &Path, title: &str, series: &[(&str, Vec<f64>)]) -> any
             chart.draw_series(LineSeries::new(pts, &BLUE))?;
         }
         root.present()?;
-    }
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+        Ok(())
+    })
 }
 
 /// Plots several series in one chart with a legend (e.g. every reward term), written
 /// atomically like [`plot_curves`].
 pub fn plot_lines(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp.png");
-    {
-        let root = BitMapBackend::new(&tmp, (1000, 600)).into_drawing_area();
+    atomic_write_with(path, |tmp| {
+        let root = BitMapBackend::new(tmp, (1000, 600)).into_drawing_area();
         root.fill(&WHITE)?;
         let n = series.iter().map(|(_, ys)| ys.len()).fold(2, usize::max);
         let (lo, hi) = padded_range(series.iter().flat_map(|(_, ys)| ys.iter().copied()));
@@ -102,9 +97,8 @@ pub fn plot_lines(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> an
             .position(SeriesLabelPosition::UpperLeft)
             .draw()?;
         root.present()?;
-    }
-    std::fs::rename(&tmp, path)?;
-    Ok(())
+        Ok(())
+    })
 }
 
 /// The plots of one training stage in `dir`: `learning_curve.png` (episode return and length,

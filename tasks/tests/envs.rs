@@ -122,11 +122,11 @@ fn random_rollout(name: &str) {
         "{extras:?}"
     );
     if imitation {
-        // no_reference_fraction = 0.1: most new episodes follow a clip, some follow commands
+        // no_reference_fraction = 0.2: most new episodes follow a clip, some follow commands
         // (by time the share is lower: without a reference nothing ends an episode early).
         let share = with_reference / episodes as f64;
         assert!(
-            episodes >= 50 && (0.75..0.99).contains(&share),
+            episodes >= 50 && (0.6..0.95).contains(&share),
             "{name}: {episodes} episodes, reference share {share}"
         );
     }

@@ -27,6 +27,7 @@
 
 use anyhow::{Context, Result, bail};
 use gbc_core::components::Components;
+use gbc_core::io::PLOT_FONT as FONT;
 use gbc_core::physics::{DofDrive, PhysicsBackend, PhysicsOptions, RobotStateBatch};
 use gbc_core::robot::description::{Robot, load_robot};
 use gbc_envs::physics::RapierBackend;
@@ -34,9 +35,6 @@ use gbc_envs::physics::mujoco::MujocoBackend;
 use glam::DQuat;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
-
-/// Monospace: plotters clips glyphs with a negative left bearing (the `j` of DejaVu Sans).
-const FONT: &str = "monospace";
 
 struct Args {
     out: PathBuf,
@@ -203,9 +201,8 @@ fn print_sample(s: &Sample) {
 }
 
 fn plot(path: &Path, title: &str, samples: &[Sample], stand_s: f64) -> Result<()> {
-    let tmp = path.with_extension("tmp.png");
-    {
-        let root = BitMapBackend::new(&tmp, (900, 900)).into_drawing_area();
+    gbc_core::io::atomic_write_with::<anyhow::Error>(path, |tmp| {
+        let root = BitMapBackend::new(tmp, (900, 900)).into_drawing_area();
         root.fill(&WHITE)?;
         let root = root.titled(title, (FONT, 20))?;
         let panels = root.split_evenly((3, 1));
@@ -243,9 +240,9 @@ fn plot(path: &Path, title: &str, samples: &[Sample], stand_s: f64) -> Result<()
             ))?;
         }
         root.present()?;
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("{}: rename", path.display()))?;
-    Ok(())
+        Ok(())
+    })
+    .with_context(|| format!("{}: cannot write the plot", path.display()))
 }
 
 fn main() -> std::process::ExitCode {

@@ -56,11 +56,11 @@ pub fn register(r: &mut Registry<dyn RewardTerm>) {
         check_std(p.std, b)?;
         Ok(Box::new(TrackLinVelXyExp { std: p.std }))
     });
-    r.register("lin_vel_xy_command_error", |_: NoParams, _| {
-        Ok(Box::new(CommandError { angular: false }))
+    r.register("lin_vel_xy_command_error", |p: CommandErrorParams, b| {
+        CommandError::build(false, p, b)
     });
-    r.register("ang_vel_z_command_error", |_: NoParams, _| {
-        Ok(Box::new(CommandError { angular: true }))
+    r.register("ang_vel_z_command_error", |p: CommandErrorParams, b| {
+        CommandError::build(true, p, b)
     });
     r.register("track_ang_vel_z_exp", |p: StdParams, b| {
         check_std(p.std, b)?;
@@ -243,20 +243,90 @@ impl RewardTerm for TrackLinVelXyExp {
 
 /// Command-following error (for metrics): `||c_xy - v_xy||` (m/s, body frame) or
 /// `|c_yaw - w_z|` (rad/s).
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct CommandErrorParams {
+    /// Compare the command with the velocity averaged over about this long (s; an exponential
+    /// moving average with this time constant, restarted at reset), not the current one: a
+    /// walking pelvis swings its yaw rate by 0.2-0.5 rad/s with every step, so the current
+    /// error mixes the gait's swing into the command following. 0 (default): the current
+    /// velocity.
+    #[serde(default)]
+    window_s: f32,
+}
+
 pub struct CommandError {
     angular: bool,
+    window_s: f32,
+    /// Per env `[v_x, v_y, w_z]` averaged over `window_s`.
+    mean: Vec<f32>,
+    /// Envs whose average restarts at the next step (reset since).
+    fresh: Vec<bool>,
+}
+impl CommandError {
+    fn build(
+        angular: bool,
+        p: CommandErrorParams,
+        b: &crate::term::BuildCtx,
+    ) -> gbc_core::Result<Box<dyn RewardTerm>> {
+        if !(p.window_s >= 0.0 && p.window_s.is_finite()) {
+            return Err(b.error("window_s", format!("{} must be >= 0 s", p.window_s)));
+        }
+        Ok(Box::new(CommandError {
+            angular,
+            window_s: p.window_s,
+            mean: vec![0.0; 3 * b.num_envs],
+            fresh: vec![true; b.num_envs],
+        }))
+    }
 }
 impl RewardTerm for CommandError {
     fn compute(&mut self, ctx: &TermCtx, out: &mut [f32]) {
+        let a = if self.window_s > 0.0 {
+            (ctx.dt / self.window_s).min(1.0)
+        } else {
+            1.0
+        };
         for (e, o) in out.iter_mut().enumerate() {
             let c = row(&ctx.env.commands.vel, e, 3);
-            if self.angular {
-                *o = (c[2] - ctx.comps.root.ang_vel_b[3 * e + 2]).abs();
+            let v = row(&ctx.comps.root.lin_vel_b, e, 3);
+            let now = [v[0], v[1], ctx.comps.root.ang_vel_b[3 * e + 2]];
+            let m = &mut self.mean[3 * e..3 * e + 3];
+            let keep = if std::mem::take(&mut self.fresh[e]) {
+                0.0
             } else {
-                let v = row(&ctx.comps.root.lin_vel_b, e, 3);
-                *o = ((c[0] - v[0]).powi(2) + (c[1] - v[1]).powi(2)).sqrt();
+                1.0 - a
+            };
+            for (m, x) in m.iter_mut().zip(now) {
+                *m = keep * *m + (1.0 - keep) * x;
             }
+            *o = if self.angular {
+                (c[2] - m[2]).abs()
+            } else {
+                ((c[0] - m[0]).powi(2) + (c[1] - m[1]).powi(2)).sqrt()
+            };
         }
+    }
+
+    fn reset(&mut self, env_ids: &[usize]) {
+        for &e in env_ids {
+            self.fresh[e] = true;
+        }
+    }
+
+    fn snapshot(&self, w: &mut gbc_core::snapshot::SnapshotWriter) {
+        if self.window_s > 0.0 {
+            w.f32s("mean", &self.mean);
+            w.bools("fresh", &self.fresh);
+        }
+    }
+
+    fn restore(&mut self, r: &mut gbc_core::snapshot::SnapshotReader) -> gbc_core::Result<()> {
+        if self.window_s > 0.0 {
+            r.f32s_into("mean", &mut self.mean)?;
+            r.bools_into("fresh", &mut self.fresh)?;
+        }
+        Ok(())
     }
 }
 
@@ -361,6 +431,62 @@ mod tests {
         let mut out = vec![f32::NAN; fx.env.num_envs];
         term.compute(&fx.ctx(), &mut out);
         out
+    }
+
+    #[test]
+    fn command_error_now_and_over_a_window() {
+        let mut fx = Fixture::new(1, 2, 3);
+        fx.env.commands.vel = vec![0.5, 0.0, 0.3];
+        let mut reg = Registry::new("reward");
+        register(&mut reg);
+        let mut build = |name: &str, p: &str| reg.build(name, &table(p), &mut fx.build()).unwrap();
+        let mut now = build("ang_vel_z_command_error", "");
+        let mut avg = build("ang_vel_z_command_error", "window_s = 1.0");
+        let mut lin = build("lin_vel_xy_command_error", "window_s = 1.0");
+        assert!(
+            reg.build(
+                "ang_vel_z_command_error",
+                &table("window_s = -1.0"),
+                &mut fx.build()
+            )
+            .is_err()
+        );
+        // A gait: the yaw rate swings +-0.5 around the commanded 0.3 every 0.5 s.
+        let (mut e_now, mut e_avg, mut e_lin) = (0.0f32, 0.0f32, 0.0f32);
+        let steps = (4.0 / fx.dt) as usize;
+        for k in 0..steps {
+            let t = k as f32 * fx.dt;
+            let swing = (std::f32::consts::TAU * t / 0.5).sin();
+            fx.comps.root.ang_vel_b = vec![0.0, 0.0, 0.3 + 0.5 * swing];
+            fx.comps.root.lin_vel_b = vec![0.5 + 0.2 * swing, 0.0, 0.0];
+            let mut out = [0.0];
+            let ctx = fx.ctx();
+            now.compute(&ctx, &mut out);
+            if t > 2.0 {
+                e_now = e_now.max(out[0]);
+            }
+            avg.compute(&ctx, &mut out);
+            if k == 0 {
+                // The average starts at the current velocity.
+                assert_relative_eq!(out[0], 0.0, epsilon = 1e-6);
+            }
+            if t > 2.0 {
+                e_avg = e_avg.max(out[0]);
+            }
+            lin.compute(&ctx, &mut out);
+            if t > 2.0 {
+                e_lin = e_lin.max(out[0]);
+            }
+        }
+        assert!(e_now > 0.45, "the current yaw rate swings: {e_now}");
+        assert!(e_avg < 0.1, "the average follows the command: {e_avg}");
+        assert!(e_lin < 0.05, "{e_lin}");
+        // A reset restarts the average from the current velocity.
+        avg.reset(&[0]);
+        fx.comps.root.ang_vel_b = vec![0.0, 0.0, -0.7];
+        let mut out = [0.0];
+        avg.compute(&fx.ctx(), &mut out);
+        assert_relative_eq!(out[0], 1.0, epsilon = 1e-6);
     }
 
     #[test]

@@ -74,6 +74,13 @@ impl ReferenceObservationManager {
             b.field = "reference".into();
             return Err(b.error("no_reference_fraction", "must be in [0, 1]"));
         }
+        if !(cfg.command_window_s >= 0.0 && cfg.command_window_s <= 10.0) {
+            b.field = "reference".into();
+            return Err(b.error(
+                "command_window_s",
+                format!("{} must be in [0, 10] s", cfg.command_window_s),
+            ));
+        }
         if let Some(a) = &cfg.adaptive_sampling {
             b.field = "reference.adaptive_sampling".into();
             if !(a.floor > 0.0 && a.floor.is_finite()) {
@@ -381,18 +388,43 @@ impl ReferenceObservationManager {
         }
     }
 
-    /// Where a reference is available: command = the reference's `[v_x, v_y, w_z]` (body).
+    /// Where a reference is available: command = the reference's `[v_x, v_y, w_z]` (body), at
+    /// the current frame or averaged over `command_window_s` around it.
     pub fn override_commands(&self, env: &mut EnvState) {
-        if !self.cfg.override_commands || self.buffer.is_none() {
+        let Some(b) = self.buffer.as_ref().filter(|_| self.cfg.override_commands) else {
             return;
-        }
+        };
         let r = &env.reference;
+        let window = self.cfg.command_window_s;
+        // Samples every ~50 ms across the window, both ends included.
+        let k = if window > 0.0 {
+            (window / 0.05).ceil() as usize + 1
+        } else {
+            1
+        };
         for e in 0..self.num_envs {
-            if r.mask[e] {
+            if !r.mask[e] {
+                continue;
+            }
+            let cmd = if k == 1 {
                 let v = r.frames.row(RefKey::RootLinVelB, e);
                 let w = r.frames.row(RefKey::RootAngVelB, e);
-                env.commands.vel[3 * e..3 * e + 3].copy_from_slice(&[v[0], v[1], w[2]]);
-            }
+                [v[0], v[1], w[2]]
+            } else {
+                let (clip, t) = (b.clip_of(e), b.time_of(e));
+                let (mut v, mut w, mut sum) = ([0.0f32; 3], [0.0f32; 3], [0.0f32; 3]);
+                for i in 0..k {
+                    let dt = window * (i as f32 / (k - 1) as f32 - 0.5);
+                    let loc = b.locate(clip, t + dt);
+                    b.sample(RefKey::RootLinVelB, loc, &mut v);
+                    b.sample(RefKey::RootAngVelB, loc, &mut w);
+                    sum[0] += v[0];
+                    sum[1] += v[1];
+                    sum[2] += w[2];
+                }
+                sum.map(|x| x / k as f32)
+            };
+            env.commands.vel[3 * e..3 * e + 3].copy_from_slice(&cmd);
         }
     }
 

@@ -24,7 +24,7 @@ use anyhow::Context;
 use gbc_core::config::CliArgs;
 use gbc_core::robot::description::load_robot;
 use gbc_core::vec_env::VecEnv;
-use gbc_rl::algorithms::ReferenceBc;
+use gbc_rl::algorithms::{MaskedDistill, ReferenceBc};
 use gbc_rl::modules::ActorCritic;
 use gbc_rl::modules::dagger::{DaggerImitation, LoraTeacher};
 use gbc_rl::runners::{IterationStats, OnPolicyRunner, RunnerConfig};
@@ -252,6 +252,16 @@ fn run() -> anyhow::Result<()> {
             // Its schedule, like DAgger's teacher, continues from a resumed checkpoint.
             let term =
                 ReferenceBc::new(b).with_context(|| format!("stage.{stage}.reference_bc"))?;
+            runner.add_auxiliary_loss(Box::new(term));
+        }
+        let distill = scfg
+            .stage
+            .get(stage)
+            .map(|s| s.masked_distill.clone())
+            .filter(|d| d.enabled());
+        if let Some(d) = distill {
+            let term =
+                MaskedDistill::new(d).with_context(|| format!("stage.{stage}.masked_distill"))?;
             runner.add_auxiliary_loss(Box::new(term));
         }
         let mut iterations = iterations;
