@@ -389,7 +389,8 @@ pub struct ReferenceCfg {
     pub override_commands: bool,
     /// The overriding command is the reference's velocity averaged over this window (s),
     /// centred on the current time: a command is a gait's velocity, while the pelvis yaw rate
-    /// swings with every step. 0 (the default): the current frame's velocity.
+    /// swings with every step. 0 (the default): the current frame's velocity. Near a clip's
+    /// start the window is cut there (one-sided).
     #[serde(default)]
     pub command_window_s: f32,
     /// Turns the terms' noise off.
