@@ -10,7 +10,7 @@
 //! every referenced transition, no extra samples. The teacher side is detached, so only the
 //! masked behaviour is moved towards the referenced one, not the other way round.
 
-use gbc_core::vec_env::{Observations, ReferenceObservation};
+use gbc_core::vec_env::Observations;
 use tch::{Kind, Tensor};
 
 use crate::algorithms::AuxiliaryLoss;
@@ -65,16 +65,11 @@ impl MaskedDistill {
 /// `obs` with every env's reference masked out (the stream itself kept: a masked row may hold
 /// anything, and the policies ignore it).
 pub fn without_reference(obs: &Observations) -> Observations {
-    Observations::new(
-        obs.groups
-            .iter()
-            .map(|(n, t)| (n.clone(), t.shallow_clone()))
-            .collect(),
-        obs.reference.as_ref().map(|r| ReferenceObservation {
-            obs: r.obs.shallow_clone(),
-            mask: r.mask.zeros_like(),
-        }),
-    )
+    let mut masked = obs.shallow_clone();
+    if let Some(r) = &mut masked.reference {
+        r.mask = r.mask.zeros_like();
+    }
+    masked
 }
 
 impl AuxiliaryLoss for MaskedDistill {
@@ -121,7 +116,7 @@ impl AuxiliaryLoss for MaskedDistill {
 mod tests {
     use super::*;
     use crate::modules::{ActorCritic, MlpActorCritic, MlpActorCriticConfig};
-    use gbc_core::vec_env::{ObsGroupSpec, ObservationSpec};
+    use gbc_core::vec_env::{ObsGroupSpec, ObservationSpec, ReferenceObservation};
     use tch::Device;
 
     fn policy() -> MlpActorCritic {

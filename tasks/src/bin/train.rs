@@ -243,26 +243,18 @@ fn run() -> anyhow::Result<()> {
         if let Some(t) = teacher {
             runner.add_auxiliary_loss(Box::new(DaggerImitation::new(t)));
         }
-        let bc = scfg
-            .stage
-            .get(stage)
-            .map(|s| s.reference_bc.clone())
-            .filter(|b| b.enabled());
-        if let Some(b) = bc {
-            // Its schedule, like DAgger's teacher, continues from a resumed checkpoint.
-            let term =
-                ReferenceBc::new(b).with_context(|| format!("stage.{stage}.reference_bc"))?;
-            runner.add_auxiliary_loss(Box::new(term));
-        }
-        let distill = scfg
-            .stage
-            .get(stage)
-            .map(|s| s.masked_distill.clone())
-            .filter(|d| d.enabled());
-        if let Some(d) = distill {
-            let term =
-                MaskedDistill::new(d).with_context(|| format!("stage.{stage}.masked_distill"))?;
-            runner.add_auxiliary_loss(Box::new(term));
+        if let Some(s) = scfg.stage.get(stage) {
+            if s.reference_bc.enabled() {
+                // Its schedule, like DAgger's teacher, continues from a resumed checkpoint.
+                let term = ReferenceBc::new(s.reference_bc.clone())
+                    .with_context(|| format!("stage.{stage}.reference_bc"))?;
+                runner.add_auxiliary_loss(Box::new(term));
+            }
+            if s.masked_distill.enabled() {
+                let term = MaskedDistill::new(s.masked_distill.clone())
+                    .with_context(|| format!("stage.{stage}.masked_distill"))?;
+                runner.add_auxiliary_loss(Box::new(term));
+            }
         }
         let mut iterations = iterations;
         if k == first
