@@ -537,6 +537,29 @@ mod tests {
         );
     }
 
+    /// The two-hour walking recipe is one profile of the H1-2 task; G1 does not define it and
+    /// says so.
+    #[test]
+    fn the_walking_profile_is_the_long_run_recipe() {
+        let t = load_task(&cli(&["task=h1_2_imitate", "train.profile=cpu2_walk"]), "x").unwrap();
+        let c = &t.config;
+        assert_eq!(c.env.backend, gbc_envs::env::BackendKind::Mujoco);
+        assert_eq!((c.env.num_envs, c.train.torch_threads), (256, 2));
+        assert_eq!(c.policy.mlp.actor_hidden_dims, vec![128, 128, 128]);
+        assert_eq!(c.policy.mlp.critic_hidden_dims, vec![128, 128, 128]);
+        assert_eq!(c.stage["dagger_stage2"].max_iterations, Some(4500));
+        assert_eq!(
+            crate::dataset_dir(&t).unwrap(),
+            std::path::PathBuf::from("datasets/h1_2_walk")
+        );
+        let motions = &c.dataset.as_ref().unwrap().motions;
+        assert!(motions.starts_with("library:walk,"), "{motions}");
+        let Err(e) = load_task(&cli(&["task=g1_imitate", "train.profile=cpu2_walk"]), "x") else {
+            panic!("g1_imitate has no walking profile");
+        };
+        assert!(e.to_string().contains("train.profile"), "{e}");
+    }
+
     #[test]
     fn bad_stage_settings_are_explained() {
         let t = load_task(&cli(&["train.stages=[\"dagger_stage3\"]"]), "h1_2_imitate").unwrap();

@@ -331,8 +331,13 @@ fn run() -> anyhow::Result<()> {
         );
     }
     if let Some(ck) = last_checkpoint(&run_dir) {
+        // Play rebuilds the run's world, so a MuJoCo run needs a MuJoCo build to play.
+        let features = match cfg.env.backend {
+            gbc_envs::env::BackendKind::Mujoco => " --features tasks/mujoco",
+            _ => "",
+        };
         println!(
-            "play it: cargo run --release --bin play -- checkpoint={} episodes=32",
+            "play it: cargo run --release{features} --bin play -- checkpoint={} episodes=32",
             ck.display()
         );
     }
