@@ -547,7 +547,7 @@ mod tests {
         assert_eq!((c.env.num_envs, c.train.torch_threads), (256, 2));
         assert_eq!(c.policy.mlp.actor_hidden_dims, vec![128, 128, 128]);
         assert_eq!(c.policy.mlp.critic_hidden_dims, vec![128, 128, 128]);
-        assert_eq!(c.stage["dagger_stage2"].max_iterations, Some(4500));
+        assert_eq!(c.stage["dagger_stage2"].max_iterations, Some(5400));
         assert_eq!(
             crate::dataset_dir(&t).unwrap(),
             std::path::PathBuf::from("datasets/h1_2_walk")
