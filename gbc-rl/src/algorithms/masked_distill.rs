@@ -15,6 +15,7 @@ use tch::{Kind, Tensor};
 
 use crate::algorithms::AuxiliaryLoss;
 use crate::algorithms::reference_bc::masked_action_mse;
+use crate::logging::RunningMean;
 use crate::modules::ActorCritic;
 use crate::modules::distribution::Gaussian;
 use crate::{Result, RlError};
@@ -47,8 +48,7 @@ impl MaskedDistillConfig {
 /// The distillation loss as a PPO auxiliary term.
 pub struct MaskedDistill {
     pub config: MaskedDistillConfig,
-    sum: f64,
-    count: usize,
+    loss: RunningMean,
 }
 
 impl MaskedDistill {
@@ -56,8 +56,7 @@ impl MaskedDistill {
         config.validate()?;
         Ok(Self {
             config,
-            sum: 0.0,
-            count: 0,
+            loss: RunningMean::default(),
         })
     }
 }
@@ -99,16 +98,12 @@ impl AuxiliaryLoss for MaskedDistill {
         }
         let student = policy.distribution(&without_reference(obs))?;
         let l = masked_action_mse(&student.mean, &actor.mean.detach(), Some(&r.mask));
-        self.sum += l.double_value(&[]);
-        self.count += 1;
+        self.loss.add(l.double_value(&[]));
         Ok(Some(l * self.config.weight))
     }
 
     fn end_update(&mut self) -> Vec<(String, f64)> {
-        let v = self.sum / self.count.max(1) as f64;
-        self.sum = 0.0;
-        self.count = 0;
-        vec![("masked_distill_mse".to_string(), v)]
+        vec![("masked_distill_mse".to_string(), self.loss.take_or(0.0))]
     }
 }
 

@@ -13,6 +13,7 @@ use gbc_core::vec_env::Observations;
 use tch::{Kind, Tensor};
 
 use crate::algorithms::AuxiliaryLoss;
+use crate::logging::RunningMean;
 use crate::modules::ActorCritic;
 use crate::modules::distribution::Gaussian;
 use crate::{Result, RlError};
@@ -81,8 +82,8 @@ pub struct ReferenceBc {
     pub config: ReferenceBcConfig,
     /// Updates finished (drives the annealing; checkpointed as `aux.reference_bc.updates`).
     pub updates: usize,
-    sums: [f64; 2],
-    count: usize,
+    mse: RunningMean,
+    weight: RunningMean,
 }
 
 impl ReferenceBc {
@@ -91,8 +92,8 @@ impl ReferenceBc {
         Ok(Self {
             config,
             updates: 0,
-            sums: [0.0; 2],
-            count: 0,
+            mse: RunningMean::default(),
+            weight: RunningMean::default(),
         })
     }
 }
@@ -135,9 +136,8 @@ impl AuxiliaryLoss for ReferenceBc {
         }
         let valid = obs.reference.as_ref().map(|r| &r.mask);
         let l = masked_action_mse(&actor.mean, target, valid);
-        self.sums[0] += l.double_value(&[]);
-        self.sums[1] += w;
-        self.count += 1;
+        self.mse.add(l.double_value(&[]));
+        self.weight.add(w);
         if w == 0.0 {
             return Ok(None);
         }
@@ -167,13 +167,10 @@ impl AuxiliaryLoss for ReferenceBc {
     }
 
     fn end_update(&mut self) -> Vec<(String, f64)> {
-        let k = self.count.max(1) as f64;
         let out = vec![
-            ("reference_bc_mse".to_string(), self.sums[0] / k),
-            ("reference_bc_weight".to_string(), self.sums[1] / k),
+            ("reference_bc_mse".to_string(), self.mse.take_or(0.0)),
+            ("reference_bc_weight".to_string(), self.weight.take_or(0.0)),
         ];
-        self.sums = [0.0; 2];
-        self.count = 0;
         self.updates += 1;
         out
     }

@@ -11,14 +11,14 @@ use tch::{Kind, Tensor};
 
 use super::AuxiliaryLoss;
 use crate::Result;
+use crate::logging::RunningMean;
 use crate::modules::ActorCritic;
 use crate::modules::distribution::Gaussian;
 
 pub struct SymmetryLoss {
     spec: SymmetrySpec,
     coef: f64,
-    sum: f64,
-    count: usize,
+    loss: RunningMean,
 }
 
 impl SymmetryLoss {
@@ -26,8 +26,7 @@ impl SymmetryLoss {
         Self {
             spec,
             coef,
-            sum: 0.0,
-            count: 0,
+            loss: RunningMean::default(),
         }
     }
 
@@ -57,15 +56,11 @@ impl AuxiliaryLoss for SymmetryLoss {
         actor: &Gaussian,
     ) -> Result<Option<Tensor>> {
         let l = self.asymmetry(policy, obs, &actor.mean)?;
-        self.sum += l.double_value(&[]);
-        self.count += 1;
+        self.loss.add(l.double_value(&[]));
         Ok(Some(l * self.coef))
     }
 
     fn end_update(&mut self) -> Vec<(String, f64)> {
-        let v = self.sum / self.count.max(1) as f64;
-        self.sum = 0.0;
-        self.count = 0;
-        vec![("mirror_loss".to_string(), v)]
+        vec![("mirror_loss".to_string(), self.loss.take_or(0.0))]
     }
 }

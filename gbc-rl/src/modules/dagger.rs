@@ -15,6 +15,7 @@ use super::actor_critic::ActorCritic;
 use super::distribution::Gaussian;
 use super::transformer::LoraTarget;
 use crate::algorithms::AuxiliaryLoss;
+use crate::logging::RunningMean;
 use crate::optim::{Adam, OptimizerKind, clip_grad_norm, linear_anneal};
 use crate::{Result, RlError};
 
@@ -347,10 +348,11 @@ impl LoraTeacher {
 pub struct DaggerImitation {
     pub teacher: LoraTeacher,
     stage_iteration: usize,
-    sums: [f64; 3],
-    /// `loss` calls (one per shard of each mini-batch) and `after_step` calls (one per step).
-    loss_calls: usize,
-    count: usize,
+    /// Over the `loss` calls (one per shard of each mini-batch).
+    imitation: RunningMean,
+    /// Over the `after_step` calls (one per optimizer step).
+    alignment: RunningMean,
+    teacher_rms: RunningMean,
 }
 
 impl DaggerImitation {
@@ -358,9 +360,9 @@ impl DaggerImitation {
         Self {
             teacher,
             stage_iteration: 0,
-            sums: [0.0; 3],
-            loss_calls: 0,
-            count: 0,
+            imitation: RunningMean::default(),
+            alignment: RunningMean::default(),
+            teacher_rms: RunningMean::default(),
         }
     }
 
@@ -397,8 +399,7 @@ impl AuxiliaryLoss for DaggerImitation {
             std: actor.std.detach(),
         };
         let l = imitation_loss(&held, &target);
-        self.sums[0] += l.double_value(&[]);
-        self.loss_calls += 1;
+        self.imitation.add(l.double_value(&[]));
         Ok(Some(l * w))
     }
 
@@ -426,13 +427,14 @@ impl AuxiliaryLoss for DaggerImitation {
         if frozen {
             // No step: one forward pass gives both figures.
             let (l, a) = self.teacher.evaluate(obs, actor_mean, rho)?;
-            self.sums[1] += l;
-            self.sums[2] += rms(a);
+            self.alignment.add(l);
+            self.teacher_rms.add(rms(a));
         } else {
-            self.sums[1] += self.teacher.update(obs, actor_mean, rho)?;
-            self.sums[2] += tch::no_grad(|| self.teacher.actions(obs).map(rms))?;
+            self.alignment
+                .add(self.teacher.update(obs, actor_mean, rho)?);
+            self.teacher_rms
+                .add(tch::no_grad(|| self.teacher.actions(obs).map(rms))?);
         }
-        self.count += 1;
         Ok(())
     }
 
@@ -478,19 +480,18 @@ impl AuxiliaryLoss for DaggerImitation {
 
     fn end_update(&mut self) -> Vec<(String, f64)> {
         // NaN once the term is annealed away and the teacher frozen: not computed.
-        let mean = |sum: f64, n: usize| if n > 0 { sum / n as f64 } else { f64::NAN };
         let out = vec![
             (
                 "imitation_nll".to_string(),
-                mean(self.sums[0], self.loss_calls),
+                self.imitation.take_or(f64::NAN),
             ),
             (
                 "teacher_alignment".to_string(),
-                mean(self.sums[1], self.count),
+                self.alignment.take_or(f64::NAN),
             ),
             (
                 "teacher_actor_rms".to_string(),
-                mean(self.sums[2], self.count),
+                self.teacher_rms.take_or(f64::NAN),
             ),
             ("rho".to_string(), self.rho()),
             (
@@ -500,9 +501,6 @@ impl AuxiliaryLoss for DaggerImitation {
                     .imitation_weight_at(self.stage_iteration),
             ),
         ];
-        self.sums = [0.0; 3];
-        self.loss_calls = 0;
-        self.count = 0;
         self.stage_iteration += 1;
         out
     }
