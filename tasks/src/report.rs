@@ -200,30 +200,9 @@ pub fn plot_from_csv(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
         }
         return Ok(done);
     }
-    let text =
-        std::fs::read_to_string(&csv).map_err(|e| anyhow::anyhow!("{}: {e}", csv.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| anyhow::anyhow!("{}: empty", csv.display()))?
-        .split(',')
-        .collect();
-    let rows: Vec<Vec<f64>> = lines
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            l.split(',')
-                .map(|v| v.trim().parse::<f64>().unwrap_or(f64::NAN))
-                .collect()
-        })
-        .collect();
-    let col = |name: &str| -> Option<Vec<f64>> {
-        let i = header.iter().position(|h| *h == name)?;
-        Some(
-            rows.iter()
-                .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
-                .collect(),
-        )
-    };
+    let progress = Progress::read(&csv)?;
+    let col = |name: &str| progress.col(name);
+    let header = &progress.header;
     let title = dir
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -241,7 +220,7 @@ pub fn plot_from_csv(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
     let series = |prefix: &str| -> Vec<(String, Vec<f64>)> {
         header
             .iter()
-            .filter_map(|h| h.strip_prefix(prefix).map(|n| (h, n)))
+            .filter_map(|h| h.strip_prefix(prefix).map(|n| (h.as_str(), n)))
             .filter_map(|(h, n)| col(h).map(|c| (n.to_string(), c)))
             .collect()
     };
@@ -253,6 +232,209 @@ pub fn plot_from_csv(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
         &series("Episode/Curriculum/"),
     )?;
     Ok(vec![dir.to_path_buf()])
+}
+
+/// A stage's `progress.csv`: the header and every row as numbers (NaN where empty).
+struct Progress {
+    header: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl Progress {
+    fn read(csv: &Path) -> anyhow::Result<Self> {
+        let text =
+            std::fs::read_to_string(csv).map_err(|e| anyhow::anyhow!("{}: {e}", csv.display()))?;
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .ok_or_else(|| anyhow::anyhow!("{}: empty", csv.display()))?
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.trim().parse::<f64>().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        Ok(Self { header, rows })
+    }
+
+    fn col(&self, name: &str) -> Option<Vec<f64>> {
+        let i = self.header.iter().position(|h| h == name)?;
+        Some(
+            self.rows
+                .iter()
+                .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+        )
+    }
+}
+
+/// The columns [`plot_compare`] draws when none are named: what an ablation compares.
+pub const COMPARE_COLUMNS: [&str; 4] = [
+    "Train/mean_episode_length",
+    "Episode/Curriculum/toddler",
+    "Episode/Metrics/joint_pos_index_per_joint",
+    "Episode/Metrics/lin_vel_index",
+];
+
+/// The stage folder of `dir`: `dir` itself when it holds a `progress.csv`, else the last
+/// stage folder of a run (`2_dagger_stage2` after `1_dagger_stage1`).
+fn last_stage(dir: &Path) -> anyhow::Result<std::path::PathBuf> {
+    if dir.join("progress.csv").is_file() {
+        return Ok(dir.to_path_buf());
+    }
+    let mut stages: Vec<_> = std::fs::read_dir(dir)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("progress.csv").is_file())
+        .collect();
+    stages.sort();
+    stages.pop().ok_or_else(|| {
+        anyhow::anyhow!(
+            "{}: neither a stage folder (progress.csv) nor a run folder with stages",
+            dir.display()
+        )
+    })
+}
+
+/// `(iteration, mean of the last n finite ys)` at every finite y; the iteration from `its`
+/// (the CSV's column), else the row number from 1.
+fn trailing_mean(its: Option<&[f64]>, ys: &[f64], n: usize) -> Vec<(f64, f64)> {
+    let mut window = std::collections::VecDeque::with_capacity(n);
+    let mut pts = vec![];
+    for (i, &y) in ys.iter().enumerate() {
+        if !y.is_finite() {
+            continue;
+        }
+        if window.len() == n.max(1) {
+            window.pop_front();
+        }
+        window.push_back(y);
+        let x = its
+            .and_then(|v| v.get(i).copied())
+            .filter(|x| x.is_finite())
+            .unwrap_or((i + 1) as f64);
+        pts.push((x, window.iter().sum::<f64>() / window.len() as f64));
+    }
+    pts
+}
+
+/// Several runs on one figure, one panel per column of their `progress.csv` and one line per
+/// run, against the logged iteration (a resumed run starts where it resumed; `until`: none
+/// after it, for runs of unequal length), each point the mean of the last `smooth` finite
+/// values. `runs` are (label, run or stage folder); a run
+/// folder means its last stage. `columns` empty: the [`COMPARE_COLUMNS`] any run has; a
+/// named column no run has is an error that names the closest one.
+pub fn plot_compare(
+    out: &Path,
+    title: &str,
+    runs: &[(String, std::path::PathBuf)],
+    columns: &[String],
+    smooth: usize,
+    until: Option<f64>,
+) -> anyhow::Result<()> {
+    if runs.is_empty() {
+        anyhow::bail!("compare: no run folders given");
+    }
+    let mut tables = vec![];
+    for (label, dir) in runs {
+        let csv = last_stage(dir)?.join("progress.csv");
+        tables.push((label.as_str(), Progress::read(&csv)?));
+    }
+    let has = |c: &str| tables.iter().any(|(_, t)| t.header.iter().any(|h| h == c));
+    let columns: Vec<String> = if columns.is_empty() {
+        COMPARE_COLUMNS
+            .iter()
+            .filter(|c| has(c))
+            .map(|c| c.to_string())
+            .collect()
+    } else {
+        for c in columns {
+            if !has(c) {
+                let known = tables.iter().flat_map(|(_, t)| t.header.iter());
+                let hint = gbc_core::config::closest(c, known.map(String::as_str))
+                    .map(|b| format!(" (did you mean `{b}`?)"))
+                    .unwrap_or_default();
+                anyhow::bail!("columns: `{c}` is in none of the runs' progress.csv{hint}");
+            }
+        }
+        columns.to_vec()
+    };
+    if columns.is_empty() {
+        anyhow::bail!(
+            "compare: the runs have none of the columns {COMPARE_COLUMNS:?}; name some with columns="
+        );
+    }
+    let smooth = smooth.max(1);
+    // Per run: its label and, per column, the (iteration, smoothed value) points.
+    type Panels = Vec<Vec<(f64, f64)>>;
+    let lines: Vec<(&str, Panels)> = tables
+        .iter()
+        .map(|(label, t)| {
+            let its = t.col("iteration");
+            let panels = columns
+                .iter()
+                .map(|c| {
+                    let mut pts =
+                        trailing_mean(its.as_deref(), &t.col(c).unwrap_or_default(), smooth);
+                    pts.retain(|p| until.is_none_or(|u| p.0 <= u));
+                    pts
+                })
+                .collect();
+            (*label, panels)
+        })
+        .collect();
+    atomic_write_with(out, |tmp| {
+        let root = BitMapBackend::new(tmp, (1000, 320 * columns.len() as u32)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let root = root.titled(title, (FONT, 22))?;
+        let areas = root.split_evenly((columns.len(), 1));
+        for (k, (column, area)) in columns.iter().zip(areas.iter()).enumerate() {
+            let all = || lines.iter().flat_map(|(_, p)| p[k].iter());
+            let x_hi = all().map(|p| p.0).fold(2.0, f64::max);
+            let x_lo = all().map(|p| p.0).fold(x_hi, f64::min).min(x_hi - 1.0);
+            let (lo, hi) = padded_range(all().map(|p| p.1));
+            let caption = if smooth > 1 {
+                format!("{column} (mean of {smooth})")
+            } else {
+                column.clone()
+            };
+            let mut chart = ChartBuilder::on(area)
+                .caption(caption, (FONT, 16))
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d(x_lo..x_hi, lo..hi)?;
+            chart
+                .configure_mesh()
+                .x_desc("iteration")
+                .label_style((FONT, 13))
+                .draw()?;
+            for (i, (label, panels)) in lines.iter().enumerate() {
+                let color = Palette99::pick(i).to_rgba();
+                chart
+                    .draw_series(LineSeries::new(
+                        panels[k].iter().copied(),
+                        color.stroke_width(2),
+                    ))?
+                    .label(*label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font((FONT, 13))
+                .position(SeriesLabelPosition::UpperRight)
+                .draw()?;
+        }
+        root.present()?;
+        Ok(())
+    })
 }
 
 #[cfg(test)]
@@ -280,6 +462,77 @@ mod tests {
             assert_eq!(&b[1..4], b"PNG", "{png}");
         }
         let e = plot_from_csv(&stage.join("nope")).unwrap_err().to_string();
+        assert!(e.contains("nope"), "{e}");
+    }
+
+    #[test]
+    fn runs_compared_on_one_figure() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = dir.path().join("a");
+        // A run folder with two stages: the comparison reads the last one.
+        for (stage, csv) in [
+            (
+                "1_dagger_stage1",
+                "iteration,Train/mean_episode_length\n1,5\n",
+            ),
+            (
+                "2_dagger_stage2",
+                "iteration,Train/mean_episode_length,Episode/Curriculum/toddler\n\
+                 1,10,1.0\n2,NaN,1.0\n3,30,0.9\n",
+            ),
+        ] {
+            std::fs::create_dir_all(a.join(stage)).unwrap();
+            std::fs::write(a.join(stage).join("progress.csv"), csv).unwrap();
+        }
+        let b = dir.path().join("b");
+        std::fs::create_dir(&b).unwrap();
+        std::fs::write(
+            b.join("progress.csv"),
+            "iteration,Train/mean_episode_length\n101,40\n102,50\n",
+        )
+        .unwrap();
+        assert_eq!(last_stage(&a).unwrap(), a.join("2_dagger_stage2"));
+        let t = Progress::read(&a.join("2_dagger_stage2/progress.csv")).unwrap();
+        let its = t.col("iteration");
+        let len = t.col("Train/mean_episode_length").unwrap();
+        // The empty value is skipped, not averaged as 0.
+        assert_eq!(
+            trailing_mean(its.as_deref(), &len, 2),
+            vec![(1.0, 10.0), (3.0, 20.0)]
+        );
+        assert_eq!(
+            trailing_mean(None, &[1.0, 1.0, 0.5], 2),
+            vec![(1.0, 1.0), (2.0, 1.0), (3.0, 0.75)]
+        );
+        let runs = vec![("a".to_string(), a.clone()), ("b".to_string(), b.clone())];
+        let out = dir.path().join("cmp.png");
+        plot_compare(&out, "ablation", &runs, &[], 2, Some(2.0)).unwrap();
+        assert_eq!(&std::fs::read(&out).unwrap()[1..4], b"PNG");
+        // A column no run has is refused with the closest name.
+        let e = plot_compare(
+            &out,
+            "t",
+            &runs,
+            &["Train/mean_episode_lenght".into()],
+            1,
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("did you mean `Train/mean_episode_length`"),
+            "{e}"
+        );
+        let e = plot_compare(
+            &out,
+            "t",
+            &[("x".into(), dir.path().join("nope"))],
+            &[],
+            1,
+            None,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("nope"), "{e}");
     }
 }

@@ -18,7 +18,8 @@
 //! else the first; the stages before it are skipped. `prior=PATH` gives `dagger_stage2` its
 //! prior when it is the first stage. `train plot=DIR` only redraws the PNG
 //! plots of a run or stage folder from its `progress.csv` (a run stopped before its stage
-//! ended has none).
+//! ended has none); `train compare=DIR,DIR,... out=FILE.png` draws several runs' curves on one
+//! figure.
 
 use anyhow::Context;
 use gbc_core::config::CliArgs;
@@ -55,6 +56,65 @@ fn path_arg(cli: &mut CliArgs, key: &str) -> anyhow::Result<Option<PathBuf>> {
             .map(|s| Some(PathBuf::from(s)))
             .ok_or_else(|| anyhow::anyhow!("{key}=...: expected a path, got `{v}`")),
     }
+}
+
+/// `key=a,b,c` or `key=["a", "b"]` as a list of strings.
+fn list_arg(cli: &mut CliArgs, key: &str) -> anyhow::Result<Option<Vec<String>>> {
+    let Some(v) = cli.take(key) else {
+        return Ok(None);
+    };
+    let items = match v {
+        toml::Value::String(s) => s.split(',').map(|x| x.trim().to_string()).collect(),
+        toml::Value::Array(a) => a
+            .into_iter()
+            .map(|x| match x {
+                toml::Value::String(s) => Ok(s),
+                other => Err(anyhow::anyhow!(
+                    "{key}=...: expected strings, got `{other}`"
+                )),
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?,
+        other => anyhow::bail!("{key}=...: expected a comma-separated list, got `{other}`"),
+    };
+    Ok(Some(items.into_iter().filter(|x| !x.is_empty()).collect()))
+}
+
+/// `train compare=DIR,DIR,... out=FILE.png [labels=A,B,...] [columns=COL,...] [smooth=N]
+/// [until=ITERATION] [title=TEXT]`: the runs' curves on one figure (an ablation at a glance).
+fn compare(cli: &mut CliArgs, runs: Vec<String>) -> anyhow::Result<()> {
+    let out = path_arg(cli, "out")?
+        .ok_or_else(|| anyhow::anyhow!("compare=...: give the figure's path with out=FILE.png"))?;
+    let labels = list_arg(cli, "labels")?.unwrap_or_else(|| runs.clone());
+    if labels.len() != runs.len() {
+        anyhow::bail!(
+            "labels=...: {} labels for {} runs in compare=",
+            labels.len(),
+            runs.len()
+        );
+    }
+    let columns = list_arg(cli, "columns")?.unwrap_or_default();
+    let smooth: usize = cli.take_parsed("smooth")?.unwrap_or(1);
+    let until: Option<f64> = cli.take_parsed("until")?;
+    let title = cli
+        .take_string("title")
+        .unwrap_or_else(|| "comparison".to_string());
+    if let Some(o) = cli.overrides.first() {
+        anyhow::bail!(
+            "compare: unexpected argument `{}` (compare takes out=, labels=, columns=, smooth=, until=, title=)",
+            o.path.join(".")
+        );
+    }
+    let runs: Vec<(String, PathBuf)> = labels
+        .into_iter()
+        .zip(runs.into_iter().map(PathBuf::from))
+        .collect();
+    tasks::report::plot_compare(&out, &title, &runs, &columns, smooth, until)?;
+    println!(
+        "comparison of {} runs written to {}",
+        runs.len(),
+        out.display()
+    );
+    Ok(())
 }
 
 type StateDict = BTreeMap<String, Tensor>;
@@ -94,6 +154,9 @@ fn run() -> anyhow::Result<()> {
             println!("plots redrawn in {}", d.display());
         }
         return Ok(());
+    }
+    if let Some(runs) = list_arg(&mut cli, "compare")? {
+        return compare(&mut cli, runs);
     }
     if let Some(extra) = cli.positional.first() {
         anyhow::bail!("unexpected argument `{extra}`: arguments are task=NAME and key.path=value");
