@@ -95,6 +95,47 @@ fn bad_key_and_bad_task_are_explained() {
     assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
 }
 
+/// `train compare=` draws runs side by side from their progress.csv, and its bad arguments
+/// are explained before anything is written.
+#[test]
+fn compare_draws_runs_on_one_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut runs = vec![];
+    for (name, len) in [("a", "10"), ("b", "20")] {
+        let d = dir.path().join(name);
+        std::fs::create_dir(&d).unwrap();
+        let csv = format!("iteration,Train/mean_episode_length\n1,{len}\n2,{len}\n");
+        std::fs::write(d.join("progress.csv"), csv).unwrap();
+        runs.push(d.display().to_string());
+    }
+    let cmp = format!("compare={}", runs.join(","));
+    let png = dir.path().join("cmp.png");
+    let out_arg = format!("out={}", png.display());
+    let out = train(&[&cmp, "labels=A,B"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("out=FILE.png"),
+        "{err}"
+    );
+    let out = train(&[&cmp, &out_arg, "labels=A"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("1 labels for 2 runs"), "{err}");
+    let out = train(&[&cmp, &out_arg, "columns=Train/mean_episode_lengt"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("did you mean `Train/mean_episode_length`"),
+        "{err}"
+    );
+    assert!(!png.exists());
+    let out = train(&[&cmp, &out_arg, "labels=A,B", "smooth=2", "title=t"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+}
+
 /// The default imitation task trains on a dataset (here a small one the test writes) and logs
 /// the imitation terms and the curriculum levels (with the symmetry loss, symmetric data
 /// augmentation and AMP on).
