@@ -182,20 +182,8 @@ fn draw_stage(
 pub fn plot_from_csv(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
     let csv = dir.join("progress.csv");
     if !csv.is_file() {
-        let mut stages: Vec<_> = std::fs::read_dir(dir)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.join("progress.csv").is_file())
-            .collect();
-        stages.sort();
-        if stages.is_empty() {
-            anyhow::bail!(
-                "{}: neither a stage folder (progress.csv) nor a run folder with stages",
-                dir.display()
-            );
-        }
         let mut done = vec![];
-        for s in stages {
+        for s in stage_dirs(dir)? {
             done.extend(plot_from_csv(&s)?);
         }
         return Ok(done);
@@ -281,24 +269,31 @@ pub const COMPARE_COLUMNS: [&str; 4] = [
     "Episode/Metrics/lin_vel_index",
 ];
 
-/// The stage folder of `dir`: `dir` itself when it holds a `progress.csv`, else the last
-/// stage folder of a run (`2_dagger_stage2` after `1_dagger_stage1`).
-fn last_stage(dir: &Path) -> anyhow::Result<std::path::PathBuf> {
-    if dir.join("progress.csv").is_file() {
-        return Ok(dir.to_path_buf());
-    }
+/// The stage folders of a run folder (those holding a `progress.csv`), in stage order.
+fn stage_dirs(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
     let mut stages: Vec<_> = std::fs::read_dir(dir)
         .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.join("progress.csv").is_file())
         .collect();
     stages.sort();
-    stages.pop().ok_or_else(|| {
-        anyhow::anyhow!(
+    if stages.is_empty() {
+        anyhow::bail!(
             "{}: neither a stage folder (progress.csv) nor a run folder with stages",
             dir.display()
-        )
-    })
+        );
+    }
+    Ok(stages)
+}
+
+/// The stage folder of `dir`: `dir` itself when it holds a `progress.csv`, else the last
+/// stage folder of a run (`2_dagger_stage2` after `1_dagger_stage1`).
+fn last_stage(dir: &Path) -> anyhow::Result<std::path::PathBuf> {
+    if dir.join("progress.csv").is_file() {
+        return Ok(dir.to_path_buf());
+    }
+    let mut stages = stage_dirs(dir)?;
+    Ok(stages.pop().unwrap_or_else(|| dir.to_path_buf()))
 }
 
 /// `(iteration, mean of the last n finite ys)` at every finite y; the iteration from `its`
