@@ -65,40 +65,67 @@ pub fn plot_lines(path: &Path, title: &str, series: &[(String, Vec<f64>)]) -> an
         root.fill(&WHITE)?;
         let n = series.iter().map(|(_, ys)| ys.len()).fold(2, usize::max);
         let (lo, hi) = padded_range(series.iter().flat_map(|(_, ys)| ys.iter().copied()));
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, (FONT, 20))
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..(n - 1) as f64, lo..hi)?;
-        chart
-            .configure_mesh()
-            .x_desc("iteration")
-            .label_style((FONT, 13))
-            .draw()?;
-        for (i, (name, ys)) in series.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
-            let pts: Vec<(f64, f64)> = ys
-                .iter()
-                .enumerate()
-                .filter(|(_, y)| y.is_finite())
-                .map(|(i, &y)| (i as f64, y))
-                .collect();
-            chart
-                .draw_series(LineSeries::new(pts, color.stroke_width(2)))?
-                .label(name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font((FONT, 13))
-            .position(SeriesLabelPosition::UpperLeft)
-            .draw()?;
+        let lines: Vec<(&str, Vec<(f64, f64)>)> = series
+            .iter()
+            .map(|(name, ys)| {
+                let pts = ys
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, y)| y.is_finite())
+                    .map(|(i, &y)| (i as f64, y))
+                    .collect();
+                (name.as_str(), pts)
+            })
+            .collect();
+        let lines: Vec<(&str, &[(f64, f64)])> =
+            lines.iter().map(|(l, p)| (*l, p.as_slice())).collect();
+        legend_chart(
+            &root,
+            (title, 20, 10),
+            (0.0..(n - 1) as f64, lo..hi),
+            &lines,
+            SeriesLabelPosition::UpperLeft,
+        )?;
         root.present()?;
         Ok(())
     })
+}
+
+/// One chart of labelled lines (one colour each) with a legend on `area`: the body of
+/// [`plot_lines`] and of each panel of [`plot_compare`]. `caption` is (text, font size, margin).
+fn legend_chart(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    (caption, size, margin): (&str, u32, u32),
+    (x, y): (std::ops::Range<f64>, std::ops::Range<f64>),
+    lines: &[(&str, &[(f64, f64)])],
+    legend: SeriesLabelPosition,
+) -> anyhow::Result<()> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FONT, size))
+        .margin(margin)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x, y)?;
+    chart
+        .configure_mesh()
+        .x_desc("iteration")
+        .label_style((FONT, 13))
+        .draw()?;
+    for (i, (label, pts)) in lines.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?
+            .label(*label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FONT, 13))
+        .position(legend)
+        .draw()?;
+    Ok(())
 }
 
 /// The plots of one training stage in `dir`: `learning_curve.png` (episode return and length,
@@ -398,34 +425,15 @@ pub fn plot_compare(
             } else {
                 column.clone()
             };
-            let mut chart = ChartBuilder::on(area)
-                .caption(caption, (FONT, 16))
-                .margin(8)
-                .x_label_area_size(30)
-                .y_label_area_size(60)
-                .build_cartesian_2d(x_lo..x_hi, lo..hi)?;
-            chart
-                .configure_mesh()
-                .x_desc("iteration")
-                .label_style((FONT, 13))
-                .draw()?;
-            for (i, (label, panels)) in lines.iter().enumerate() {
-                let color = Palette99::pick(i).to_rgba();
-                chart
-                    .draw_series(LineSeries::new(
-                        panels[k].iter().copied(),
-                        color.stroke_width(2),
-                    ))?
-                    .label(*label)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
-            }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font((FONT, 13))
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()?;
+            let panel: Vec<(&str, &[(f64, f64)])> =
+                lines.iter().map(|(l, p)| (*l, p[k].as_slice())).collect();
+            legend_chart(
+                area,
+                (&caption, 16, 8),
+                (x_lo..x_hi, lo..hi),
+                &panel,
+                SeriesLabelPosition::UpperRight,
+            )?;
         }
         root.present()?;
         Ok(())
