@@ -127,6 +127,10 @@ fn provision_libtorch(root: &Path) -> Result<(), String> {
     if !cuda {
         cmd.arg("--no-deps").args(CPU_EXTRA_WHEELS);
     }
+    // `--target` is a private folder, not the system's site-packages: pip's warning about
+    // running as root does not apply (an environment variable, which pips older than 22.1,
+    // without the option, ignore).
+    cmd.env("PIP_ROOT_USER_ACTION", "ignore");
     let status = cmd
         .status()
         .map_err(|e| format!("running {python} -m pip: {e}"))?;
@@ -191,6 +195,7 @@ fn provision_mujoco(root: &Path) -> Result<(), String> {
         ])
         .arg(&tmp)
         .arg(format!("mujoco=={MUJOCO_VERSION}"))
+        .env("PIP_ROOT_USER_ACTION", "ignore")
         .status()
         .map_err(|e| format!("running {python} -m pip: {e}"))?;
     if !status.success() {

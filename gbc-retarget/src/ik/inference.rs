@@ -173,7 +173,7 @@ impl IkInference {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
             Isa::Avx2 => unsafe { self.chunk_avx2(ws, poses, out) },
-            Isa::Generic => self.chunk_impl::<4>(ws, poses, out),
+            Isa::Generic => self.chunk_impl::<2, 4>(ws, poses, out),
         }
     }
 
@@ -181,22 +181,30 @@ impl IkInference {
     #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx512bw,avx2,fma")]
     unsafe fn chunk_avx512(&self, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
         // Register tiles of 2 x 8 accumulator vectors: 16 of the 32 registers.
-        self.chunk_impl::<8>(ws, poses, out)
+        self.chunk_impl::<2, 8>(ws, poses, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn chunk_avx2(&self, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
-        // A 16-lane vector is two registers here: 2 x 4 accumulators fill 16 registers.
-        self.chunk_impl::<4>(ws, poses, out)
+        // A 16-lane vector is two of AVX2's 16 registers: tiles of 1 token x 6 outputs keep
+        // 12 accumulators, the token's input vector and the broadcast weight in registers.
+        // 2 x 4 (16 accumulators, no register left for the operands) ran 4.6-5.4 k against
+        // 5.9 k frames/s on one Zen 1 core (`bench-ik`, 2026-12-24).
+        self.chunk_impl::<1, 6>(ws, poses, out)
     }
 
     /// The whole network for `b <= CHUNK` poses. Plain loops over vectors, inlined into the
-    /// feature-specific copies above so that the compiler vectorises them for each. `NB`
-    /// (output columns per register tile) changes only the tiling, not any sum's order: every
-    /// copy gives the same bits.
+    /// feature-specific copies above so that the compiler vectorises them for each. `TB` x
+    /// `NB` (tokens x output columns per register tile) changes only the tiling, not any
+    /// sum's order: every copy gives the same bits.
     #[inline(always)]
-    fn chunk_impl<const NB: usize>(&self, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
+    fn chunk_impl<const TB: usize, const NB: usize>(
+        &self,
+        ws: &mut Workspace,
+        poses: &[f32],
+        out: &mut [f32],
+    ) {
         let w = &self.w;
         let (d, f) = (w.d_model, w.token_features);
         let b = poses.len() / (3 * T);
@@ -241,12 +249,12 @@ impl IkInference {
             }
         }
         for blk in &w.blocks {
-            self.block::<NB>(blk, ws);
+            self.block::<TB, NB>(blk, ws);
         }
         layer_norm(&ws.x, &w.ln, d, &mut ws.h);
         match w.pooling {
             // The flattened readout is `h` as one token of `T d` features.
-            Pooling::Flatten => linear::<NB>(&ws.h, 1, &w.head, &mut ws.out, false),
+            Pooling::Flatten => linear::<TB, NB>(&ws.h, 1, &w.head, &mut ws.out, false),
             Pooling::Mean => {
                 for c in 0..d {
                     let mut acc = ZERO;
@@ -255,7 +263,7 @@ impl IkInference {
                     }
                     ws.pooled[c] = acc.map(|v| v / T as f32);
                 }
-                linear::<NB>(&ws.pooled, 1, &w.head, &mut ws.out, false)
+                linear::<TB, NB>(&ws.pooled, 1, &w.head, &mut ws.out, false)
             }
         }
         let dof = w.num_dofs;
@@ -268,13 +276,13 @@ impl IkInference {
 
     /// One pre-LayerNorm encoder block on `ws.x`, in place.
     #[inline(always)]
-    fn block<const NB: usize>(&self, blk: &BlockWeights, ws: &mut Workspace) {
+    fn block<const TB: usize, const NB: usize>(&self, blk: &BlockWeights, ws: &mut Workspace) {
         let d = self.w.d_model;
         let heads = self.w.heads;
         let dh = d / heads;
         let scale = 1.0 / (dh as f32).sqrt();
         layer_norm(&ws.x, &blk.ln1, d, &mut ws.h);
-        linear::<NB>(&ws.h, T, &blk.qkv, &mut ws.qkv, false);
+        linear::<TB, NB>(&ws.h, T, &blk.qkv, &mut ws.qkv, false);
         // Self-attention among a pose's tokens: token i's features are [q | k | v], each
         // `heads x dh`. (Register tiles over several queries or keys, as in `tile`, compiled
         // to scalar code here: measured 3x slower.)
@@ -339,15 +347,15 @@ impl IkInference {
             }
         }
         // x += att W_out + b_out.
-        linear::<NB>(&ws.att, T, &blk.out, &mut ws.x, true);
+        linear::<TB, NB>(&ws.att, T, &blk.out, &mut ws.x, true);
         layer_norm(&ws.x, &blk.ln2, d, &mut ws.h);
-        linear::<NB>(&ws.h, T, &blk.ff1, &mut ws.ff, false);
+        linear::<TB, NB>(&ws.h, T, &blk.ff1, &mut ws.ff, false);
         for v in ws.ff.iter_mut() {
             for x in v.iter_mut() {
                 *x = gelu(*x);
             }
         }
-        linear::<NB>(&ws.ff, T, &blk.ff2, &mut ws.x, true);
+        linear::<TB, NB>(&ws.ff, T, &blk.ff2, &mut ws.x, true);
     }
 }
 
@@ -449,7 +457,7 @@ fn normalize(x: &V, mean: &V, inv: &V, g: f32, b: f32, y: &mut V) {
 /// `y = x W + b` (or `y += x W + b` with `accumulate`) for `tokens` tokens: `x` is
 /// `[tokens][inp]`, `y` `[tokens][out]`.
 #[inline(always)]
-fn linear<const NB: usize>(
+fn linear<const TB: usize, const NB: usize>(
     x: &[V],
     tokens: usize,
     l: &LinearWeights,
@@ -457,12 +465,13 @@ fn linear<const NB: usize>(
     accumulate: bool,
 ) {
     let mut t = 0;
-    while t + 2 <= tokens {
-        linear_rows::<2, NB>(x, t, l, y, accumulate);
-        t += 2;
+    while t + TB <= tokens {
+        linear_rows::<TB, NB>(x, t, l, y, accumulate);
+        t += TB;
     }
-    if t < tokens {
+    while t < tokens {
         linear_rows::<1, NB>(x, t, l, y, accumulate);
+        t += 1;
     }
 }
 
