@@ -87,6 +87,24 @@ fn stamp_text() -> String {
     format!("torch=={TORCH_VERSION} cuda={cuda}\n")
 }
 
+/// `python -m pip install` into the private folder `target`, quietly, for both wheels.
+fn pip_install(python: &str, target: &Path) -> Command {
+    let mut cmd = Command::new(python);
+    cmd.args([
+        "-m",
+        "pip",
+        "install",
+        "--disable-pip-version-check",
+        "--quiet",
+        "--target",
+    ])
+    .arg(target)
+    // `target` is not the system's site-packages, so pip's warning about running as root does
+    // not apply (an environment variable: pips before 22.1, without the option, ignore it).
+    .env("PIP_ROOT_USER_ACTION", "ignore");
+    cmd
+}
+
 /// Installs the torch wheel into `.libtorch/` unless a complete install with the same stamp is
 /// already there. The install goes to a temporary folder first and is renamed into place, so an
 /// interrupted download never leaves a half-provisioned `.libtorch/`.
@@ -113,24 +131,11 @@ fn provision_libtorch(root: &Path) -> Result<(), String> {
         },
         dest.display()
     );
-    let mut cmd = Command::new(&python);
-    cmd.args([
-        "-m",
-        "pip",
-        "install",
-        "--disable-pip-version-check",
-        "--quiet",
-        "--target",
-    ])
-    .arg(&tmp)
-    .arg(format!("torch=={TORCH_VERSION}"));
+    let mut cmd = pip_install(&python, &tmp);
+    cmd.arg(format!("torch=={TORCH_VERSION}"));
     if !cuda {
         cmd.arg("--no-deps").args(CPU_EXTRA_WHEELS);
     }
-    // `--target` is a private folder, not the system's site-packages: pip's warning about
-    // running as root does not apply (an environment variable, which pips older than 22.1,
-    // without the option, ignore).
-    cmd.env("PIP_ROOT_USER_ACTION", "ignore");
     let status = cmd
         .status()
         .map_err(|e| format!("running {python} -m pip: {e}"))?;
@@ -183,19 +188,9 @@ fn provision_mujoco(root: &Path) -> Result<(), String> {
         "cargo gbc: provisioning MuJoCo {MUJOCO_VERSION} from the PyPI mujoco wheel into {} (once; ~30 MB)",
         dest.display()
     );
-    let status = Command::new(&python)
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--disable-pip-version-check",
-            "--quiet",
-            "--no-deps",
-            "--target",
-        ])
-        .arg(&tmp)
+    let status = pip_install(&python, &tmp)
+        .arg("--no-deps")
         .arg(format!("mujoco=={MUJOCO_VERSION}"))
-        .env("PIP_ROOT_USER_ACTION", "ignore")
         .status()
         .map_err(|e| format!("running {python} -m pip: {e}"))?;
     if !status.success() {
