@@ -113,7 +113,8 @@ pub fn ensure_dataset(task: &LoadedTask, robot: &Robot) -> anyhow::Result<Option
         dir.display(),
         robot.desc.name
     );
-    // One intra-op thread: faster than two for the small IK network on a busy 2-core machine.
+    // One intra-op thread: the IK training's shards and the conversion's clips run on rayon's
+    // threads instead, one intra-op thread each, which keeps their results thread-count free.
     let threads = tch::get_num_threads();
     tch::set_num_threads(1);
     let ik = gbc_retarget::ik::train::IkConfig::for_robot(robot);

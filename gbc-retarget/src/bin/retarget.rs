@@ -103,12 +103,18 @@ fn main() -> Result<()> {
 fn run() -> Result<i32> {
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;
-    // 2 intra-op threads by default; `threads=1` avoids OpenMP spin-waits on a busy machine.
+    // 2 threads by default (libtorch's intra-op threads, and rayon's pool: the conversion's
+    // clips and the IK training's shards); `threads=1` avoids OpenMP spin-waits on a busy
+    // machine.
     let threads: i32 = args.take_parsed("threads")?.unwrap_or(2);
     if threads < 1 {
         anyhow::bail!("threads={threads}: at least 1");
     }
     tch::set_num_threads(threads);
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads as usize)
+        .build_global()
+        .context("rayon's thread pool")?;
     let stage = args.positional.first().cloned().unwrap_or_default();
     let robot = load(&mut args)?;
     let cache = PathBuf::from(

@@ -286,8 +286,18 @@ impl IkLosses {
     /// Per sample `||f(p + n) - f(p)|| / ||n||` with `n ~ N(0, std^2)`: how far the output
     /// moves per radian of input noise (`[B]`).
     pub fn sensitivity(&self, net: &IkNetwork, pose: &Tensor, q: &Tensor, std: f64) -> Tensor {
-        let n = pose.randn_like() * std;
-        let qn = net.forward_t(&(pose + &n), true);
+        self.sensitivity_with(net, pose, q, &(pose.randn_like() * std))
+    }
+
+    /// [`IkLosses::sensitivity`] for the given input noise `n` (`pose`'s shape).
+    pub fn sensitivity_with(
+        &self,
+        net: &IkNetwork,
+        pose: &Tensor,
+        q: &Tensor,
+        n: &Tensor,
+    ) -> Tensor {
+        let qn = net.forward_t(&(pose + n), true);
         let num = (qn - q)
             .square()
             .sum_dim_intlist(-1, false, Kind::Float)
@@ -311,7 +321,19 @@ impl IkLosses {
         std: f64,
         margin: f64,
     ) -> Tensor {
-        (self.sensitivity(net, pose, q, std) - margin)
+        self.disturb_with(net, pose, q, &(pose.randn_like() * std), margin)
+    }
+
+    /// [`IkLosses::disturb`] for the given input noise `n` (`pose`'s shape).
+    pub fn disturb_with(
+        &self,
+        net: &IkNetwork,
+        pose: &Tensor,
+        q: &Tensor,
+        n: &Tensor,
+        margin: f64,
+    ) -> Tensor {
+        (self.sensitivity_with(net, pose, q, n) - margin)
             .relu()
             .mean(Kind::Float)
     }

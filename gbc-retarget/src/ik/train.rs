@@ -20,6 +20,7 @@ use super::network::{IkNetwork, NetworkConfig, num_parameters};
 use super::optimize::{OptimizeConfig, optimize};
 use crate::calibration::{Calibration, MappingIndex};
 use crate::error::{Result, RetargetError};
+use crate::human::skeleton::NUM_BODY_JOINTS;
 use crate::motion::MotionClip;
 
 /// Optimisation and data settings.
@@ -79,13 +80,19 @@ pub struct TrainConfig {
     pub regularizer_batch: i64,
     /// Iterations of the per-frame optimisation that labels the training poses.
     pub teacher_iterations: usize,
+    /// Equal parts each batch is split into: each part's gradient is computed on its own copy
+    /// of the network, and the parts are summed in order, so the weights depend on this
+    /// number and not on how many threads compute the parts (one part per thread, up to the
+    /// intra-op thread count).
+    pub shards: usize,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             // With the arms over their range of motion, 6,000 steps reach the goal on the
-            // held-out library clips (H1-2 0.027 / 0.019 m) in ~15-23 minutes on one thread.
+            // held-out library clips (H1-2 0.027 / 0.019 m) in ~15-23 minutes on one thread of
+            // a Zen 5, 52 on a Zen 1 EPYC (two shards on two threads: 1.67x faster).
             steps: 6000,
             // 512 against 256 (H1-2, docs/experiments.md): validation 0.058 -> 0.057 m, the
             // CMU clip 0.042 / 0.037 -> 0.038 / 0.030, for 1.35x the training time; 9,000
@@ -118,6 +125,9 @@ impl Default for TrainConfig {
             teacher_relabels: 2,
             teacher_iterations: 300,
             regularizer_batch: 64,
+            // One part per core of the 2-core target; libtorch's own intra-op threads would
+            // split reductions by thread count and lose the determinism.
+            shards: 2,
         }
     }
 }
@@ -560,6 +570,11 @@ pub fn cosine_decay(lr: f64, t: f64) -> f64 {
 }
 
 /// Trains a fresh network on `train`, reporting validation errors on `val`.
+///
+/// Each batch is split into `train.shards` parts computed on as many copies of the network,
+/// as many at once as rayon's pool has threads (`RAYON_NUM_THREADS`, the binaries'
+/// `threads=`), each on its own OS thread with one intra-op thread; the weights depend on the
+/// seed and the shard count, not on the thread count.
 pub fn train(
     robot: &Robot,
     calibration: Calibration,
@@ -567,28 +582,135 @@ pub fn train(
     train: &PoseSet,
     val: &PoseSet,
 ) -> Result<(IkModel, TrainReport)> {
-    // One intra-op thread while training: libtorch splits reductions by thread count, so the
-    // same seed gave different weights at 1 and 2 threads (measured); at this batch size a
-    // second thread buys little.
-    let threads = tch::get_num_threads();
+    // One intra-op thread per worker: libtorch splits reductions by thread count, so the same
+    // seed gave different weights at 1 and 2 threads (measured).
+    let prev = tch::get_num_threads();
     tch::set_num_threads(1);
-    let out = train_single_thread(robot, calibration, config, train, val);
-    tch::set_num_threads(threads);
+    let out = train_sharded(
+        robot,
+        calibration,
+        config,
+        train,
+        val,
+        rayon::current_num_threads(),
+    );
+    tch::set_num_threads(prev);
     out
 }
 
-fn train_single_thread(
+/// One shard's inputs: its rows of the batch, its teacher labels, and the input noise of
+/// `L_disturb` for its first rows (drawn on the calling thread, so that the global generator
+/// is read in one order).
+struct ShardBatch {
+    pose: Tensor,
+    target: Tensor,
+    teacher: Option<Tensor>,
+    noise: Option<Tensor>,
+    /// Rows of the shard on which `L_disturb` and `L_sym` are evaluated.
+    regularizer_rows: i64,
+}
+
+/// What a shard's step reports: the weighted terms
+/// `[dist, limit, disturb, sym, single_dof, teacher]`, the raw `[disturb, sym]`, `L_dist`, the
+/// total (each of the shard's own batch, before the shard's share is taken).
+struct ShardOut {
+    parts: [f64; 6],
+    terms: [f64; 2],
+    dist: f64,
+    loss: f64,
+}
+
+/// Per-step weights of the terms.
+#[derive(Clone, Copy)]
+struct StepWeights {
+    disturb: f64,
+    teacher: f64,
+    /// The shard's share of the step's loss (1 / shards).
+    share: f64,
+}
+
+/// Forward and backward of one shard on `model`, whose gradients it leaves the shard's share
+/// of the batch loss.
+fn shard_step(
+    model: &mut IkModel,
+    losses: &IkLosses,
+    robot: &Robot,
+    b: ShardBatch,
+    sw: StepWeights,
+) -> Result<ShardOut> {
+    let w = &model.config.loss;
+    for mut v in model.vs.trainable_variables() {
+        v.zero_grad();
+    }
+    let q = model.net.forward_t(&b.pose, true);
+    let l_dist = losses.dist(robot, &q, &b.target)?;
+    // The smoothness and symmetry terms each run the network again; a slice of the batch
+    // estimates them well enough at a fraction of the cost.
+    let nr = b.regularizer_rows;
+    let (reg_pose, reg_q) = (b.pose.narrow(0, 0, nr), q.narrow(0, 0, nr));
+    let mut loss = &l_dist * w.dist;
+    let mut parts = [loss.double_value(&[]), 0.0, 0.0, 0.0, 0.0, 0.0];
+    let mut add = |loss: &mut Tensor, k: usize, term: Tensor| {
+        parts[k] = term.double_value(&[]);
+        *loss += term;
+    };
+    add(&mut loss, 1, losses.limit(&q) * w.limit);
+    let mut terms = [0.0f64; 2];
+    if let Some(n) = &b.noise {
+        let l = losses.disturb_with(&model.net, &reg_pose, &reg_q, n, w.disturb_margin);
+        terms[0] = l.double_value(&[]);
+        add(&mut loss, 2, l * sw.disturb);
+    }
+    if w.sym > 0.0 {
+        let l = losses.sym(&model.net, &reg_pose, &reg_q);
+        terms[1] = l.double_value(&[]);
+        add(&mut loss, 3, l * w.sym);
+    }
+    if w.single_dof > 0.0 {
+        add(
+            &mut loss,
+            4,
+            losses.single_dof(&q, &b.pose, w.single_dof_form) * w.single_dof,
+        );
+    }
+    if let Some(t) = &b.teacher {
+        add(
+            &mut loss,
+            5,
+            (&q - t).square().mean(Kind::Float) * sw.teacher,
+        );
+    }
+    let lv = loss.double_value(&[]);
+    if lv.is_finite() {
+        (loss * sw.share).backward();
+    }
+    Ok(ShardOut {
+        parts,
+        terms,
+        dist: l_dist.double_value(&[]),
+        loss: lv,
+    })
+}
+
+fn train_sharded(
     robot: &Robot,
     calibration: Calibration,
     config: IkConfig,
     train: &PoseSet,
     val: &PoseSet,
+    threads: usize,
 ) -> Result<(IkModel, TrainReport)> {
     tch::manual_seed(config.train.seed);
-    let model = IkModel::new(robot, calibration, config);
+    let mut model = IkModel::new(robot, calibration, config);
     let losses = IkLosses::new(robot, Device::Cpu)?;
     let cfg = model.config.train.clone();
     let w = model.config.loss.clone();
+    let shards = cfg.shards.clamp(1, cfg.batch_size.max(1) as usize);
+    let workers = threads.clamp(1, shards);
+    // Shard 0 runs on `model`; shard k on `replicas[k - 1]`, with its own loss tensors.
+    let mut replicas = (1..shards)
+        .map(|_| Ok((model.try_clone(robot)?, IkLosses::new(robot, Device::Cpu)?)))
+        .collect::<Result<Vec<_>>>()?;
     let initial_val = error_stats(&model, robot, &losses, val)?;
     let mut curve = super::curve::LearningCurve {
         train: vec![],
@@ -604,6 +726,7 @@ fn train_single_thread(
     let n = train.len();
     let opt_cfg = OptimizeConfig {
         iterations: cfg.teacher_iterations,
+        threads,
         ..Default::default()
     };
     let relabel_every = cfg.steps / (cfg.teacher_relabels + 1);
@@ -617,6 +740,11 @@ fn train_single_thread(
         None
     };
     let bar = gbc_core::logging::progress_bar(cfg.steps as u64, format!("IK {}", model.robot));
+    let names: Vec<String> = {
+        let mut v: Vec<String> = model.vs.variables().into_keys().collect();
+        v.sort();
+        v
+    };
     for step in 0..cfg.steps {
         if teacher.is_some()
             && cfg.teacher_relabels > 0
@@ -632,49 +760,48 @@ fn train_single_thread(
             teacher = Some(optimize(robot, &losses, &w, train, Some(&init), &opt_cfg)?);
         }
         opt.set_lr(lr_at(&cfg, step));
-        let idx = Tensor::randint(n, [cfg.batch_size], (Kind::Int64, Device::Cpu));
-        let b = train.select(&idx);
-        let q = model.net.forward_t(&b.pose, true);
         let frac = step as f64 / cfg.steps.max(1) as f64;
-        let wd = w.disturb_start + (w.disturb_end - w.disturb_start) * frac;
-        let l_dist = losses.dist(robot, &q, &b.target)?;
-        // The smoothness and symmetry terms each run the network again; a slice of the batch
-        // estimates them well enough at a fraction of the cost.
-        let nr = cfg.regularizer_batch.clamp(1, cfg.batch_size);
-        let (reg_pose, reg_q) = (b.pose.narrow(0, 0, nr), q.narrow(0, 0, nr));
-        // Each weighted term, for the log: which one the optimiser is actually working on.
-        // [dist, limit, disturb, sym, single_dof, teacher]
-        let mut loss = &l_dist * w.dist;
-        let mut parts = [loss.double_value(&[]), 0.0, 0.0, 0.0, 0.0, 0.0];
-        let mut add = |loss: &mut Tensor, k: usize, term: Tensor| {
-            parts[k] = term.double_value(&[]);
-            *loss += term;
+        let sw = StepWeights {
+            disturb: w.disturb_start + (w.disturb_end - w.disturb_start) * frac,
+            teacher: cfg.teacher + (cfg.teacher_end - cfg.teacher) * frac,
+            share: 1.0 / shards as f64,
         };
-        add(&mut loss, 1, losses.limit(&q) * w.limit);
-        let mut terms = [0.0f64; 2];
-        if wd > 0.0 {
-            let l = losses.disturb(&model.net, &reg_pose, &reg_q, w.noise_std, w.disturb_margin);
-            terms[0] = l.double_value(&[]);
-            add(&mut loss, 2, l * wd);
-        }
-        if w.sym > 0.0 {
-            let l = losses.sym(&model.net, &reg_pose, &reg_q);
-            terms[1] = l.double_value(&[]);
-            add(&mut loss, 3, l * w.sym);
-        }
-        if w.single_dof > 0.0 {
-            add(
-                &mut loss,
-                4,
-                losses.single_dof(&q, &b.pose, w.single_dof_form) * w.single_dof,
-            );
-        }
-        if let Some(t) = &teacher {
-            let wt = cfg.teacher + (cfg.teacher_end - cfg.teacher) * frac;
-            let l = (&q - t.index_select(0, &idx)).square().mean(Kind::Float) * wt;
-            add(&mut loss, 5, l);
-        }
-        let lv = loss.double_value(&[]);
+        // Every random draw of the step, in shard order, on this thread.
+        let idx = Tensor::randint(n, [cfg.batch_size], (Kind::Int64, Device::Cpu));
+        let reg_total = cfg.regularizer_batch.clamp(1, cfg.batch_size);
+        let batches: Vec<ShardBatch> = idx
+            .chunk(shards as i64, 0)
+            .iter()
+            .map(|ix| {
+                let b = train.select(ix);
+                let rows = (reg_total / shards as i64).clamp(1, b.len());
+                let noise = (sw.disturb > 0.0).then(|| {
+                    Tensor::randn(
+                        [rows, NUM_BODY_JOINTS as i64, 3],
+                        (Kind::Float, Device::Cpu),
+                    ) * w.noise_std
+                });
+                ShardBatch {
+                    pose: b.pose,
+                    target: b.target,
+                    teacher: teacher.as_ref().map(|t| t.index_select(0, ix)),
+                    noise,
+                    regularizer_rows: rows,
+                }
+            })
+            .collect();
+        let outs = run_shards(
+            &mut model,
+            &losses,
+            &mut replicas,
+            robot,
+            batches,
+            sw,
+            workers,
+        )?;
+        let k = outs.len() as f64;
+        let mean_of = |f: &dyn Fn(&ShardOut) -> f64| outs.iter().map(f).sum::<f64>() / k;
+        let lv = mean_of(&|o| o.loss);
         if !lv.is_finite() {
             return Err(RetargetError::Invalid {
                 path: "<IK training>".into(),
@@ -682,27 +809,44 @@ fn train_single_thread(
                 msg: "non-finite loss".into(),
             });
         }
-        opt.zero_grad();
-        loss.backward();
+        // The shards' gradients summed in shard order, into shard 0's.
+        tch::no_grad(|| {
+            let master = model.vs.variables();
+            for (rep, _) in &replicas {
+                let rv = rep.vs.variables();
+                for name in &names {
+                    let (Some(t), Some(r)) = (master.get(name), rv.get(name)) else {
+                        continue;
+                    };
+                    let (mut g, rg) = (t.grad(), r.grad());
+                    if g.defined() && rg.defined() {
+                        g += rg;
+                    }
+                }
+            }
+        });
         opt.step();
+        for (rep, _) in replicas.iter_mut() {
+            rep.vs.copy(&model.vs)?;
+        }
         bar.inc(1);
+        let dist = mean_of(&|o| o.dist);
         if step % super::curve::TRAIN_EVERY == 0 || step + 1 == cfg.steps {
-            curve
-                .train
-                .push((step + 1, lv, l_dist.double_value(&[]).sqrt()));
+            curve.train.push((step + 1, lv, dist.sqrt()));
         }
         if cfg.eval_every > 0 && (step + 1) % cfg.eval_every == 0 {
             let s = error_stats(&model, robot, &losses, val)?;
             curve.val.push((step + 1, s.mean, s.median));
+            let p: Vec<f64> = (0..6).map(|i| mean_of(&|o| o.parts[i])).collect();
             tracing::info!(
                 step = step + 1,
                 loss = lv,
-                dist_rms_m = l_dist.double_value(&[]).sqrt(),
-                disturb = terms[0],
-                sym_rms_rad = terms[1].sqrt(),
+                dist_rms_m = dist.sqrt(),
+                disturb = mean_of(&|o| o.terms[0]),
+                sym_rms_rad = mean_of(&|o| o.terms[1]).sqrt(),
                 weighted = format!(
                     "dist {:.1} limit {:.1} disturb {:.1} sym {:.1} single_dof {:.1} teacher {:.1}",
-                    parts[0], parts[1], parts[2], parts[3], parts[4], parts[5]
+                    p[0], p[1], p[2], p[3], p[4], p[5]
                 ),
                 val_mean_m = s.mean,
                 val_median_m = s.median,
@@ -728,6 +872,81 @@ fn train_single_thread(
         curve,
     };
     Ok((model, report))
+}
+
+/// Runs the shards' steps, `workers` at once (worker `j` takes shards j, j + workers, ...),
+/// and returns their reports in shard order.
+fn run_shards(
+    model: &mut IkModel,
+    losses: &IkLosses,
+    replicas: &mut [(IkModel, IkLosses)],
+    robot: &Robot,
+    batches: Vec<ShardBatch>,
+    sw: StepWeights,
+    workers: usize,
+) -> Result<Vec<ShardOut>> {
+    let mut batches = batches.into_iter();
+    let Some(first) = batches.next() else {
+        return Ok(vec![]);
+    };
+    if workers <= 1 {
+        let mut outs = vec![shard_step(model, losses, robot, first, sw)?];
+        for ((rep, rl), b) in replicas.iter_mut().zip(batches) {
+            outs.push(shard_step(rep, rl, robot, b, sw)?);
+        }
+        return Ok(outs);
+    }
+    // Shards 1.. go to the other workers; worker 0 (this thread) takes shard 0 and every
+    // `workers`-th replica after it.
+    let mut shares: Vec<Vec<(usize, &mut IkModel, &mut IkLosses, ShardBatch)>> =
+        (0..workers).map(|_| vec![]).collect();
+    for (i, ((rep, rl), b)) in replicas.iter_mut().zip(batches).enumerate() {
+        let shard = i + 1;
+        shares[shard % workers].push((shard, rep, rl, b));
+    }
+    let mine = std::mem::take(&mut shares[0]);
+    let joined: Vec<super::optimize::Joined<ShardOut>>;
+    let own: Result<Vec<(usize, ShardOut)>>;
+    (own, joined) = std::thread::scope(|s| {
+        let handles: Vec<_> = shares
+            .into_iter()
+            .skip(1)
+            .map(|share| {
+                s.spawn(move || -> Result<Vec<(usize, ShardOut)>> {
+                    // OpenMP's thread count is per thread: a new one would start teams of
+                    // every core.
+                    tch::set_num_threads(1);
+                    share
+                        .into_iter()
+                        .map(|(k, m, l, b)| Ok((k, shard_step(m, &*l, robot, b, sw)?)))
+                        .collect()
+                })
+            })
+            .collect();
+        let own = (|| -> Result<Vec<(usize, ShardOut)>> {
+            let mut v = vec![(0, shard_step(model, losses, robot, first, sw)?)];
+            for (k, m, l, b) in mine {
+                v.push((k, shard_step(m, &*l, robot, b, sw)?));
+            }
+            Ok(v)
+        })();
+        (own, handles.into_iter().map(|h| h.join()).collect())
+    });
+    let mut outs = own?;
+    for j in joined {
+        match j {
+            Ok(r) => outs.extend(r?),
+            Err(_) => {
+                return Err(RetargetError::Invalid {
+                    path: "<IK training>".into(),
+                    field: "worker thread".into(),
+                    msg: "a worker thread panicked".into(),
+                });
+            }
+        }
+    }
+    outs.sort_by_key(|(k, _)| *k);
+    Ok(outs.into_iter().map(|(_, o)| o).collect())
 }
 
 /// The motion library split into (training clips, held-out clips) by `held_out_clips`.
