@@ -35,6 +35,8 @@
 //!   percentiles go to stderr at the end (stdin closed, or an empty datagram).
 //!
 //! `robot=` is a robot name under `robots=DIR` (default `assets/robots`) or a robot.toml path.
+//! `threads=N` (default 2) sets libtorch's intra-op threads and rayon's pool, on which the
+//! conversion's clips and the IK training's shards run; neither's result depends on it.
 
 use std::path::{Path, PathBuf};
 
