@@ -82,8 +82,8 @@ pub struct TrainConfig {
     pub teacher_iterations: usize,
     /// Equal parts each batch is split into: each part's gradient is computed on its own copy
     /// of the network, and the parts are summed in order, so the weights depend on this
-    /// number and not on how many threads compute the parts (one part per thread, up to the
-    /// intra-op thread count).
+    /// number and not on how many threads compute the parts (one part per thread, up to
+    /// rayon's thread count).
     pub shards: usize,
 }
 
@@ -92,7 +92,7 @@ impl Default for TrainConfig {
         Self {
             // With the arms over their range of motion, 6,000 steps reach the goal on the
             // held-out library clips (H1-2 0.027 / 0.019 m) in ~15-23 minutes on one thread of
-            // a Zen 5, 52 on a Zen 1 EPYC (two shards on two threads: 1.67x faster).
+            // a Zen 5, 52 on a Zen 1 EPYC (38 with two shards on two threads).
             steps: 6000,
             // 512 against 256 (H1-2, docs/experiments.md): validation 0.058 -> 0.057 m, the
             // CMU clip 0.042 / 0.037 -> 0.038 / 0.030, for 1.35x the training time; 9,000
