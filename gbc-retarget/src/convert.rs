@@ -212,21 +212,13 @@ where
         handles.into_iter().map(|h| h.join()).collect()
     });
     tch::set_num_threads(prev);
-    let mut all = Vec::with_capacity(items.len());
-    for p in parts {
-        match p {
-            Ok(r) => all.extend(r?),
-            Err(_) => {
-                return Err(RetargetError::Invalid {
-                    path: format!("<robot {}>", robot.desc.name).into(),
-                    field: "conversion worker".into(),
-                    msg: "a conversion thread panicked".into(),
-                });
-            }
-        }
-    }
-    all.sort_by_key(|(i, _)| *i);
-    Ok(all.into_iter().map(|(_, r)| r).collect())
+    crate::ik::optimize::gather(
+        Vec::with_capacity(items.len()),
+        parts,
+        format!("<robot {}>", robot.desc.name).into(),
+        "conversion worker",
+        "a conversion thread panicked",
+    )
 }
 
 /// Lower and upper position limits per DoF, in the robot's DoF order.

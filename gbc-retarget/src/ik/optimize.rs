@@ -98,26 +98,43 @@ pub fn optimize(
         handles.into_iter().map(|h| h.join()).collect()
     });
     tch::set_num_threads(prev);
-    let mut out: Vec<(usize, Tensor)> = vec![];
-    for p in parts {
-        match p {
-            Ok(r) => out.extend(r?),
-            Err(_) => {
-                return Err(RetargetError::Invalid {
-                    path: "<IK optimisation>".into(),
-                    field: "worker thread".into(),
-                    msg: "a worker thread panicked".into(),
-                });
-            }
-        }
-    }
-    out.sort_by_key(|(i, _)| *i);
-    let out: Vec<Tensor> = out.into_iter().map(|(_, q)| q).collect();
+    let out = gather(
+        vec![],
+        parts,
+        "<IK optimisation>".into(),
+        "worker thread",
+        "a worker thread panicked",
+    )?;
     Ok(Tensor::cat(&out, 0))
 }
 
 /// What a worker thread hands back: its results, each with its index, or its panic.
 pub(crate) type Joined<T> = std::thread::Result<Result<Vec<(usize, T)>>>;
+
+/// `own` and the workers' indexed results in index order; a worker's panic becomes an
+/// `Invalid` error at `path` / `field`, a worker's error is passed on.
+pub(crate) fn gather<T>(
+    mut own: Vec<(usize, T)>,
+    parts: Vec<Joined<T>>,
+    path: std::path::PathBuf,
+    field: &str,
+    msg: &str,
+) -> Result<Vec<T>> {
+    for p in parts {
+        match p {
+            Ok(r) => own.extend(r?),
+            Err(_) => {
+                return Err(RetargetError::Invalid {
+                    path,
+                    field: field.into(),
+                    msg: msg.into(),
+                });
+            }
+        }
+    }
+    own.sort_by_key(|(i, _)| *i);
+    Ok(own.into_iter().map(|(_, r)| r).collect())
+}
 
 /// One batch: Adam from `init_q` on the frames' independent problems.
 fn solve(

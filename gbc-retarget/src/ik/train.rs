@@ -932,21 +932,13 @@ fn run_shards(
         })();
         (own, handles.into_iter().map(|h| h.join()).collect())
     });
-    let mut outs = own?;
-    for j in joined {
-        match j {
-            Ok(r) => outs.extend(r?),
-            Err(_) => {
-                return Err(RetargetError::Invalid {
-                    path: "<IK training>".into(),
-                    field: "worker thread".into(),
-                    msg: "a worker thread panicked".into(),
-                });
-            }
-        }
-    }
-    outs.sort_by_key(|(k, _)| *k);
-    Ok(outs.into_iter().map(|(_, o)| o).collect())
+    super::optimize::gather(
+        own?,
+        joined,
+        "<IK training>".into(),
+        "worker thread",
+        "a worker thread panicked",
+    )
 }
 
 /// The motion library split into (training clips, held-out clips) by `held_out_clips`.
