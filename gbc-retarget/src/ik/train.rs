@@ -132,6 +132,60 @@ impl Default for TrainConfig {
     }
 }
 
+impl TrainConfig {
+    /// Rejects values the training cannot run with, naming the key: a shard count of 0 or
+    /// above the batch size, an empty batch, a share outside its range, a negative count.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &str, msg: String| RetargetError::Invalid {
+            path: "<train>".into(),
+            field: format!("train.{field}"),
+            msg,
+        };
+        if self.batch_size < 1 {
+            return Err(bad(
+                "batch_size",
+                format!("{}: expected >= 1", self.batch_size),
+            ));
+        }
+        if self.shards < 1 || self.shards as i64 > self.batch_size {
+            return Err(bad(
+                "shards",
+                format!(
+                    "{}: expected 1 ..= batch_size ({})",
+                    self.shards, self.batch_size
+                ),
+            ));
+        }
+        if self.regularizer_batch < 0 {
+            return Err(bad(
+                "regularizer_batch",
+                format!("{}: expected >= 0", self.regularizer_batch),
+            ));
+        }
+        if self.random_poses < 0 {
+            return Err(bad(
+                "random_poses",
+                format!("{}: expected >= 0", self.random_poses),
+            ));
+        }
+        for (field, v, hi) in [
+            ("val_fraction", self.val_fraction, 0.9),
+            ("random_arm_fraction", self.random_arm_fraction, 1.0),
+        ] {
+            if !(v.is_finite() && (0.0..=hi).contains(&v)) {
+                return Err(bad(field, format!("{v}: expected a share in [0, {hi}]")));
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(bad(
+                "lr",
+                format!("{}: expected a finite value > 0", self.lr),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The whole IK config (`retarget train key=value` overrides it).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -492,6 +546,7 @@ pub fn build_datasets(
     map: &MappingIndex,
     cfg: &TrainConfig,
 ) -> Result<(PoseSet, PoseSet)> {
+    cfg.validate()?;
     tch::manual_seed(cfg.seed);
     let frames: Vec<Tensor> = clips
         .iter()
@@ -513,8 +568,7 @@ pub fn build_datasets(
         cfg.random_hinges,
         cfg.random_spread,
     );
-    let n_arm =
-        ((cfg.random_poses as f64) * cfg.random_arm_fraction.clamp(0.0, 1.0)).round() as i64;
+    let n_arm = ((cfg.random_poses as f64) * cfg.random_arm_fraction).round() as i64;
     let rand = if n_arm > 0 {
         let arms = with_arm_range_of_motion(&rand.narrow(0, 0, n_arm));
         Tensor::cat(&[arms, rand.narrow(0, n_arm, cfg.random_poses - n_arm)], 0)
@@ -534,7 +588,7 @@ pub fn build_datasets(
     let all = pose_set(Tensor::cat(&[base, rand], 0), cal, map);
     let n = all.len();
     let perm = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
-    let n_val = ((n as f64) * cfg.val_fraction.clamp(0.0, 0.9)).round() as i64;
+    let n_val = ((n as f64) * cfg.val_fraction).round() as i64;
     let val = all.select(&perm.narrow(0, 0, n_val));
     let train = all.select(&perm.narrow(0, n_val, n - n_val));
     Ok((train, val))
@@ -705,7 +759,8 @@ fn train_sharded(
     let losses = IkLosses::new(robot, Device::Cpu)?;
     let cfg = model.config.train.clone();
     let w = model.config.loss.clone();
-    let shards = cfg.shards.clamp(1, cfg.batch_size.max(1) as usize);
+    cfg.validate()?;
+    let shards = cfg.shards;
     let workers = threads.clamp(1, shards);
     // Shard 0 runs on `model`; shard k on `replicas[k - 1]`, with its own loss tensors.
     let mut replicas = (1..shards)
@@ -964,4 +1019,30 @@ pub fn library_split(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionCl
         }
     }
     Ok((tr, te))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::TrainConfig;
+
+    type Edit = fn(&mut TrainConfig);
+
+    #[test]
+    fn bad_training_settings_are_rejected_by_name() {
+        assert!(TrainConfig::default().validate().is_ok());
+        let cases: [(&str, Edit); 6] = [
+            ("train.shards", |c| c.shards = 0),
+            ("train.shards", |c| c.shards = 513),
+            ("train.batch_size", |c| c.batch_size = 0),
+            ("train.val_fraction", |c| c.val_fraction = f64::NAN),
+            ("train.random_arm_fraction", |c| c.random_arm_fraction = 1.5),
+            ("train.lr", |c| c.lr = -1.0),
+        ];
+        for (field, edit) in cases {
+            let mut c = TrainConfig::default();
+            edit(&mut c);
+            let msg = c.validate().expect_err(field).to_string();
+            assert!(msg.contains(field), "{field}: {msg}");
+        }
+    }
 }
