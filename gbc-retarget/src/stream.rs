@@ -23,6 +23,7 @@ use crate::human::fk::forward_kinematics_quat;
 use crate::human::frames::{SMPL_TO_WORLD, axis_angle_to_quat};
 use crate::human::skeleton::NUM_BODY_JOINTS;
 use crate::human::skeleton::{HumanSkeleton, NUM_JOINTS};
+use crate::ik::inference::IkInference;
 use crate::ik::refine::{RefineConfig, Refiner};
 use crate::ik::train::IkModel;
 use crate::postprocess::MovingAverage262;
@@ -56,6 +57,9 @@ pub struct RobotFrame {
 /// The streaming retargeter of one robot: the IK network, the filters' state, the limits.
 pub struct Streamer<'a> {
     model: &'a IkModel,
+    /// The network's weights exported once: one pose through [`IkInference::forward_one`].
+    net: IkInference,
+    q: Vec<f32>,
     map: MappingIndex,
     /// The calibrated skeleton (before `alpha`), for the refinement's targets.
     skeleton: HumanSkeleton,
@@ -74,8 +78,11 @@ impl<'a> Streamer<'a> {
         let (lower, upper) = dof_limits(robot);
         let map = MappingIndex::new(robot)?;
         let refiner = Refiner::new(robot, &map, refine.clone())?;
+        let net = model.inference();
         Ok(Streamer {
             model,
+            q: vec![0.0; net.num_dofs()],
+            net,
             map,
             skeleton: HumanSkeleton {
                 offsets: std::array::from_fn(|j| DVec3::from_array(model.calibration.offsets[j])),
@@ -128,12 +135,14 @@ impl<'a> Streamer<'a> {
             .extend(canonical_root().iter().map(|&v| v as f32));
         self.input
             .extend(f.poses[3..3 * NUM_BODY_JOINTS].iter().map(|&v| v as f32));
-        let pose = Tensor::from_slice(&self.input).view([1, NUM_BODY_JOINTS as i64, 3]);
-        let mut q = self.model.predict(&pose).to_kind(Kind::Float);
-        if self.refiner.cfg.iterations > 0 {
-            q = self.refiner.refine(&q, &self.targets())?;
-        }
-        let mut q: Vec<f32> = Vec::try_from(q.view([-1]))?;
+        self.net.forward_one(&self.input, &mut self.q);
+        let mut q = if self.refiner.cfg.iterations > 0 {
+            let net = Tensor::from_slice(&self.q).view([1, -1]);
+            let q = self.refiner.refine(&net, &self.targets())?;
+            Vec::<f32>::try_from(q.to_kind(Kind::Float).view([-1]))?
+        } else {
+            self.q.clone()
+        };
         // Limits before the filter, as offline: an average of values within limits stays within.
         for ((v, lo), hi) in q.iter_mut().zip(&self.lower).zip(&self.upper) {
             *v = v.clamp(*lo, *hi);

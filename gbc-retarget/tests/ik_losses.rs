@@ -387,7 +387,7 @@ fn predict_in_chunks_equals_one_pass() {
 }
 
 /// The CPU inference path against the tch forward, for each architecture option: the same
-/// function up to float rounding.
+/// function up to float rounding; and a pose's answer does not depend on its batch.
 #[test]
 fn cpu_inference_matches_the_tch_forward() {
     use gbc_retarget::ik::network::{Embedding, NetworkConfig, Pooling, Tokens};
@@ -431,6 +431,14 @@ fn cpu_inference_matches_the_tch_forward() {
         let pose = Tensor::randn([n, 22, 3], (Kind::Float, Device::Cpu)) * 0.8;
         let fast = model.predict(&pose);
         let reference = model.predict_tch(&pose);
+        // A pose alone (the one-pose path) and in a small batch: the bits of the batch.
+        for (at, len) in [(2, 1), (n - 3, 3)] {
+            let part = model.predict(&pose.narrow(0, at, len));
+            assert!(
+                part.equal(&fast.narrow(0, at, len)),
+                "{net:?}: {len} at {at}"
+            );
+        }
         let scale = reference.abs().max().double_value(&[]);
         let diff = (&fast - &reference).abs().max().double_value(&[]);
         assert!(

@@ -6,8 +6,10 @@
 //! - peer `ik_tch_frames_per_s`: the same calls through libtorch (`IkModel::predict_tch`, the
 //!   network's own tch forward, in chunks of 256, on `threads` intra-op threads), and
 //!   `ik_vs_tch_speed_ratio`;
-//! - `ik_latency_p50_ms`, `ik_latency_p99_ms`: one pose per call (the streaming use), 2,000
-//!   calls after 100 warm-up calls, on one thread;
+//! - `ik_latency_p50_ms`, `ik_latency_p99_ms`: one pose per call (the streaming use,
+//!   `IkInference::forward_one` on weights exported once), 2,000 calls after 100 warm-up
+//!   calls, on one thread; peer `ik_tch_latency_p50_ms`, `ik_tch_latency_p99_ms` (the same
+//!   pose through the tch forward) and `ik_vs_tch_latency_ratio` (of the p50s);
 //! - `ik_refined_frames_per_s`, `ik_refined_latency_p50_ms`, `ik_refined_latency_p99_ms`: the
 //!   same for the answer the pipeline stores (the network's refined by `convert.refine`, with
 //!   the calibrated human targets it needs; [`gbc_retarget::ik::refine`]), the latency through
@@ -21,7 +23,7 @@
 //!   and its held-out errors `ik_test_mean_m`, `ik_test_median_m`.
 //!
 //! `cargo run --release -p gbc-retarget --bin bench-ik [robot=h1_2] [threads=2]
-//! [checkpoint=PATH] [train=false]`
+//! [checkpoint=PATH] [train=false] [peers=false]`
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -81,6 +83,9 @@ fn main() -> Result<()> {
     let name = args.take_string("robot").unwrap_or_else(|| "h1_2".into());
     let threads: usize = args.take_parsed("threads")?.unwrap_or(2);
     let do_train = args.take_string("train").is_none_or(|v| v != "false");
+    // `peers=false` skips the two slow peers of the batched figures (tch, per-frame
+    // optimisation: ~2 minutes here), for a quick look at this path's own figures.
+    let peers = args.take_string("peers").is_none_or(|v| v != "false");
     // The inference path's chunks run on rayon's global pool.
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -128,12 +133,14 @@ fn main() -> Result<()> {
         "frames/s",
     );
     tch::set_num_threads(threads as i32);
-    let tch_fps = emit_median(
-        "ik_tch_frames_per_s",
-        frames_per_s(n_batch, || Ok(model.predict_tch(&batch)))?,
-        "frames/s",
-    );
-    emit("ik_vs_tch_speed_ratio", ik_fps / tch_fps, "x");
+    if peers {
+        let tch_fps = emit_median(
+            "ik_tch_frames_per_s",
+            frames_per_s(n_batch, || Ok(model.predict_tch(&batch)))?,
+            "frames/s",
+        );
+        emit("ik_vs_tch_speed_ratio", ik_fps / tch_fps, "x");
+    }
 
     // The answer the pipeline stores: the network's, refined (`convert.refine`): the human
     // targets (calibrated FK) and the Gauss-Newton steps on top of the network.
@@ -149,42 +156,54 @@ fn main() -> Result<()> {
         "frames/s",
     );
 
-    // Streaming: one pose per call, one thread: the network alone, and the stored answer
-    // through `Streamer::push` (network, refinement with the calibrated targets, the causal
-    // filter).
+    // Streaming: one pose per call, one thread: the network alone (its weights exported once,
+    // `IkInference::forward_one`, as `Streamer` holds them), the same through libtorch (the
+    // peer), and the stored answer through `Streamer::push` (network, refinement with the
+    // calibrated targets, the causal filter).
     tch::set_num_threads(1);
     let n = all.size()[0];
     let flat: Vec<f64> = Vec::try_from(all.to_kind(Kind::Double).flatten(0, -1))?;
+    let flat32: Vec<f32> = flat.iter().map(|&v| v as f32).collect();
+    let net = model.inference();
+    let mut q = vec![0.0f32; net.num_dofs()];
     let mut streamer = Streamer::new(&robot, &model, &RefineConfig::default())?;
-    for refine in [false, true] {
+    let mut p50 = [0.0; 3];
+    for (m, name) in ["ik_latency", "ik_tch_latency", "ik_refined_latency"]
+        .into_iter()
+        .enumerate()
+    {
         let mut lat = Vec::with_capacity(2000);
         for i in 0..2100 {
             let k = (i % n) as usize;
             let t = Instant::now();
-            if refine {
-                let f = PoseFrame {
-                    poses: flat[k * 66..(k + 1) * 66].to_vec(),
-                    trans: [0.0; 3],
-                    t: None,
-                };
-                let _ = streamer.push(&f)?;
-            } else {
-                let q = model.predict(&all.narrow(0, k as i64, 1));
-                let _ = q.double_value(&[0, 0]);
+            match m {
+                0 => net.forward_one(&flat32[k * 66..(k + 1) * 66], &mut q),
+                1 => {
+                    let q = model.predict_tch(&all.narrow(0, k as i64, 1));
+                    let _ = q.double_value(&[0, 0]);
+                }
+                _ => {
+                    let f = PoseFrame {
+                        poses: flat[k * 66..(k + 1) * 66].to_vec(),
+                        trans: [0.0; 3],
+                        t: None,
+                    };
+                    let _ = streamer.push(&f)?;
+                }
             }
             if i >= 100 {
                 lat.push(t.elapsed().as_secs_f64() * 1e3);
             }
         }
-        let name = if refine {
-            "ik_refined_latency"
-        } else {
-            "ik_latency"
-        };
-        emit(&format!("{name}_p50_ms"), percentile(&lat, 50.0), "ms");
+        p50[m] = percentile(&lat, 50.0);
+        emit(&format!("{name}_p50_ms"), p50[m], "ms");
         emit(&format!("{name}_p99_ms"), percentile(&lat, 99.0), "ms");
     }
+    emit("ik_vs_tch_latency_ratio", p50[1] / p50[0], "x");
 
+    if !peers {
+        return Ok(());
+    }
     tch::set_num_threads(threads as i32);
     // Peer: per-frame optimisation of the same objective.
     let set = pose_set(all.narrow(0, 0, n.min(2048)), &cal, &map);

@@ -1,6 +1,6 @@
 //! The IK network's forward pass on the CPU without libtorch: what
 //! [`crate::ik::train::IkModel::predict`] runs for batches (dataset conversion, evaluation);
-//! single poses (streaming) stay on libtorch, see [`crate::ik::train::INFERENCE_MIN_BATCH`].
+//! single poses (streaming) take [`IkInference::forward_one`] (the module `single`).
 //!
 //! Why not libtorch: the network is 22 tokens of width 56, so each of its ~20 operators per
 //! layer is a few microseconds of arithmetic behind the same order of dispatch, allocation and
@@ -19,6 +19,8 @@
 
 use rayon::prelude::*;
 
+mod single;
+
 use crate::human::skeleton::{NUM_BODY_JOINTS, parent};
 use crate::ik::network::{
     BlockWeights, LAYER_NORM_EPS, LayerNormWeights, LinearWeights, NetworkWeights, Pooling,
@@ -33,6 +35,9 @@ const _: () = assert!(T.is_multiple_of(2));
 /// wherever it sits in a batch.
 pub const CHUNK: usize = 16;
 type V = [f32; CHUNK];
+/// Batches up to this size go pose by pose through [`IkInference::forward_one`] (the same
+/// bits): below it one chunk of [`CHUNK`] lanes costs more than its poses one at a time.
+const ONE_BY_ONE: usize = 4;
 const ZERO: V = [0.0; CHUNK];
 
 /// The IK network's weights, laid out for [`IkInference::forward`].
@@ -42,6 +47,8 @@ pub struct IkInference {
     ffn: usize,
     /// What this CPU runs, looked up once here rather than per chunk.
     isa: Isa,
+    /// The weights repacked for [`IkInference::forward_one`], on its first call.
+    packed: std::sync::OnceLock<single::Packed>,
 }
 
 /// The instruction sets a chunk can be compiled for.
@@ -121,6 +128,7 @@ impl IkInference {
             w,
             ffn,
             isa: Isa::detect(),
+            packed: std::sync::OnceLock::new(),
         }
     }
 
@@ -149,6 +157,12 @@ impl IkInference {
         let (pin, dof) = (3 * T, self.w.num_dofs);
         assert_eq!(poses.len() % pin, 0, "poses must be B x 22 x 3");
         assert_eq!(out.len(), poses.len() / pin * dof, "out must be B x dof");
+        if poses.len() <= ONE_BY_ONE * pin {
+            for (p, o) in poses.chunks_exact(pin).zip(out.chunks_exact_mut(dof)) {
+                self.forward_one(p, o);
+            }
+            return;
+        }
         let new_ws = || Workspace::new(self.w.token_features, self.w.d_model, self.ffn, dof);
         if poses.len() <= CHUNK * pin {
             // One chunk (the streaming case): no thread hand-off.
@@ -585,6 +599,7 @@ fn gelu(x: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ik::network::Tokens;
 
     /// erf by its Taylor series in f64 (converges on [-4, 4] to ~1e-11 despite cancellation).
     fn erf_series(x: f64) -> f64 {
@@ -607,6 +622,7 @@ mod tests {
         ffn: usize,
         dof: usize,
         pooling: Pooling,
+        tokens: Tokens,
     ) -> IkInference {
         let mut state = 0x2545_f491_4f6c_dd1d_u64;
         let mut rnd = |n: usize, scale: f32| -> Vec<f32> {
@@ -619,6 +635,8 @@ mod tests {
                 })
                 .collect()
         };
+        // Rest offsets of ~10 cm, as a skeleton's.
+        let fk_offsets = tokens.has_position().then(|| rnd(3 * T, 0.1));
         let mut lin = |inp: usize, out: usize| LinearWeights {
             inp,
             out,
@@ -643,15 +661,16 @@ mod tests {
             Pooling::Flatten => T * d,
             Pooling::Mean => d,
         };
+        let f = 3 * (tokens.has_rotation() as usize + tokens.has_position() as usize);
         let w = NetworkWeights {
             d_model: d,
             heads,
             num_dofs: dof,
             pooling,
-            token_features: 3,
-            fk_offsets: None,
-            tokens: crate::ik::network::Tokens::Rotation,
-            joint_embed: Some(lin(T * 3, d).w_t),
+            token_features: f,
+            fk_offsets,
+            tokens,
+            joint_embed: Some(lin(T * f, d).w_t),
             embed: lin(3, d),
             pos: lin(T, d).w_t,
             blocks,
@@ -669,7 +688,7 @@ mod tests {
             (56, 4, 112, 27, Pooling::Flatten),
             (20, 2, 36, 5, Pooling::Mean),
         ] {
-            let ik = random_weights(d, heads, ffn, dof, pooling);
+            let ik = random_weights(d, heads, ffn, dof, pooling, Tokens::Rotation);
             let poses: Vec<f32> = (0..CHUNK * 3 * T)
                 .map(|i| ((i * 7919) % 1000) as f32 * 2e-3 - 1.0)
                 .collect();
@@ -683,6 +702,47 @@ mod tests {
                     None => want = Some(out),
                     Some(w) => assert_eq!(w, &out, "{isa:?} differs (d {d})"),
                 }
+            }
+        }
+    }
+
+    /// One pose through `forward_one` is the same bits as the pose in a chunk, on every
+    /// instruction set, for each kind of token, readout and embedding; and `forward`, which
+    /// takes the one-pose path for small batches, agrees with itself across batch sizes.
+    #[test]
+    fn one_pose_gives_the_bits_of_the_chunk() {
+        for (d, heads, ffn, dof, pooling, tokens, shared) in [
+            (56, 4, 112, 27, Pooling::Flatten, Tokens::Position, false),
+            (56, 4, 112, 27, Pooling::Flatten, Tokens::Rotation, false),
+            (20, 2, 36, 5, Pooling::Mean, Tokens::RotationPosition, false),
+            (24, 4, 40, 13, Pooling::Mean, Tokens::Rotation, true),
+        ] {
+            let mut ik = random_weights(d, heads, ffn, dof, pooling, tokens);
+            if shared {
+                ik.w.joint_embed = None;
+            }
+            let f = ik.w.token_features;
+            let poses: Vec<f32> = (0..CHUNK * 3 * T)
+                .map(|i| ((i * 7919) % 1000) as f32 * 2e-3 - 1.0)
+                .collect();
+            for isa in Isa::available() {
+                let mut ws = Workspace::new(f, d, ffn, dof);
+                let mut chunk = vec![0.0; CHUNK * dof];
+                ik.chunk_on(isa, &mut ws, &poses, &mut chunk);
+                for (p, want) in poses.chunks_exact(3 * T).zip(chunk.chunks_exact(dof)) {
+                    let mut one = vec![0.0; dof];
+                    ik.one_on(isa, p, &mut one);
+                    assert!(one.iter().all(|v| v.is_finite()));
+                    assert_eq!(want, &one[..], "{isa:?}, {tokens:?}, d {d}");
+                }
+            }
+            let all = ik.forward(&poses);
+            for b in [1, 3, ONE_BY_ONE, ONE_BY_ONE + 1] {
+                assert_eq!(
+                    ik.forward(&poses[..b * 3 * T]),
+                    all[..b * dof],
+                    "batch of {b}"
+                );
             }
         }
     }

@@ -217,11 +217,6 @@ pub struct IkModel {
     pub config: IkConfig,
 }
 
-/// The smallest batch [`IkModel::predict`] runs through [`IkInference`]: it computes
-/// [`crate::ik::inference::CHUNK`] poses at a time, so a single pose costs it a whole chunk
-/// (~0.4 ms on one thread here), where libtorch takes ~0.15-0.3 ms.
-pub const INFERENCE_MIN_BATCH: i64 = 8;
-
 /// Poses per forward pass in [`IkModel::predict_tch`].
 pub const PREDICT_CHUNK: i64 = 256;
 
@@ -249,12 +244,12 @@ impl IkModel {
 
     /// Joint positions `[B, dof]` for body poses `[B, 22, 3]` (no grad), any `B`.
     ///
-    /// On the CPU, batches of at least [`INFERENCE_MIN_BATCH`] poses go through [`IkInference`]
-    /// (built from the current weights at each call, well under a millisecond; hold
-    /// [`IkModel::inference`] for many calls); smaller ones, and any batch on a CUDA device,
+    /// On the CPU every batch goes through [`IkInference`], built from the current weights at
+    /// each call (well under a millisecond; hold [`IkModel::inference`] for many small calls),
+    /// so a pose's answer is the same bits whatever batch it comes in; on a CUDA device
     /// through libtorch. The two agree to float rounding.
     pub fn predict(&self, pose: &Tensor) -> Tensor {
-        if self.vs.device() != Device::Cpu || pose.size()[0] < INFERENCE_MIN_BATCH {
+        if self.vs.device() != Device::Cpu {
             return self.predict_tch(pose);
         }
         self.inference().predict(pose)
