@@ -76,7 +76,8 @@ pub struct TrainConfig {
     /// Default 2: with position tokens it lowers H1-2's validation error 0.074 -> 0.070 and
     /// the held-out median 0.022 -> 0.019 (docs/experiments.md), for two more labelling passes.
     pub teacher_relabels: usize,
-    /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated.
+    /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated (1 ..=
+    /// `batch_size`), split evenly among the shards, at least one each.
     pub regularizer_batch: i64,
     /// Iterations of the per-frame optimisation that labels the training poses.
     pub teacher_iterations: usize,
@@ -133,8 +134,9 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// Rejects values the training cannot run with, naming the key: a shard count of 0 or
-    /// above the batch size, an empty batch, a share outside its range, a negative count.
+    /// Rejects values the training cannot run with, naming the key: a shard count or a
+    /// regularizer batch of 0 or above the batch size, an empty batch, a share outside its
+    /// range, a negative count.
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &str, msg: String| RetargetError::Invalid {
             path: "<train>".into(),
@@ -156,10 +158,14 @@ impl TrainConfig {
                 ),
             ));
         }
-        if self.regularizer_batch < 0 {
+        if self.regularizer_batch < 1 || self.regularizer_batch > self.batch_size {
             return Err(bad(
                 "regularizer_batch",
-                format!("{}: expected >= 0", self.regularizer_batch),
+                format!(
+                    "{}: expected 1 ..= batch_size ({}); to leave out `L_disturb` or `L_sym`, \
+                     set their weights to 0 (`loss.disturb_start`, `loss.disturb_end`, `loss.sym`)",
+                    self.regularizer_batch, self.batch_size
+                ),
             ));
         }
         if self.random_poses < 0 {
@@ -818,7 +824,7 @@ fn train_sharded(
         };
         // Every random draw of the step, in shard order, on this thread.
         let idx = Tensor::randint(n, [cfg.batch_size], (Kind::Int64, Device::Cpu));
-        let reg_total = cfg.regularizer_batch.clamp(1, cfg.batch_size);
+        let reg_total = cfg.regularizer_batch;
         let batches: Vec<ShardBatch> = idx
             .chunk(shards as i64, 0)
             .iter()
@@ -1025,8 +1031,10 @@ mod tests {
     #[test]
     fn bad_training_settings_are_rejected_by_name() {
         assert!(TrainConfig::default().validate().is_ok());
-        let cases: [(&str, Edit); 6] = [
+        let cases: [(&str, Edit); 8] = [
             ("train.shards", |c| c.shards = 0),
+            ("train.regularizer_batch", |c| c.regularizer_batch = 0),
+            ("train.regularizer_batch", |c| c.regularizer_batch = 513),
             ("train.shards", |c| c.shards = 513),
             ("train.batch_size", |c| c.batch_size = 0),
             ("train.val_fraction", |c| c.val_fraction = f64::NAN),
