@@ -35,9 +35,10 @@ const _: () = assert!(T.is_multiple_of(2));
 /// wherever it sits in a batch.
 pub const CHUNK: usize = 16;
 type V = [f32; CHUNK];
-/// Batches up to this size go pose by pose through [`IkInference::forward_one`] (the same
-/// bits): below it one chunk of [`CHUNK`] lanes costs more than its poses one at a time.
-const ONE_BY_ONE: usize = 4;
+/// Chunks of up to this many poses go pose by pose through [`IkInference::forward_one`] (the
+/// same bits): a chunk costs as much whatever its poses, ~9 poses one at a time (Zen 1, AVX2:
+/// 1.7 ms a chunk, 0.18 ms a pose).
+const ONE_BY_ONE: usize = 8;
 const ZERO: V = [0.0; CHUNK];
 
 /// The IK network's weights, laid out for [`IkInference::forward`].
@@ -157,12 +158,6 @@ impl IkInference {
         let (pin, dof) = (3 * T, self.w.num_dofs);
         assert_eq!(poses.len() % pin, 0, "poses must be B x 22 x 3");
         assert_eq!(out.len(), poses.len() / pin * dof, "out must be B x dof");
-        if poses.len() <= ONE_BY_ONE * pin {
-            for (p, o) in poses.chunks_exact(pin).zip(out.chunks_exact_mut(dof)) {
-                self.forward_one(p, o);
-            }
-            return;
-        }
         let new_ws = || Workspace::new(self.w.token_features, self.w.d_model, self.ffn, dof);
         if poses.len() <= CHUNK * pin {
             // One chunk (the streaming case): no thread hand-off.
@@ -174,8 +169,17 @@ impl IkInference {
             .for_each_init(new_ws, |ws, (o, p)| self.chunk(ws, p, o));
     }
 
-    /// One chunk of at most [`CHUNK`] poses, in the widest vector code the CPU runs.
+    /// One chunk of at most [`CHUNK`] poses, in the widest vector code the CPU runs; a few
+    /// poses (a small batch, a batch's last chunk) one at a time.
     fn chunk(&self, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
+        let pin = 3 * T;
+        if poses.len() <= ONE_BY_ONE * pin {
+            let dof = self.w.num_dofs;
+            for (p, o) in poses.chunks_exact(pin).zip(out.chunks_exact_mut(dof)) {
+                self.forward_one(p, o);
+            }
+            return;
+        }
         self.chunk_on(self.isa, ws, poses, out)
     }
 
@@ -737,13 +741,18 @@ mod tests {
                 }
             }
             let all = ik.forward(&poses);
-            for b in [1, 3, ONE_BY_ONE, ONE_BY_ONE + 1] {
+            for b in [1, 3, ONE_BY_ONE, ONE_BY_ONE + 1, CHUNK - 1] {
                 assert_eq!(
                     ik.forward(&poses[..b * 3 * T]),
                     all[..b * dof],
                     "batch of {b}"
                 );
             }
+            // A batch whose last chunk is small: that chunk goes one pose at a time.
+            let more: Vec<f32> = poses.iter().chain(&poses[..3 * 3 * T]).copied().collect();
+            let got = ik.forward(&more);
+            assert_eq!(got[..CHUNK * dof], all[..], "the full chunk");
+            assert_eq!(got[CHUNK * dof..], all[..3 * dof], "the last 3 poses");
         }
     }
 
