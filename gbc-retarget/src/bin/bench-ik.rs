@@ -177,7 +177,10 @@ fn main() -> Result<()> {
             let k = (i % n) as usize;
             let t = Instant::now();
             match m {
-                0 => net.forward_one(&flat32[k * 66..(k + 1) * 66], &mut q),
+                0 => {
+                    net.forward_one(&flat32[k * 66..(k + 1) * 66], &mut q);
+                    std::hint::black_box(&q);
+                }
                 1 => {
                     let q = model.predict_tch(&all.narrow(0, k as i64, 1));
                     let _ = q.double_value(&[0, 0]);
