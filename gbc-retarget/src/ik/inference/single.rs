@@ -12,7 +12,7 @@
 //! Each activation row is padded to whole vectors of [`CHUNK`] features, and the weights are
 //! packed to match, so the register tiles touch only whole vectors at constant offsets: with a
 //! partial vector at a row's end (56 = 3.5 x 16) LLVM kept the tiles as scalars spilled to the
-//! stack, 5x slower.
+//! stack, 3-10x slower in the versions tried (`perf annotate`).
 
 use super::{CHUNK, IkInference, Isa, T, V, ZERO, add, body_positions, exp, fma, gelu};
 use crate::ik::network::{
