@@ -59,7 +59,6 @@ pub struct Streamer<'a> {
     model: &'a IkModel,
     /// The network's weights exported once: one pose through [`IkInference::forward_one`].
     net: IkInference,
-    q: Vec<f32>,
     map: MappingIndex,
     /// The calibrated skeleton (before `alpha`), for the refinement's targets.
     skeleton: HumanSkeleton,
@@ -81,7 +80,6 @@ impl<'a> Streamer<'a> {
         let net = model.inference();
         Ok(Streamer {
             model,
-            q: vec![0.0; net.num_dofs()],
             net,
             map,
             skeleton: HumanSkeleton {
@@ -135,14 +133,13 @@ impl<'a> Streamer<'a> {
             .extend(canonical_root().iter().map(|&v| v as f32));
         self.input
             .extend(f.poses[3..3 * NUM_BODY_JOINTS].iter().map(|&v| v as f32));
-        self.net.forward_one(&self.input, &mut self.q);
-        let mut q = if self.refiner.cfg.iterations > 0 {
-            let net = Tensor::from_slice(&self.q).view([1, -1]);
-            let q = self.refiner.refine(&net, &self.targets())?;
-            Vec::<f32>::try_from(q.to_kind(Kind::Float).view([-1]))?
-        } else {
-            self.q.clone()
-        };
+        let mut q = vec![0.0; self.net.num_dofs()];
+        self.net.forward_one(&self.input, &mut q);
+        if self.refiner.cfg.iterations > 0 {
+            let net = Tensor::from_slice(&q).view([1, -1]);
+            let refined = self.refiner.refine(&net, &self.targets())?;
+            q = Vec::try_from(refined.to_kind(Kind::Float).view([-1]))?;
+        }
         // Limits before the filter, as offline: an average of values within limits stays within.
         for ((v, lo), hi) in q.iter_mut().zip(&self.lower).zip(&self.upper) {
             *v = v.clamp(*lo, *hi);

@@ -158,28 +158,30 @@ impl IkInference {
         let (pin, dof) = (3 * T, self.w.num_dofs);
         assert_eq!(poses.len() % pin, 0, "poses must be B x 22 x 3");
         assert_eq!(out.len(), poses.len() / pin * dof, "out must be B x dof");
-        let new_ws = || Workspace::new(self.w.token_features, self.w.d_model, self.ffn, dof);
         if poses.len() <= CHUNK * pin {
             // One chunk (the streaming case): no thread hand-off.
-            self.chunk(&mut new_ws(), poses, out);
+            self.chunk(&mut None, poses, out);
             return;
         }
         out.par_chunks_mut(CHUNK * dof)
             .zip(poses.par_chunks(CHUNK * pin))
-            .for_each_init(new_ws, |ws, (o, p)| self.chunk(ws, p, o));
+            .for_each_init(|| None, |ws, (o, p)| self.chunk(ws, p, o));
     }
 
     /// One chunk of at most [`CHUNK`] poses, in the widest vector code the CPU runs; a few
-    /// poses (a small batch, a batch's last chunk) one at a time.
-    fn chunk(&self, ws: &mut Workspace, poses: &[f32], out: &mut [f32]) {
-        let pin = 3 * T;
+    /// poses (a small batch, a batch's last chunk) one at a time, without the chunk's
+    /// workspace (~0.6 MB of activations at the default size, made on the first full chunk).
+    fn chunk(&self, ws: &mut Option<Workspace>, poses: &[f32], out: &mut [f32]) {
+        let (pin, dof) = (3 * T, self.w.num_dofs);
         if poses.len() <= ONE_BY_ONE * pin {
-            let dof = self.w.num_dofs;
             for (p, o) in poses.chunks_exact(pin).zip(out.chunks_exact_mut(dof)) {
                 self.forward_one(p, o);
             }
             return;
         }
+        let ws = ws.get_or_insert_with(|| {
+            Workspace::new(self.w.token_features, self.w.d_model, self.ffn, dof)
+        });
         self.chunk_on(self.isa, ws, poses, out)
     }
 

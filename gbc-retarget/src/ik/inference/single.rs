@@ -105,6 +105,9 @@ struct Buffers {
     ff: Vec<f32>,
     /// The head's input: the final `h` unpadded (flatten) or pooled.
     flat: Vec<f32>,
+    /// A head's keys transposed `[dh][T]`, and one query's output `[dh]`.
+    kt: Vec<f32>,
+    o: Vec<f32>,
     out: Vec<f32>,
     sd: usize,
     sq: usize,
@@ -162,6 +165,8 @@ impl IkInference {
             att: vec![0.0; T * sd],
             ff: vec![0.0; T * sf],
             flat: vec![0.0; packed.head.inp],
+            kt: vec![0.0; d / w.heads * T],
+            o: vec![0.0; d / w.heads],
             out: vec![0.0; packed.head.stride()],
             sd,
             sq,
@@ -246,12 +251,10 @@ impl IkInference {
         let (sd, sq, sf) = (b.sd, b.sq, b.sf);
         layer_norm_one(&b.x, &blk.ln1, d, sd, &mut b.h);
         linear_one::<TB>(&b.h, sd, T, qkv_w, &mut b.qkv, false);
-        let qkv = &b.qkv;
+        let (qkv, kt, o) = (&b.qkv, &mut b.kt, &mut b.o);
         // A head's keys transposed, `[feature][token]`: the scores of a query against all
         // keys are then one vector chain over the features.
-        let mut kt = vec![0.0f32; dh * T];
         let mut s = [0.0f32; T];
-        let mut o = vec![0.0f32; dh];
         for hd in 0..heads {
             let (qo, ko, vo) = (hd * dh, d + hd * dh, 2 * d + hd * dh);
             for j in 0..T {
@@ -286,7 +289,10 @@ impl IkInference {
                         *a = sj.mul_add(vc, *a);
                     }
                 }
-                for (a, &oc) in b.att[i * sd + qo..i * sd + qo + dh].iter_mut().zip(&o) {
+                for (a, &oc) in b.att[i * sd + qo..i * sd + qo + dh]
+                    .iter_mut()
+                    .zip(o.iter())
+                {
                     *a = oc * inv;
                 }
             }
