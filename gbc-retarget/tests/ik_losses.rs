@@ -9,7 +9,7 @@ use gbc_retarget::human::skeleton::{NUM_SEGMENTS, joint_index};
 use gbc_retarget::ik::dataset::{clip_poses, pose_set};
 use gbc_retarget::ik::network::num_parameters;
 use gbc_retarget::ik::train::{
-    IkConfig, IkModel, PREDICT_CHUNK, build_datasets, error_stats, library_split, train,
+    IkConfig, IkModel, PREDICT_CHUNK, build_datasets, error_stats, train, training_clips,
 };
 use gbc_retarget::ik::{IkLosses, SingleDofForm, TrainConfig};
 use tch::{Device, Kind, Tensor};
@@ -157,7 +157,7 @@ fn mirrored_human_pose_gives_reflected_joint_positions() {
     let r = robot("g1");
     let l = IkLosses::new(&r, Device::Cpu).unwrap();
     tch::manual_seed(3);
-    let (clips, _) = library_split(&TrainConfig::default()).unwrap();
+    let (clips, _) = training_clips(&TrainConfig::default()).unwrap();
     let base = clip_poses(&clips[0], 7)
         .narrow(0, 0, 4)
         .to_kind(Kind::Double);
@@ -251,7 +251,7 @@ fn short_training_lowers_validation_error_and_checkpoint_round_trips() {
     cfg.train.clip_stride = 20;
     cfg.train.eval_every = 0;
     cfg.train.warmup_steps = 10;
-    let (clips, test_clips) = library_split(&cfg.train).unwrap();
+    let (clips, test_clips) = training_clips(&cfg.train).unwrap();
     let (tr, va) = build_datasets(&clips, &cal, &map, &cfg.train).unwrap();
     let (model, rep) = train(&r, cal.clone(), cfg, &tr, &va).unwrap();
     eprintln!("{rep:?}");

@@ -9,7 +9,7 @@ use common::{flat, quick_cal, robot};
 use gbc_retarget::calibration::MappingIndex;
 use gbc_retarget::ik::IkLosses;
 use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
-use gbc_retarget::ik::train::{IkConfig, build_datasets, library_split, train};
+use gbc_retarget::ik::train::{IkConfig, build_datasets, train, training_clips};
 use tch::Tensor;
 
 /// Held by each test for its whole run.
@@ -30,7 +30,7 @@ fn ik_training_does_not_depend_on_the_thread_count() {
     cfg.train.eval_every = 0;
     cfg.train.warmup_steps = 2;
     cfg.train.teacher_iterations = 10;
-    let (clips, _) = library_split(&cfg.train).unwrap();
+    let (clips, _) = training_clips(&cfg.train).unwrap();
     // 2 shards: one per thread; 3 on two threads: this thread takes shards 0 and 2.
     for shards in [2, 3] {
         cfg.train.shards = shards;
@@ -73,7 +73,7 @@ fn optimisation_labels_do_not_depend_on_the_thread_count() {
     let mut cfg = IkConfig::default();
     cfg.train.random_poses = 150;
     cfg.train.clip_stride = 60;
-    let (clips, _) = library_split(&cfg.train).unwrap();
+    let (clips, _) = training_clips(&cfg.train).unwrap();
     let (tr, _) = build_datasets(&clips, &cal, &map, &cfg.train).unwrap();
     let losses = IkLosses::new(&r, tch::Device::Cpu).unwrap();
     let mut answers = vec![];

@@ -37,7 +37,7 @@ use gbc_retarget::ik::dataset::{clip_poses, pose_set, targets};
 use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
 use gbc_retarget::ik::refine::{RefineConfig, Refiner};
 use gbc_retarget::ik::train::{
-    IkConfig, IkModel, build_datasets, error_stats, library_split, train,
+    IkConfig, IkModel, build_datasets, error_stats, train, training_clips,
 };
 use gbc_retarget::stream::{PoseFrame, Streamer, percentile};
 use tch::{Device, Kind, Tensor};
@@ -102,7 +102,7 @@ fn main() -> Result<()> {
     let losses = IkLosses::new(&robot, Device::Cpu)?;
     let cfg = IkConfig::for_robot(&robot);
 
-    let (train_clips, test_clips) = library_split(&cfg.train)?;
+    let (train_clips, test_clips) = training_clips(&cfg.train)?;
     let model = match args.take_string("checkpoint") {
         Some(p) => IkModel::load(Path::new(&p), &robot)?,
         None if do_train => {

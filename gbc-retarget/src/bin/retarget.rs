@@ -4,7 +4,10 @@
 //! - `fit`: calibrates (cached under `cache=DIR`, default `runs/cache`) and prints the errors.
 //! - `train`: calibrates, trains the IK network, writes `out=PATH` (default
 //!   `runs/ik/<robot>.safetensors`) and its learning curve beside it
-//!   (`<robot>.learning_curve.png`), and prints train / val / held-out errors as JSON.
+//!   (`<robot>.learning_curve.png`), and prints train / val / held-out errors as JSON. The
+//!   training frames come from the built-in library; `train.motions=["library","DIR"]` adds
+//!   motion sets of any `input=` form (AMASS or BVH files, folders), and `run` trains its
+//!   cached network with the same key.
 //! - `eval input=FILE_OR_DIR [checkpoint=PATH]`: Table VI errors (train / val / test) as JSON;
 //!   `input` is what `run` takes (a BVH or AMASS `.npz` file, a folder, library clips). `floor=true` adds the errors of
 //!   per-frame optimisation IK (`val_floor`, `test_floor`, `floor_iterations=N` Adam steps from
@@ -52,7 +55,7 @@ use gbc_retarget::ik::dataset::{clip_poses, pose_set};
 use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
 use gbc_retarget::ik::train::end_effector_errors_of;
 use gbc_retarget::ik::train::{
-    IkConfig, IkModel, build_datasets, error_stats, library_split, train,
+    IkConfig, IkModel, build_datasets, error_stats, train, training_clips,
 };
 use gbc_retarget::ik::{ErrorStats, IkLosses, LossWeights, NetworkConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
@@ -241,7 +244,7 @@ fn run() -> Result<i32> {
                 loss: cfg.loss,
                 train: cfg.train,
             };
-            let (train_clips, test_clips) = library_split(&ik.train)?;
+            let (train_clips, test_clips) = training_clips(&ik.train)?;
             let (tr, va) = build_datasets(&train_clips, &cal, &map, &ik.train)?;
             let (model, report) = train(&robot, cal.clone(), ik, &tr, &va)?;
             let path = out.unwrap_or(default_ckpt);
@@ -271,7 +274,14 @@ fn run() -> Result<i32> {
             let model = IkModel::load(&path, &robot)?;
             let map = MappingIndex::new(&robot)?;
             let losses = IkLosses::new(&robot, tch::Device::Cpu)?;
-            let (train_clips, _) = library_split(&model.config.train)?;
+            let (train_clips, _) = training_clips(&model.config.train).with_context(|| {
+                format!(
+                    "{}: reading its training motions (`train.motions` {:?}) for the train and \
+                     validation rows",
+                    path.display(),
+                    model.config.train.motions
+                )
+            })?;
             let (tr, va) =
                 build_datasets(&train_clips, &model.calibration, &map, &model.config.train)?;
             let input = input.context("missing `input=FILE_OR_DIR`")?;

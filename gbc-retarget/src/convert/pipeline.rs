@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -21,8 +21,8 @@ use gbc_core::robot::description::Robot;
 
 use super::{ClipReport, ConvertConfig, Converter, RawClip, finish_clip, plot};
 use crate::calibration::{CalibrationConfig, MappingIndex, calibrate_cached};
-use crate::ik::train::{IkConfig, IkModel, build_datasets, library_split, train};
-use crate::motion::{MotionClip, library};
+use crate::ik::train::{IkConfig, IkModel, build_datasets, train, training_clips};
+pub use crate::motion::inputs::{Job, Source, load_motion, resolve_inputs, sanitize};
 
 /// File name of the run report, beside `manifest.json`.
 pub const REPORT_FILE: &str = "report.json";
@@ -40,21 +40,6 @@ pub struct RunSpec<'a> {
     /// `library:NAME,NAME` or one library clip name.
     pub input: &'a str,
     pub output: &'a Path,
-}
-
-/// Where a clip comes from.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Source {
-    File(PathBuf),
-    Library(String),
-}
-
-/// One input clip before conversion.
-#[derive(Clone, Debug)]
-pub struct Job {
-    pub name: String,
-    pub source: Source,
-    pub sha256: String,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -120,124 +105,6 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// A dataset-safe clip name: letters, digits, `_`, `-`; everything else `_`.
-pub fn sanitize(name: &str) -> String {
-    let s: String = name
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    if s.is_empty() { "clip".into() } else { s }
-}
-
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("reading folder {}", dir.display()))?
-        .map(|e| e.map(|e| e.path()))
-        .collect::<std::io::Result<_>>()
-        .with_context(|| format!("reading folder {}", dir.display()))?;
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            walk(&p, out)?;
-        } else if matches!(p.extension().and_then(|e| e.to_str()), Some("bvh" | "npz")) {
-            out.push(p);
-        }
-    }
-    Ok(())
-}
-
-/// The jobs of an `input=` argument, with unique names and source hashes.
-pub fn resolve_inputs(input: &str) -> Result<Vec<Job>> {
-    let lib = |names: Vec<String>| -> Result<Vec<Job>> {
-        let known = library::clip_names();
-        names
-            .into_iter()
-            .map(|n| {
-                if !known.contains(&n.as_str()) {
-                    bail!(
-                        "unknown library clip `{n}`; available: {}",
-                        known.join(", ")
-                    );
-                }
-                let sha = Sha256::digest(
-                    format!("library:{n}:gbc-retarget {}", env!("CARGO_PKG_VERSION")).as_bytes(),
-                );
-                Ok(Job {
-                    name: sanitize(&n),
-                    source: Source::Library(n),
-                    sha256: hex(&sha),
-                })
-            })
-            .collect()
-    };
-    if input == "library" {
-        return lib(library::clip_names()
-            .iter()
-            .map(|s| s.to_string())
-            .collect());
-    }
-    if let Some(list) = input.strip_prefix("library:") {
-        return lib(list.split(',').map(|s| s.trim().to_string()).collect());
-    }
-    let path = Path::new(input);
-    let files = if path.is_dir() {
-        let mut f = vec![];
-        walk(path, &mut f)?;
-        if f.is_empty() {
-            bail!("{}: no .bvh / .npz motion found", path.display());
-        }
-        f
-    } else if path.is_file() {
-        vec![path.to_path_buf()]
-    } else if library::clip_names().contains(&input) {
-        return lib(vec![input.to_string()]);
-    } else {
-        bail!(
-            "input `{input}` is not a file, a folder, `library`, `library:NAME,...` or a library \
-             clip ({})",
-            library::clip_names().join(", ")
-        );
-    };
-    let mut jobs = vec![];
-    let mut seen = BTreeMap::<String, usize>::new();
-    for f in files {
-        let bytes = std::fs::read(&f).with_context(|| format!("reading {}", f.display()))?;
-        // Folder inputs keep their sub-path in the name (AMASS: subject/clip).
-        let rel = if path.is_dir() {
-            f.strip_prefix(path).unwrap_or(&f).with_extension("")
-        } else {
-            PathBuf::from(f.file_stem().unwrap_or_default())
-        };
-        let base = sanitize(&rel.to_string_lossy().replace(['/', '\\'], "__"));
-        let k = seen.entry(base.clone()).or_insert(0);
-        *k += 1;
-        let name = if *k == 1 { base } else { format!("{base}_{k}") };
-        jobs.push(Job {
-            name,
-            source: Source::File(f),
-            sha256: hex(&Sha256::digest(&bytes)),
-        });
-    }
-    Ok(jobs)
-}
-
-/// Reads a job's motion.
-pub fn load_motion(source: &Source) -> crate::Result<MotionClip> {
-    match source {
-        Source::Library(n) => library::generate(n),
-        Source::File(f) => match f.extension().and_then(|e| e.to_str()) {
-            Some("bvh") => Ok(crate::motion::bvh::read_bvh(f, &Default::default())?.clip),
-            _ => crate::motion::amass::read_amass(f),
-        },
-    }
-}
-
 fn source_name(s: &Source) -> String {
     match s {
         Source::File(f) => f.display().to_string(),
@@ -258,7 +125,14 @@ pub fn ik_model(spec: &RunSpec) -> Result<(IkModel, PathBuf)> {
     h.update(b"gbc-ik-train-v1\0");
     h.update(cal.hash.as_bytes());
     h.update(serde_json::to_string(spec.ik)?.as_bytes());
-    h.update(library::clip_names().join(",").as_bytes());
+    h.update(crate::motion::library::clip_names().join(",").as_bytes());
+    // The default (the library alone) keys as before the key existed; motion files key by
+    // their contents, so an edited take retrains.
+    if spec.ik.train.motions != ["library"] {
+        for sha in crate::motion::inputs::motion_sets_sha256(&spec.ik.train.motions)? {
+            h.update(sha.as_bytes());
+        }
+    }
     h.update(env!("CARGO_PKG_VERSION").as_bytes());
     let hash = hex(&h.finalize());
     let path =
@@ -283,7 +157,7 @@ pub fn ik_model(spec: &RunSpec) -> Result<(IkModel, PathBuf)> {
         path.display()
     );
     let map = MappingIndex::new(robot)?;
-    let (train_clips, _) = library_split(&spec.ik.train)?;
+    let (train_clips, _) = training_clips(&spec.ik.train)?;
     let (tr, va) = build_datasets(&train_clips, &cal, &map, &spec.ik.train)?;
     let (model, report) = train(robot, cal, spec.ik.clone(), &tr, &va)?;
     tracing::info!("IK trained: {}", serde_json::to_string(&report)?);

@@ -22,6 +22,7 @@ use crate::calibration::{Calibration, MappingIndex};
 use crate::error::{Result, RetargetError};
 use crate::human::skeleton::NUM_BODY_JOINTS;
 use crate::motion::MotionClip;
+use crate::motion::inputs::{Job, Source, read_motion_sets};
 
 /// Optimisation and data settings.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -33,7 +34,13 @@ pub struct TrainConfig {
     pub weight_decay: f64,
     pub warmup_steps: usize,
     pub seed: i64,
-    /// Every `clip_stride`-th frame of each training clip.
+    /// Motion sets the training frames come from, each in the form of `retarget`'s `input=`:
+    /// a BVH or AMASS `.npz` file, a folder searched recursively, `library` (the built-in
+    /// clips) or `library:NAME,...`. The random poses are perturbed from their frames, and the
+    /// library clips of `held_out_clips` are left out wherever they appear.
+    #[serde(skip_serializing_if = "is_library_only")]
+    pub motions: Vec<String>,
+    /// Every `clip_stride`-th frame of each training clip (frames of the clip's own rate).
     pub clip_stride: usize,
     /// Random poses (perturbed clip frames) added to the clip frames.
     pub random_poses: i64,
@@ -105,6 +112,7 @@ impl Default for TrainConfig {
             weight_decay: 1e-4,
             warmup_steps: 100,
             seed: 0,
+            motions: vec!["library".into()],
             clip_stride: 10,
             // Measured (3,000 steps, H1-2, held-out library mean / median, CMU clip mean, m):
             // 6,000 perturbed poses 0.070 / 0.029, CMU 0.123; a quarter of them with the arms
@@ -143,6 +151,12 @@ impl TrainConfig {
             field: format!("train.{field}"),
             msg,
         };
+        if self.motions.is_empty() {
+            return Err(bad(
+                "motions",
+                "empty: expected at least one motion set, e.g. [\"library\"]".into(),
+            ));
+        }
         if self.batch_size < 1 {
             return Err(bad(
                 "batch_size",
@@ -997,8 +1011,9 @@ fn run_shards(
     )
 }
 
-/// The motion library split into (training clips, held-out clips) by `held_out_clips`.
-pub fn library_split(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionClip>)> {
+/// The training clips of `cfg.motions` and the held-out library clips (the test set), each
+/// held-out clip left out of the training clips wherever the library appears in them.
+pub fn training_clips(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionClip>)> {
     let names = crate::motion::library::clip_names();
     if let Some(bad) = cfg
         .held_out_clips
@@ -1010,28 +1025,34 @@ pub fn library_split(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionCl
             available: names.join(", "),
         });
     }
-    let (mut tr, mut te) = (vec![], vec![]);
-    for n in names {
-        let clip = crate::motion::library::generate(n)?;
-        if cfg.held_out_clips.iter().any(|h| h == n) {
-            te.push(clip);
-        } else {
-            tr.push(clip);
-        }
-    }
-    Ok((tr, te))
+    let held_out =
+        |j: &Job| matches!(&j.source, Source::Library(n) if cfg.held_out_clips.contains(n));
+    let train = read_motion_sets(&cfg.motions, held_out)?;
+    let test = cfg
+        .held_out_clips
+        .iter()
+        .map(|n| crate::motion::library::generate(n))
+        .collect::<Result<_>>()?;
+    Ok((train, test))
+}
+
+/// Whether `motions` is the default, the built-in library alone (left out of serialised
+/// configs, so that the networks trained before the key existed keep their cache keys).
+fn is_library_only(motions: &[String]) -> bool {
+    motions == ["library"]
 }
 
 #[cfg(test)]
 mod tests {
-    use super::TrainConfig;
+    use super::{TrainConfig, training_clips};
 
     type Edit = fn(&mut TrainConfig);
 
     #[test]
     fn bad_training_settings_are_rejected_by_name() {
         assert!(TrainConfig::default().validate().is_ok());
-        let cases: [(&str, Edit); 8] = [
+        let cases: [(&str, Edit); 9] = [
+            ("train.motions", |c| c.motions.clear()),
             ("train.shards", |c| c.shards = 0),
             ("train.regularizer_batch", |c| c.regularizer_batch = 0),
             ("train.regularizer_batch", |c| c.regularizer_batch = 513),
@@ -1047,5 +1068,46 @@ mod tests {
             let msg = c.validate().expect_err(field).to_string();
             assert!(msg.contains(field), "{field}: {msg}");
         }
+    }
+
+    #[test]
+    fn training_motions_add_to_the_library_and_keep_the_default_key() {
+        // The default serialises as before the key existed: cached networks keep their keys.
+        let json = serde_json::to_value(TrainConfig::default()).unwrap();
+        assert!(json.get("motions").is_none(), "{json}");
+
+        let dir = std::env::temp_dir().join(format!("gbc-train-motions-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let take = dir.join("take.npz");
+        let squat = crate::motion::library::generate("squat").unwrap();
+        crate::motion::amass::write_amass(&squat, &take).unwrap();
+        let cfg = TrainConfig {
+            motions: vec![
+                "library:walk,wave".into(),
+                take.to_string_lossy().into_owned(),
+            ],
+            ..TrainConfig::default()
+        };
+        let json = serde_json::to_value(&cfg).unwrap();
+        let back: TrainConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(back, cfg);
+
+        // `wave` is held out by default: out of training, in the test set, even when named.
+        let (train, test) = training_clips(&cfg).unwrap();
+        let names: Vec<&str> = train.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(train.len(), 2, "{names:?}");
+        assert_eq!(names[0], "walk");
+        assert_eq!(train[1].num_frames(), squat.num_frames());
+        assert_eq!(train[1].source.as_deref(), Some(take.as_path()));
+        let held: Vec<&str> = test.iter().map(|c| c.name.as_str()).collect();
+        assert_eq!(held, ["walk_fast", "wave"]);
+
+        let missing = TrainConfig {
+            motions: vec![dir.join("none.bvh").to_string_lossy().into_owned()],
+            ..TrainConfig::default()
+        };
+        let e = training_clips(&missing).unwrap_err().to_string();
+        assert!(e.contains("none.bvh") && e.contains("input"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
