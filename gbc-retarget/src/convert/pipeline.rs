@@ -22,6 +22,7 @@ use gbc_core::robot::description::Robot;
 use super::{ClipReport, ConvertConfig, Converter, RawClip, finish_clip, plot};
 use crate::calibration::{CalibrationConfig, MappingIndex, calibrate_cached};
 use crate::ik::train::{IkConfig, IkModel, build_datasets, train, training_clips};
+use crate::motion::inputs::hex;
 pub use crate::motion::inputs::{Job, Source, load_motion, resolve_inputs, sanitize};
 
 /// File name of the run report, beside `manifest.json`.
@@ -99,10 +100,6 @@ pub struct RunReport {
     pub summary: Summary,
     pub ik_checkpoint: String,
     pub clips: Vec<ClipOutcome>,
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 fn source_name(s: &Source) -> String {
