@@ -1027,7 +1027,12 @@ pub fn training_clips(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionC
     }
     let held_out =
         |j: &Job| matches!(&j.source, Source::Library(n) if cfg.held_out_clips.contains(n));
-    let train = read_motion_sets(&cfg.motions, held_out)?;
+    // Named by the key as well as the file: the user wrote the path in `train.motions`.
+    let train = read_motion_sets(&cfg.motions, held_out).map_err(|e| RetargetError::Invalid {
+        path: "<train>".into(),
+        field: "train.motions".into(),
+        msg: e.to_string(),
+    })?;
     let test = cfg
         .held_out_clips
         .iter()
@@ -1107,7 +1112,7 @@ mod tests {
             ..TrainConfig::default()
         };
         let e = training_clips(&missing).unwrap_err().to_string();
-        assert!(e.contains("none.bvh") && e.contains("input"), "{e}");
+        assert!(e.contains("train.motions") && e.contains("none.bvh"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
