@@ -125,7 +125,7 @@ pub fn ik_model(spec: &RunSpec) -> Result<(IkModel, PathBuf)> {
     h.update(crate::motion::library::clip_names().join(",").as_bytes());
     // The default (the library alone) keys as before the key existed; motion files key by
     // their contents, so an edited take retrains.
-    if spec.ik.train.motions != ["library"] {
+    if !spec.ik.train.is_library_only() {
         for sha in crate::motion::inputs::motion_sets_sha256(&spec.ik.train.motions)? {
             h.update(sha.as_bytes());
         }

@@ -42,6 +42,12 @@ pub struct TrainConfig {
     pub motions: Vec<String>,
     /// Every `clip_stride`-th frame of each training clip (frames of the clip's own rate).
     pub clip_stride: usize,
+    /// The same in seconds, instead of `clip_stride`, for motion sets of mixed frame rates: a
+    /// clip's stride is this times its rate, rounded, at least 1 frame (the library's 10
+    /// frames at 30 fps are 0.333 s; a 120 fps take at `clip_stride = 10` is sampled four
+    /// times as densely in time). Unset: `clip_stride` frames for every clip.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clip_stride_s: Option<f64>,
     /// Random poses (perturbed clip frames) added to the clip frames.
     pub random_poses: i64,
     /// Scale of the random perturbations ([`super::dataset::joint_noise_std`]).
@@ -114,6 +120,7 @@ impl Default for TrainConfig {
             seed: 0,
             motions: vec!["library".into()],
             clip_stride: 10,
+            clip_stride_s: None,
             // Measured (3,000 steps, H1-2, held-out library mean / median, CMU clip mean, m):
             // 6,000 perturbed poses 0.070 / 0.029, CMU 0.123; a quarter of them with the arms
             // redrawn 0.056 / 0.026, 0.114; half 0.053 / 0.021, 0.117; 12,000, half
@@ -145,12 +152,40 @@ impl TrainConfig {
     /// Rejects values the training cannot run with, naming the key: a shard count or a
     /// regularizer batch of 0 or above the batch size, an empty batch, a share outside its
     /// range, a negative count.
+    /// The frame stride of `clip`'s training frames: `clip_stride_s` at its rate, else
+    /// `clip_stride`.
+    pub fn stride_of(&self, clip: &MotionClip) -> usize {
+        match self.clip_stride_s {
+            Some(t) => ((t * clip.fps).round() as usize).max(1),
+            None => self.clip_stride,
+        }
+    }
+
+    /// Whether the training motions are the default, the built-in library alone.
+    pub fn is_library_only(&self) -> bool {
+        is_library_only(&self.motions)
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &str, msg: String| RetargetError::Invalid {
             path: "<train>".into(),
             field: format!("train.{field}"),
             msg,
         };
+        if let Some(t) = self.clip_stride_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(bad(
+                "clip_stride_s",
+                format!("{t}: expected a finite time > 0 (s)"),
+            ));
+        }
+        if self.clip_stride < 1 {
+            return Err(bad(
+                "clip_stride",
+                format!("{}: expected >= 1", self.clip_stride),
+            ));
+        }
         if self.motions.is_empty() {
             return Err(bad(
                 "motions",
@@ -565,7 +600,7 @@ pub fn build_datasets(
     tch::manual_seed(cfg.seed);
     let frames: Vec<Tensor> = clips
         .iter()
-        .map(|c| clip_poses(c, cfg.clip_stride))
+        .map(|c| clip_poses(c, cfg.stride_of(c)))
         .collect();
     if frames.is_empty() {
         return Err(RetargetError::Invalid {
@@ -1056,8 +1091,10 @@ mod tests {
     #[test]
     fn bad_training_settings_are_rejected_by_name() {
         assert!(TrainConfig::default().validate().is_ok());
-        let cases: [(&str, Edit); 9] = [
+        let cases: [(&str, Edit); 11] = [
             ("train.motions", |c| c.motions.clear()),
+            ("train.clip_stride", |c| c.clip_stride = 0),
+            ("train.clip_stride_s", |c| c.clip_stride_s = Some(0.0)),
             ("train.shards", |c| c.shards = 0),
             ("train.regularizer_batch", |c| c.regularizer_batch = 0),
             ("train.regularizer_batch", |c| c.regularizer_batch = 513),
@@ -1080,6 +1117,7 @@ mod tests {
         // The default serialises as before the key existed: cached networks keep their keys.
         let json = serde_json::to_value(TrainConfig::default()).unwrap();
         assert!(json.get("motions").is_none(), "{json}");
+        assert!(json.get("clip_stride_s").is_none(), "{json}");
 
         let dir = std::env::temp_dir().join(format!("gbc-train-motions-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -1106,6 +1144,20 @@ mod tests {
         assert_eq!(train[1].source.as_deref(), Some(take.as_path()));
         let held: Vec<&str> = test.iter().map(|c| c.name.as_str()).collect();
         assert_eq!(held, ["walk_fast", "wave"]);
+
+        // A stride in seconds follows each clip's rate: 1/3 s is 10 frames at 30 fps, 40 at
+        // 120; unset, every clip takes `clip_stride` frames.
+        let mut fast = train[0].clone();
+        fast.fps = 120.0;
+        let timed = TrainConfig {
+            clip_stride_s: Some(1.0 / 3.0),
+            ..cfg.clone()
+        };
+        assert_eq!(
+            (timed.stride_of(&train[0]), timed.stride_of(&fast)),
+            (10, 40)
+        );
+        assert_eq!((cfg.stride_of(&train[0]), cfg.stride_of(&fast)), (10, 10));
 
         let missing = TrainConfig {
             motions: vec![dir.join("none.bvh").to_string_lossy().into_owned()],
