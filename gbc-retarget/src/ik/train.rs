@@ -149,9 +149,6 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// Rejects values the training cannot run with, naming the key: a shard count or a
-    /// regularizer batch of 0 or above the batch size, an empty batch, a share outside its
-    /// range, a negative count.
     /// The frame stride of `clip`'s training frames: `clip_stride_s` at its rate, else
     /// `clip_stride`.
     pub fn stride_of(&self, clip: &MotionClip) -> usize {
@@ -166,6 +163,9 @@ impl TrainConfig {
         is_library_only(&self.motions)
     }
 
+    /// Rejects values the training cannot run with, naming the key: a shard count or a
+    /// regularizer batch of 0 or above the batch size, an empty batch, a share outside its
+    /// range, a negative count.
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &str, msg: String| RetargetError::Invalid {
             path: "<train>".into(),
@@ -1049,17 +1049,12 @@ fn run_shards(
 /// The training clips of `cfg.motions` and the held-out library clips (the test set), each
 /// held-out clip left out of the training clips wherever the library appears in them.
 pub fn training_clips(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionClip>)> {
-    let names = crate::motion::library::clip_names();
-    if let Some(bad) = cfg
+    // First, so that an unknown held-out name fails before any motion file is read.
+    let test = cfg
         .held_out_clips
         .iter()
-        .find(|c| !names.contains(&c.as_str()))
-    {
-        return Err(RetargetError::UnknownClip {
-            name: bad.clone(),
-            available: names.join(", "),
-        });
-    }
+        .map(|n| crate::motion::library::generate(n))
+        .collect::<Result<_>>()?;
     let held_out =
         |j: &Job| matches!(&j.source, Source::Library(n) if cfg.held_out_clips.contains(n));
     // Named by the key as well as the file: the user wrote the path in `train.motions`.
@@ -1068,11 +1063,6 @@ pub fn training_clips(cfg: &TrainConfig) -> Result<(Vec<MotionClip>, Vec<MotionC
         field: "train.motions".into(),
         msg: e.to_string(),
     })?;
-    let test = cfg
-        .held_out_clips
-        .iter()
-        .map(|n| crate::motion::library::generate(n))
-        .collect::<Result<_>>()?;
     Ok((train, test))
 }
 
