@@ -390,7 +390,7 @@ fn predict_in_chunks_equals_one_pass() {
 /// function up to float rounding; and a pose's answer does not depend on its batch.
 #[test]
 fn cpu_inference_matches_the_tch_forward() {
-    use gbc_retarget::ik::network::{Embedding, NetworkConfig, Pooling, Tokens};
+    use gbc_retarget::ik::network::{Embedding, NetworkConfig, Patches, Pooling, Tokens};
     let r = robot("h1_2");
     let cal = quick_cal(&r);
     let nets = [
@@ -408,9 +408,21 @@ fn cpu_inference_matches_the_tch_forward() {
             pooling: Pooling::Mean,
             spectral_norm: false,
             tokens: Tokens::RotationPosition,
+            patches: Patches::Joint,
         },
         NetworkConfig {
             tokens: Tokens::Position,
+            ..NetworkConfig::default()
+        },
+        NetworkConfig {
+            patches: Patches::Limb,
+            ..NetworkConfig::default()
+        },
+        NetworkConfig {
+            patches: Patches::Limb,
+            tokens: Tokens::RotationPosition,
+            embedding: Embedding::Shared,
+            pooling: Pooling::Mean,
             ..NetworkConfig::default()
         },
     ];

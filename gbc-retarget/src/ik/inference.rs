@@ -2,7 +2,7 @@
 //! [`crate::ik::train::IkModel::predict`] runs for batches (dataset conversion, evaluation);
 //! single poses (streaming) take [`IkInference::forward_one`] (the module `single`).
 //!
-//! Why not libtorch: the network is 22 tokens of width 56, so each of its ~20 operators per
+//! Why not libtorch: the network is 22 tokens (5 with limb patches) of width 56, so each of its ~20 operators per
 //! layer is a few microseconds of arithmetic behind the same order of dispatch, allocation and
 //! memory traffic (measured: 11-16 k frames/s through tch, a third of that in MKL's sgemm).
 //! Here a chunk of [`CHUNK`] poses goes through the whole network at once with one pose per
@@ -26,12 +26,11 @@ use crate::ik::network::{
     BlockWeights, LAYER_NORM_EPS, LayerNormWeights, LinearWeights, NetworkWeights, Pooling,
 };
 
-/// Tokens per pose (even: the attention scores go two keys at a time).
+/// Body joints per pose, and the most tokens a pose has (one per joint).
 const T: usize = NUM_BODY_JOINTS;
-const _: () = assert!(T.is_multiple_of(2));
 /// Poses per chunk, one per vector lane: a chunk's activations are `[token][feature]` arrays of
 /// `CHUNK`-wide vectors, so every operation of the network is an operation on whole vectors
-/// whatever its widths (22 tokens, 14 per head, 27 DoF), and each pose's arithmetic is the same
+/// whatever its widths (22 or 5 tokens, 14 per head, 27 DoF), and each pose's arithmetic is the same
 /// wherever it sits in a batch.
 pub const CHUNK: usize = 16;
 type V = [f32; CHUNK];
@@ -108,14 +107,14 @@ struct Workspace {
 }
 
 impl Workspace {
-    fn new(f: usize, d: usize, ffn: usize, dof: usize) -> Self {
+    fn new(nt: usize, f: usize, d: usize, ffn: usize, dof: usize) -> Self {
         Workspace {
-            pose: vec![ZERO; T * f],
-            x: vec![ZERO; T * d],
-            h: vec![ZERO; T * d],
-            qkv: vec![ZERO; T * 3 * d],
-            att: vec![ZERO; T * d],
-            ff: vec![ZERO; T * ffn],
+            pose: vec![ZERO; nt * f],
+            x: vec![ZERO; nt * d],
+            h: vec![ZERO; nt * d],
+            qkv: vec![ZERO; nt * 3 * d],
+            att: vec![ZERO; nt * d],
+            ff: vec![ZERO; nt * ffn],
             pooled: vec![ZERO; d],
             out: vec![ZERO; dof],
         }
@@ -180,7 +179,8 @@ impl IkInference {
             return;
         }
         let ws = ws.get_or_insert_with(|| {
-            Workspace::new(self.w.token_features, self.w.d_model, self.ffn, dof)
+            let w = &self.w;
+            Workspace::new(w.groups.len(), w.token_features, w.d_model, self.ffn, dof)
         });
         self.chunk_on(self.isa, ws, poses, out)
     }
@@ -226,30 +226,24 @@ impl IkInference {
         out: &mut [f32],
     ) {
         let w = &self.w;
-        let (d, f) = (w.d_model, w.token_features);
+        let (d, f, nt) = (w.d_model, w.token_features, w.groups.len());
         let b = poses.len() / (3 * T);
-        // Token features into lanes; lanes past `b` stay zero (their results are dropped).
+        // Token features into lanes; lanes past `b`, and a patch's empty slots, stay zero
+        // (their results are dropped).
         ws.pose.fill(ZERO);
-        let rot = w.tokens.has_rotation();
         for (l, p) in poses.chunks_exact(3 * T).enumerate() {
-            if rot {
-                for t in 0..T {
-                    for k in 0..3 {
-                        ws.pose[t * f + k][l] = p[t * 3 + k];
-                    }
-                }
-            }
-            if let Some(off) = &w.fk_offsets {
-                let at = if rot { 3 } else { 0 };
-                for (t, x) in body_positions(p, off).iter().enumerate() {
-                    for (k, &v) in x.iter().enumerate() {
-                        ws.pose[t * f + at + k][l] = v;
+            let joints = self.joint_features(p);
+            for (t, g) in w.groups.iter().enumerate() {
+                for (slot, &j) in g.iter().enumerate() {
+                    let at = t * f + slot * w.joint_features;
+                    for (k, &v) in joints[j][..w.joint_features].iter().enumerate() {
+                        ws.pose[at + k][l] = v;
                     }
                 }
             }
         }
         // Token embedding plus the positional embedding.
-        for t in 0..T {
+        for t in 0..nt {
             for c in 0..d {
                 let mut acc = splat(w.pos[t * d + c]);
                 match &w.joint_embed {
@@ -278,10 +272,10 @@ impl IkInference {
             Pooling::Mean => {
                 for c in 0..d {
                     let mut acc = ZERO;
-                    for t in 0..T {
+                    for t in 0..nt {
                         add(&ws.h[t * d + c], &mut acc);
                     }
-                    ws.pooled[c] = acc.map(|v| v / T as f32);
+                    ws.pooled[c] = acc.map(|v| v / nt as f32);
                 }
                 linear::<TB, NB>(&ws.pooled, 1, &w.head, &mut ws.out, false)
             }
@@ -298,25 +292,28 @@ impl IkInference {
     #[inline(always)]
     fn block<const TB: usize, const NB: usize>(&self, blk: &BlockWeights, ws: &mut Workspace) {
         let d = self.w.d_model;
+        let nt = self.w.groups.len();
         let heads = self.w.heads;
         let dh = d / heads;
         let scale = 1.0 / (dh as f32).sqrt();
         layer_norm(&ws.x, &blk.ln1, d, &mut ws.h);
-        linear::<TB, NB>(&ws.h, T, &blk.qkv, &mut ws.qkv, false);
+        linear::<TB, NB>(&ws.h, nt, &blk.qkv, &mut ws.qkv, false);
         // Self-attention among a pose's tokens: token i's features are [q | k | v], each
         // `heads x dh`. (Register tiles over several queries or keys, as in `tile`, compiled
         // to scalar code here: measured 3x slower.)
         let qkv = &ws.qkv;
-        let mut s = [ZERO; T];
+        let mut s_all = [ZERO; T];
+        let s = &mut s_all[..nt];
         for hd in 0..heads {
             let (qo, ko, vo) = (hd * dh, d + hd * dh, 2 * d + hd * dh);
-            for i in 0..T {
+            for i in 0..nt {
                 // Two keys at a time: each query vector loaded once for both, two
-                // independent accumulation chains.
+                // independent accumulation chains (an odd count ends with one).
                 let qi = &qkv[i * 3 * d + qo..i * 3 * d + qo + dh];
-                for (j, sj) in s.chunks_exact_mut(2).enumerate() {
-                    let k0 = &qkv[2 * j * 3 * d + ko..2 * j * 3 * d + ko + dh];
-                    let k1 = &qkv[(2 * j + 1) * 3 * d + ko..(2 * j + 1) * 3 * d + ko + dh];
+                let key = |j: usize| &qkv[j * 3 * d + ko..j * 3 * d + ko + dh];
+                let mut pairs = s.chunks_exact_mut(2);
+                for (j, sj) in pairs.by_ref().enumerate() {
+                    let (k0, k1) = (key(2 * j), key(2 * j + 1));
                     let (mut a0, mut a1) = (ZERO, ZERO);
                     for ((q, k0), k1) in qi.iter().zip(k0).zip(k1) {
                         mul_acc(q, k0, &mut a0);
@@ -324,6 +321,13 @@ impl IkInference {
                     }
                     sj[0] = a0;
                     sj[1] = a1;
+                }
+                if let [last] = pairs.into_remainder() {
+                    let mut a = ZERO;
+                    for (q, k) in qi.iter().zip(key(nt - 1)) {
+                        mul_acc(q, k, &mut a);
+                    }
+                    *last = a;
                 }
                 let mut m = s[0];
                 for sj in &s[1..] {
@@ -367,15 +371,37 @@ impl IkInference {
             }
         }
         // x += att W_out + b_out.
-        linear::<TB, NB>(&ws.att, T, &blk.out, &mut ws.x, true);
+        linear::<TB, NB>(&ws.att, nt, &blk.out, &mut ws.x, true);
         layer_norm(&ws.x, &blk.ln2, d, &mut ws.h);
-        linear::<TB, NB>(&ws.h, T, &blk.ff1, &mut ws.ff, false);
+        linear::<TB, NB>(&ws.h, nt, &blk.ff1, &mut ws.ff, false);
         for v in ws.ff.iter_mut() {
             for x in v.iter_mut() {
                 *x = gelu(*x);
             }
         }
-        linear::<TB, NB>(&ws.ff, T, &blk.ff2, &mut ws.x, true);
+        linear::<TB, NB>(&ws.ff, nt, &blk.ff2, &mut ws.x, true);
+    }
+
+    /// Each body joint's features for one pose (`22 x 3` axis-angle values): its rotation
+    /// vector and/or its position ([`body_positions`]), the first `joint_features` of each
+    /// row.
+    #[inline(always)]
+    fn joint_features(&self, pose: &[f32]) -> [[f32; 6]; T] {
+        let w = &self.w;
+        let rot = w.tokens.has_rotation();
+        let mut out = [[0.0; 6]; T];
+        if rot {
+            for (j, o) in out.iter_mut().enumerate() {
+                o[..3].copy_from_slice(&pose[j * 3..j * 3 + 3]);
+            }
+        }
+        if let Some(off) = &w.fk_offsets {
+            let at = if rot { 3 } else { 0 };
+            for (o, x) in out.iter_mut().zip(body_positions(pose, off).iter()) {
+                o[at..at + 3].copy_from_slice(x);
+            }
+        }
+        out
     }
 }
 
@@ -605,7 +631,7 @@ fn gelu(x: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ik::network::Tokens;
+    use crate::ik::network::{Patches, Tokens};
 
     /// erf by its Taylor series in f64 (converges on [-4, 4] to ~1e-11 despite cancellation).
     fn erf_series(x: f64) -> f64 {
@@ -629,6 +655,7 @@ mod tests {
         dof: usize,
         pooling: Pooling,
         tokens: Tokens,
+        patches: Patches,
     ) -> IkInference {
         let mut state = 0x2545_f491_4f6c_dd1d_u64;
         let mut rnd = |n: usize, scale: f32| -> Vec<f32> {
@@ -663,22 +690,27 @@ mod tests {
                 ff2: lin(ffn, d),
             })
             .collect();
+        let groups = patches.groups();
+        let nt = groups.len();
         let head_in = match pooling {
-            Pooling::Flatten => T * d,
+            Pooling::Flatten => nt * d,
             Pooling::Mean => d,
         };
-        let f = 3 * (tokens.has_rotation() as usize + tokens.has_position() as usize);
+        let jf = 3 * (tokens.has_rotation() as usize + tokens.has_position() as usize);
+        let f = jf * patches.slots();
         let w = NetworkWeights {
             d_model: d,
             heads,
             num_dofs: dof,
             pooling,
             token_features: f,
+            joint_features: jf,
+            groups,
             fk_offsets,
             tokens,
-            joint_embed: Some(lin(T * f, d).w_t),
-            embed: lin(3, d),
-            pos: lin(T, d).w_t,
+            joint_embed: Some(lin(nt * f, d).w_t),
+            embed: lin(f, d),
+            pos: lin(nt, d).w_t,
             blocks,
             ln: ln(d),
             head: lin(head_in, dof),
@@ -690,17 +722,19 @@ mod tests {
     /// order, and `mul_add` is a correctly rounded FMA everywhere).
     #[test]
     fn every_instruction_set_gives_the_same_bits() {
-        for (d, heads, ffn, dof, pooling) in [
-            (56, 4, 112, 27, Pooling::Flatten),
-            (20, 2, 36, 5, Pooling::Mean),
+        for (d, heads, ffn, dof, pooling, patches) in [
+            (56, 4, 112, 27, Pooling::Flatten, Patches::Joint),
+            (20, 2, 36, 5, Pooling::Mean, Patches::Joint),
+            (56, 4, 112, 27, Pooling::Flatten, Patches::Limb),
         ] {
-            let ik = random_weights(d, heads, ffn, dof, pooling, Tokens::Rotation);
+            let ik = random_weights(d, heads, ffn, dof, pooling, Tokens::Rotation, patches);
+            let (nt, f) = (ik.w.groups.len(), ik.w.token_features);
             let poses: Vec<f32> = (0..CHUNK * 3 * T)
                 .map(|i| ((i * 7919) % 1000) as f32 * 2e-3 - 1.0)
                 .collect();
             let mut want = None;
             for isa in Isa::available() {
-                let mut ws = Workspace::new(3, d, ffn, dof);
+                let mut ws = Workspace::new(nt, f, d, ffn, dof);
                 let mut out = vec![0.0; CHUNK * dof];
                 ik.chunk_on(isa, &mut ws, &poses, &mut out);
                 assert!(out.iter().all(|v| v.is_finite()));
@@ -717,29 +751,77 @@ mod tests {
     /// takes the one-pose path for small batches, agrees with itself across batch sizes.
     #[test]
     fn one_pose_gives_the_bits_of_the_chunk() {
-        for (d, heads, ffn, dof, pooling, tokens, shared) in [
-            (56, 4, 112, 27, Pooling::Flatten, Tokens::Position, false),
-            (56, 4, 112, 27, Pooling::Flatten, Tokens::Rotation, false),
-            (20, 2, 36, 5, Pooling::Mean, Tokens::RotationPosition, false),
-            (24, 4, 40, 13, Pooling::Mean, Tokens::Rotation, true),
+        use Patches::{Joint, Limb};
+        for (d, heads, ffn, dof, pooling, tokens, shared, patches) in [
+            (
+                56,
+                4,
+                112,
+                27,
+                Pooling::Flatten,
+                Tokens::Position,
+                false,
+                Joint,
+            ),
+            (
+                56,
+                4,
+                112,
+                27,
+                Pooling::Flatten,
+                Tokens::Rotation,
+                false,
+                Joint,
+            ),
+            (
+                20,
+                2,
+                36,
+                5,
+                Pooling::Mean,
+                Tokens::RotationPosition,
+                false,
+                Joint,
+            ),
+            (24, 4, 40, 13, Pooling::Mean, Tokens::Rotation, true, Joint),
+            (
+                56,
+                4,
+                112,
+                27,
+                Pooling::Flatten,
+                Tokens::Position,
+                false,
+                Limb,
+            ),
+            (
+                20,
+                2,
+                36,
+                5,
+                Pooling::Mean,
+                Tokens::RotationPosition,
+                true,
+                Limb,
+            ),
         ] {
-            let mut ik = random_weights(d, heads, ffn, dof, pooling, tokens);
+            let mut ik = random_weights(d, heads, ffn, dof, pooling, tokens, patches);
             if shared {
                 ik.w.joint_embed = None;
             }
-            let f = ik.w.token_features;
+            let (nt, f) = (ik.w.groups.len(), ik.w.token_features);
             let poses: Vec<f32> = (0..CHUNK * 3 * T)
                 .map(|i| ((i * 7919) % 1000) as f32 * 2e-3 - 1.0)
                 .collect();
             for isa in Isa::available() {
-                let mut ws = Workspace::new(f, d, ffn, dof);
+                let mut ws = Workspace::new(nt, f, d, ffn, dof);
                 let mut chunk = vec![0.0; CHUNK * dof];
                 ik.chunk_on(isa, &mut ws, &poses, &mut chunk);
                 for (p, want) in poses.chunks_exact(3 * T).zip(chunk.chunks_exact(dof)) {
                     let mut one = vec![0.0; dof];
                     ik.one_on(isa, p, &mut one);
                     assert!(one.iter().all(|v| v.is_finite()));
-                    assert_eq!(want, &one[..], "{isa:?}, {tokens:?}, d {d}");
+                    assert_eq!(want, &one[..], "{isa:?}, {tokens:?}, {patches:?}, d {d}");
                 }
             }
             let all = ik.forward(&poses);

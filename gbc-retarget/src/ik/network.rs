@@ -1,7 +1,8 @@
 //! The IK network `f`: human body pose (22 joints, axis-angle) -> robot joint positions.
 //!
-//! A small ViT-like Transformer encoder: each joint's rotation vector is one token (a linear
-//! embedding, shared or per joint) plus a learned positional embedding, pre-LayerNorm encoder
+//! A small ViT-like Transformer encoder: each joint's features (its position, or the paper's
+//! rotation vector) are one token, or each limb's joints together one patch token (a linear
+//! embedding, shared or per token) plus a learned positional embedding, pre-LayerNorm encoder
 //! blocks (multi-head self-attention + GELU feed-forward), then mean pooling over tokens or the
 //! flattened tokens, and a linear head. Optional
 //! spectral normalisation (one power iteration per forward, as in Miyato et al.) bounds each
@@ -32,6 +33,50 @@ pub struct NetworkConfig {
     /// What each joint's token carries (default: its position). `IkModel::load` reads a
     /// checkpoint from before the option as the paper's rotation vector.
     pub tokens: Tokens,
+    /// Which joints share a token: `joint` (one token per joint, the default) or `limb`.
+    #[serde(skip_serializing_if = "Patches::is_joint")]
+    pub patches: Patches,
+}
+
+/// How the joints' features are cut into tokens, as ViT cuts an image into patches.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Patches {
+    /// One token per body joint: 22 tokens.
+    #[default]
+    Joint,
+    /// One token per limb: each leg (hip, knee, ankle, foot), the spine with the neck and
+    /// head, each arm with its collar (collar, shoulder, elbow, wrist). 5 tokens: a quarter
+    /// of the encoder's arithmetic, and a limb's joints meet in its token's embedding
+    /// instead of through attention. The pelvis is left out: its position is the origin
+    /// and its rotation the canonical root, the same in every pose.
+    Limb,
+}
+
+impl Patches {
+    fn is_joint(&self) -> bool {
+        *self == Patches::Joint
+    }
+
+    /// The body joints of each token, in order.
+    pub fn groups(self) -> Vec<Vec<usize>> {
+        use crate::human::skeleton::joint::*;
+        match self {
+            Patches::Joint => (0..NUM_BODY_JOINTS).map(|j| vec![j]).collect(),
+            Patches::Limb => vec![
+                vec![L_HIP, L_KNEE, L_ANKLE, L_FOOT],
+                vec![R_HIP, R_KNEE, R_ANKLE, R_FOOT],
+                vec![SPINE1, SPINE2, SPINE3, NECK, HEAD],
+                vec![L_COLLAR, L_SHOULDER, L_ELBOW, L_WRIST],
+                vec![R_COLLAR, R_SHOULDER, R_ELBOW, R_WRIST],
+            ],
+        }
+    }
+
+    /// Joint slots per token: the largest group (smaller groups leave their last slots zero).
+    pub fn slots(self) -> usize {
+        self.groups().iter().map(Vec::len).max().unwrap_or(1)
+    }
 }
 
 /// The features of a joint's token.
@@ -90,14 +135,25 @@ impl Default for NetworkConfig {
             embedding: Embedding::PerJoint,
             pooling: Pooling::Flatten,
             tokens: Tokens::Position,
+            patches: Patches::Joint,
         }
     }
 }
 
 impl NetworkConfig {
-    /// Features per token: 3 per rotation vector or position.
-    pub fn token_features(&self) -> i64 {
+    /// Features per joint: 3 per rotation vector or position.
+    pub fn joint_features(&self) -> i64 {
         3 * (self.tokens.has_rotation() as i64 + self.tokens.has_position() as i64)
+    }
+
+    /// Features per token: a joint's for each of the patch's slots.
+    pub fn token_features(&self) -> i64 {
+        self.joint_features() * self.patches.slots() as i64
+    }
+
+    /// Tokens per pose.
+    pub fn num_tokens(&self) -> i64 {
+        self.patches.groups().len() as i64
     }
 }
 
@@ -221,15 +277,20 @@ pub(crate) struct NetworkWeights {
     pub heads: usize,
     pub num_dofs: usize,
     pub pooling: Pooling,
-    /// Features per token (3, or 6 with the joint positions).
+    /// Features per token: `joint_features` per slot of a patch.
     pub token_features: usize,
+    /// Features per joint (3, or 6 with both rotation and position).
+    pub joint_features: usize,
+    /// The body joints of each token ([`Patches::groups`]); a token's slots past its group
+    /// are zero.
+    pub groups: Vec<Vec<usize>>,
     /// Rest offsets `[22, 3]` of the skeleton whose joint positions the tokens carry.
     pub fk_offsets: Option<Vec<f32>>,
     pub tokens: Tokens,
-    /// Per-joint embedding `[22, F, d]`, or `None` for the shared `embed`.
+    /// Per-token embedding `[T, F, d]`, or `None` for the shared `embed`.
     pub joint_embed: Option<Vec<f32>>,
     pub embed: LinearWeights,
-    /// `[22, d]`.
+    /// `[T, d]`.
     pub pos: Vec<f32>,
     pub blocks: Vec<BlockWeights>,
     pub ln: LayerNormWeights,
@@ -292,8 +353,12 @@ impl Block {
 #[derive(Debug)]
 pub struct IkNetwork {
     embed: Linear,
-    /// `[22, F, d]` per-joint embedding (replaces `embed` when set).
+    /// `[T, F, d]` per-token embedding (replaces `embed` when set).
     joint_embed: Option<Tensor>,
+    /// With patches other than one per joint: for each token slot, the joint it reads
+    /// (`[T * slots]`; 22, a row of zeros, for an empty slot).
+    patch_index: Option<Tensor>,
+    patches: Patches,
     /// Body rest offsets `[22, 3]` (calibrated, times alpha; not trained) when the tokens carry
     /// joint positions.
     fk_offsets: Option<Tensor>,
@@ -311,6 +376,7 @@ impl IkNetwork {
         let d = cfg.d_model;
         let sn = cfg.spectral_norm;
         let f = cfg.token_features();
+        let nt = cfg.num_tokens();
         let blocks = (0..cfg.layers)
             .map(|i| Block::new(p / format!("block{i}"), cfg))
             .collect();
@@ -319,7 +385,7 @@ impl IkNetwork {
             joint_embed: (cfg.embedding == Embedding::PerJoint).then(|| {
                 p.var(
                     "joint_embed",
-                    &[NUM_BODY_JOINTS as i64, f, d],
+                    &[nt, f, d],
                     nn::Init::Randn {
                         mean: 0.0,
                         stdev: 1.0 / (f as f64).sqrt(),
@@ -334,11 +400,23 @@ impl IkNetwork {
                 )
                 .set_requires_grad(false)
             }),
+            patch_index: (cfg.patches != Patches::Joint).then(|| {
+                let slots = cfg.patches.slots();
+                let idx: Vec<i64> = cfg
+                    .patches
+                    .groups()
+                    .iter()
+                    .flat_map(|g| (0..slots).map(|s| g.get(s).map_or(NUM_BODY_JOINTS, |&j| j)))
+                    .map(|j| j as i64)
+                    .collect();
+                Tensor::from_slice(&idx).to_device(p.device())
+            }),
+            patches: cfg.patches,
             tokens: cfg.tokens,
             pooling: cfg.pooling,
             pos: p.var(
                 "pos",
-                &[NUM_BODY_JOINTS as i64, d],
+                &[nt, d],
                 nn::Init::Randn {
                     mean: 0.0,
                     stdev: 0.02,
@@ -350,7 +428,7 @@ impl IkNetwork {
                 p / "head",
                 match cfg.pooling {
                     Pooling::Mean => d,
-                    Pooling::Flatten => d * NUM_BODY_JOINTS as i64,
+                    Pooling::Flatten => d * nt,
                 },
                 num_dofs as i64,
                 sn,
@@ -376,8 +454,24 @@ impl IkNetwork {
         }
     }
 
-    /// The tokens' features `[B, 22, F]`: the pose and/or the joint positions.
+    /// The tokens' features `[B, T, F]`: the pose and/or the joint positions, per joint or
+    /// gathered into patches.
     fn token_input(&self, pose: &Tensor) -> Tensor {
+        let x = self.joint_input(pose);
+        match &self.patch_index {
+            None => x,
+            Some(idx) => {
+                let (b, _, f) = x.size3().unwrap_or((0, 0, 0));
+                let zero = Tensor::zeros([b, 1, f], (x.kind(), x.device()));
+                Tensor::cat(&[x, zero], 1)
+                    .index_select(1, idx)
+                    .view([b, self.pos.size()[0], -1])
+            }
+        }
+    }
+
+    /// Each joint's features `[B, 22, F]`: the pose and/or the joint positions.
+    fn joint_input(&self, pose: &Tensor) -> Tensor {
         match &self.fk_offsets {
             None => pose.shallow_clone(),
             // Constant inputs to the network: no gradient flows into the pose.
@@ -435,12 +529,16 @@ impl IkNetwork {
     /// The weights as the eval-mode forward uses them, copied out for the CPU inference path.
     pub(crate) fn export(&self) -> NetworkWeights {
         let d = self.pos.size()[1];
+        let token_features = self.embed.ws.size()[1] as usize;
+        let slots = self.patches.slots();
         NetworkWeights {
             d_model: d as usize,
             heads: self.blocks.first().map_or(1, |b| b.heads as usize),
             num_dofs: self.num_dofs as usize,
             pooling: self.pooling,
-            token_features: self.embed.ws.size()[1] as usize,
+            token_features,
+            joint_features: token_features / slots,
+            groups: self.patches.groups(),
             fk_offsets: self.fk_offsets.as_ref().map(to_vec),
             tokens: self.tokens,
             joint_embed: self.joint_embed.as_ref().map(to_vec),
@@ -477,4 +575,35 @@ pub fn num_parameters(vs: &nn::VarStore) -> i64 {
         .iter()
         .map(|t| t.numel() as i64)
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each patching reads every body joint but the constant pelvis once, whatever its slots.
+    #[test]
+    fn patches_cover_the_body_once() {
+        for (p, tokens, slots) in [(Patches::Joint, 22, 1), (Patches::Limb, 5, 5)] {
+            let groups = p.groups();
+            assert_eq!((groups.len(), p.slots()), (tokens, slots), "{p:?}");
+            let mut seen: Vec<usize> = groups.concat();
+            seen.sort_unstable();
+            let first = if p == Patches::Joint { 0 } else { 1 };
+            assert_eq!(seen, (first..NUM_BODY_JOINTS).collect::<Vec<_>>(), "{p:?}");
+        }
+        let limb = NetworkConfig {
+            patches: Patches::Limb,
+            ..NetworkConfig::default()
+        };
+        assert_eq!((limb.num_tokens(), limb.token_features()), (5, 15));
+        // The default serialises without the key: cached networks keep their keys.
+        let json = serde_json::to_string(&NetworkConfig::default()).unwrap_or_default();
+        assert!(!json.contains("patches"), "{json}");
+        assert!(
+            serde_json::to_string(&limb)
+                .unwrap_or_default()
+                .contains("\"limb\"")
+        );
+    }
 }

@@ -14,7 +14,7 @@
 //! partial vector at a row's end (56 = 3.5 x 16) LLVM kept the tiles as scalars spilled to the
 //! stack, 3-10x slower in the versions tried (`perf annotate`).
 
-use super::{CHUNK, IkInference, Isa, T, V, ZERO, add, body_positions, exp, fma, gelu};
+use super::{CHUNK, IkInference, Isa, T, V, ZERO, add, exp, fma, gelu};
 use crate::ik::network::{
     BlockWeights, LAYER_NORM_EPS, LayerNormWeights, LinearWeights, NetworkWeights, Pooling,
 };
@@ -155,37 +155,32 @@ impl IkInference {
     fn one_impl<const TB: usize>(&self, pose: &[f32], out: &mut [f32]) {
         let w = &self.w;
         let packed = self.packed.get_or_init(|| Packed::new(w));
-        let (d, f) = (w.d_model, w.token_features);
+        let (d, f, nt) = (w.d_model, w.token_features, w.groups.len());
         let (sd, sq, sf) = (padded(d), padded(3 * d), padded(self.ffn));
         let mut b = Buffers {
-            pose: vec![0.0; T * f],
-            x: vec![0.0; T * sd],
-            h: vec![0.0; T * sd],
-            qkv: vec![0.0; T * sq],
-            att: vec![0.0; T * sd],
-            ff: vec![0.0; T * sf],
+            pose: vec![0.0; nt * f],
+            x: vec![0.0; nt * sd],
+            h: vec![0.0; nt * sd],
+            qkv: vec![0.0; nt * sq],
+            att: vec![0.0; nt * sd],
+            ff: vec![0.0; nt * sf],
             flat: vec![0.0; packed.head.inp],
-            kt: vec![0.0; d / w.heads * T],
+            kt: vec![0.0; d / w.heads * nt],
             o: vec![0.0; d / w.heads],
             out: vec![0.0; packed.head.stride()],
             sd,
             sq,
             sf,
         };
-        let rot = w.tokens.has_rotation();
-        if rot {
-            for t in 0..T {
-                b.pose[t * f..t * f + 3].copy_from_slice(&pose[t * 3..t * 3 + 3]);
-            }
-        }
-        if let Some(off) = &w.fk_offsets {
-            let at = if rot { 3 } else { 0 };
-            for (t, x) in body_positions(pose, off).iter().enumerate() {
-                b.pose[t * f + at..t * f + at + 3].copy_from_slice(x);
+        let (joints, jf) = (self.joint_features(pose), w.joint_features);
+        for (t, g) in w.groups.iter().enumerate() {
+            for (slot, &j) in g.iter().enumerate() {
+                let at = t * f + slot * jf;
+                b.pose[at..at + jf].copy_from_slice(&joints[j][..jf]);
             }
         }
         // Token embedding plus the positional embedding (a few thousand flops: plain loops).
-        for t in 0..T {
+        for t in 0..nt {
             let xt = &mut b.x[t * sd..t * sd + d];
             xt.copy_from_slice(&w.pos[t * d..(t + 1) * d]);
             let feats = &b.pose[t * f..(t + 1) * f];
@@ -217,17 +212,17 @@ impl IkInference {
         layer_norm_one(&b.x, &w.ln, d, sd, &mut b.h);
         match w.pooling {
             Pooling::Flatten => {
-                for t in 0..T {
+                for t in 0..nt {
                     b.flat[t * d..(t + 1) * d].copy_from_slice(&b.h[t * sd..t * sd + d]);
                 }
             }
             Pooling::Mean => {
                 for c in 0..d {
                     let mut acc = 0.0;
-                    for t in 0..T {
+                    for t in 0..nt {
                         acc += b.h[t * sd + c];
                     }
-                    b.flat[c] = acc / T as f32;
+                    b.flat[c] = acc / nt as f32;
                 }
             }
         }
@@ -245,28 +240,30 @@ impl IkInference {
     ) {
         let [qkv_w, out_w, ff1_w, ff2_w] = lin;
         let d = self.w.d_model;
+        let nt = self.w.groups.len();
         let heads = self.w.heads;
         let dh = d / heads;
         let scale = 1.0 / (dh as f32).sqrt();
         let (sd, sq, sf) = (b.sd, b.sq, b.sf);
         layer_norm_one(&b.x, &blk.ln1, d, sd, &mut b.h);
-        linear_one::<TB>(&b.h, sd, T, qkv_w, &mut b.qkv, false);
+        linear_one::<TB>(&b.h, sd, nt, qkv_w, &mut b.qkv, false);
         let (qkv, kt, o) = (&b.qkv, &mut b.kt, &mut b.o);
         // A head's keys transposed, `[feature][token]`: the scores of a query against all
         // keys are then one vector chain over the features.
-        let mut s = [0.0f32; T];
+        let mut s_all = [0.0f32; T];
+        let s = &mut s_all[..nt];
         for hd in 0..heads {
             let (qo, ko, vo) = (hd * dh, d + hd * dh, 2 * d + hd * dh);
-            for j in 0..T {
+            for j in 0..nt {
                 for c in 0..dh {
-                    kt[c * T + j] = qkv[j * sq + ko + c];
+                    kt[c * nt + j] = qkv[j * sq + ko + c];
                 }
             }
-            for i in 0..T {
+            for i in 0..nt {
                 s.fill(0.0);
                 let qi = &qkv[i * sq + qo..i * sq + qo + dh];
                 for (c, &q) in qi.iter().enumerate() {
-                    for (sj, &k) in s.iter_mut().zip(&kt[c * T..(c + 1) * T]) {
+                    for (sj, &k) in s.iter_mut().zip(&kt[c * nt..(c + 1) * nt]) {
                         *sj = q.mul_add(k, *sj);
                     }
                 }
@@ -278,7 +275,7 @@ impl IkInference {
                     *sj = exp((*sj - m) * scale);
                 }
                 let mut sum = 0.0f32;
-                for &sj in &s {
+                for &sj in s.iter() {
                     sum += sj;
                 }
                 let inv = 1.0 / sum;
@@ -298,13 +295,13 @@ impl IkInference {
             }
         }
         // x += att W_out + b_out.
-        linear_one::<TB>(&b.att, sd, T, out_w, &mut b.x, true);
+        linear_one::<TB>(&b.att, sd, nt, out_w, &mut b.x, true);
         layer_norm_one(&b.x, &blk.ln2, d, sd, &mut b.h);
-        linear_one::<TB>(&b.h, sd, T, ff1_w, &mut b.ff, false);
+        linear_one::<TB>(&b.h, sd, nt, ff1_w, &mut b.ff, false);
         for v in b.ff.iter_mut() {
             *v = gelu(*v);
         }
-        linear_one::<TB>(&b.ff, sf, T, ff2_w, &mut b.x, true);
+        linear_one::<TB>(&b.ff, sf, nt, ff2_w, &mut b.x, true);
     }
 }
 
