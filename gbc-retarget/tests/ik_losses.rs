@@ -411,11 +411,7 @@ fn cpu_inference_matches_the_tch_forward() {
             patches: Patches::Joint,
         },
         NetworkConfig {
-            tokens: Tokens::Position,
-            ..NetworkConfig::default()
-        },
-        NetworkConfig {
-            patches: Patches::Limb,
+            patches: Patches::Joint,
             ..NetworkConfig::default()
         },
         NetworkConfig {
@@ -520,10 +516,11 @@ fn cpu_inference_is_deterministic_across_threads_and_batches() {
 }
 
 /// A checkpoint saved before `network.tokens` existed (its config has no such key) loads as
-/// the paper's rotation-vector tokens it was trained with, and predicts what it did.
+/// the paper's rotation-vector tokens it was trained with, and predicts what it did; one from
+/// before `network.patches` as a token per joint.
 #[test]
 fn checkpoint_without_tokens_loads_as_rotation_tokens() {
-    use gbc_retarget::ik::network::Tokens;
+    use gbc_retarget::ik::network::{Patches, Tokens};
     let r = robot("h1_2");
     // Before `tokens`: no key (rotation vectors), or commit 1477130's `input_positions`.
     for (tokens, old_key) in [
@@ -533,6 +530,7 @@ fn checkpoint_without_tokens_loads_as_rotation_tokens() {
     ] {
         let mut cfg = IkConfig::default();
         cfg.network.tokens = tokens;
+        cfg.network.patches = Patches::Joint;
         let model = IkModel::new(&r, quick_cal(&r), cfg);
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("old.safetensors");
@@ -546,6 +544,7 @@ fn checkpoint_without_tokens_loads_as_rotation_tokens() {
         assert!(config["network"]["tokens"].is_string());
         let net = config["network"].as_object_mut().unwrap();
         net.remove("tokens");
+        assert_eq!(net.remove("patches"), Some("joint".into()));
         if let Some(b) = old_key {
             net.insert("input_positions".into(), b.into());
         }
@@ -558,6 +557,7 @@ fn checkpoint_without_tokens_loads_as_rotation_tokens() {
 
         let back = IkModel::load(&path, &r).unwrap();
         assert_eq!(back.config.network.tokens, tokens, "{old_key:?}");
+        assert_eq!(back.config.network.patches, Patches::Joint);
         tch::manual_seed(8);
         let pose = Tensor::randn([5, 22, 3], (Kind::Float, Device::Cpu)) * 0.4;
         let d = (model.predict(&pose) - back.predict(&pose))

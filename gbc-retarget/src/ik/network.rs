@@ -33,8 +33,8 @@ pub struct NetworkConfig {
     /// What each joint's token carries (default: its position). `IkModel::load` reads a
     /// checkpoint from before the option as the paper's rotation vector.
     pub tokens: Tokens,
-    /// Which joints share a token: `joint` (one token per joint, the default) or `limb`.
-    #[serde(skip_serializing_if = "Patches::is_joint")]
+    /// Which joints share a token: `limb` (one token per limb, the default) or `joint`.
+    /// `IkModel::load` reads a checkpoint from before the option as `joint`.
     pub patches: Patches,
 }
 
@@ -42,22 +42,19 @@ pub struct NetworkConfig {
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum Patches {
-    /// One token per body joint: 22 tokens.
-    #[default]
+    /// One token per body joint: 22 tokens (the paper).
     Joint,
-    /// One token per limb: each leg (hip, knee, ankle, foot), the spine with the neck and
-    /// head, each arm with its collar (collar, shoulder, elbow, wrist). 5 tokens: a quarter
-    /// of the encoder's arithmetic, and a limb's joints meet in its token's embedding
-    /// instead of through attention. The pelvis is left out: its position is the origin
-    /// and its rotation the canonical root, the same in every pose.
+    /// One token per limb (the default): each leg (hip, knee, ankle, foot), the spine with
+    /// the neck and head, each arm with its collar (collar, shoulder, elbow, wrist). The
+    /// pelvis is left out: its position is the origin and its rotation the canonical root,
+    /// the same in every pose. 5 tokens instead of 22: H1-2 infers 5.5x the frames per
+    /// second and trains a step 2.4x faster; at twice the steps it fits as the joint tokens
+    /// do (docs/experiments.md).
+    #[default]
     Limb,
 }
 
 impl Patches {
-    fn is_joint(&self) -> bool {
-        *self == Patches::Joint
-    }
-
     /// The body joints of each token, in order.
     pub fn groups(self) -> Vec<Vec<usize>> {
         use crate::human::skeleton::joint::*;
@@ -121,8 +118,8 @@ pub enum Pooling {
 }
 
 impl Default for NetworkConfig {
-    /// d_model 56, 2 layers, 4 heads, FFN 2x, per-joint embedding and a flattened readout:
-    /// 90 k parameters. Measured on the held-out library clips after 3,000 steps (docs/
+    /// d_model 56, 2 layers, 4 heads, FFN 2x, a per-token embedding of limb patches and a
+    /// flattened readout: 65 k parameters (90 k with a token per joint). Measured on the held-out library clips after 3,000 steps (docs/
     /// experiments.md), the flattened readout is what generalises: 0.043 m mean error here,
     /// 0.049 at d_model 64 / FFN 3x (127 k), 0.084 with the paper's mean pooling.
     fn default() -> Self {
@@ -135,7 +132,7 @@ impl Default for NetworkConfig {
             embedding: Embedding::PerJoint,
             pooling: Pooling::Flatten,
             tokens: Tokens::Position,
-            patches: Patches::Joint,
+            patches: Patches::Limb,
         }
     }
 }
@@ -592,18 +589,13 @@ mod tests {
             let first = if p == Patches::Joint { 0 } else { 1 };
             assert_eq!(seen, (first..NUM_BODY_JOINTS).collect::<Vec<_>>(), "{p:?}");
         }
-        let limb = NetworkConfig {
-            patches: Patches::Limb,
-            ..NetworkConfig::default()
-        };
+        let limb = NetworkConfig::default();
+        assert_eq!(limb.patches, Patches::Limb);
         assert_eq!((limb.num_tokens(), limb.token_features()), (5, 15));
-        // The default serialises without the key: cached networks keep their keys.
-        let json = serde_json::to_string(&NetworkConfig::default()).unwrap_or_default();
-        assert!(!json.contains("patches"), "{json}");
-        assert!(
-            serde_json::to_string(&limb)
-                .unwrap_or_default()
-                .contains("\"limb\"")
-        );
+        let joint = NetworkConfig {
+            patches: Patches::Joint,
+            ..limb
+        };
+        assert_eq!((joint.num_tokens(), joint.token_features()), (22, 3));
     }
 }

@@ -104,10 +104,11 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            // With the arms over their range of motion, 6,000 steps reach the goal on the
-            // held-out library clips (H1-2 0.027 / 0.019 m) in ~15-23 minutes on one thread of
-            // a Zen 5, 52 on a Zen 1 EPYC (38 with two shards on two threads).
-            steps: 6000,
+            // Limb patches (the default network) fit at 12,000 steps what a token per joint
+            // fits at 6,000 (H1-2: validation 0.049 against 0.053 m, held-out library 0.024 /
+            // 0.011, CMU 0.042 / 0.034), each step 2.4x cheaper: 38 minutes on one thread of
+            // a Zen 1 EPYC beside another training, against 45 for the 6,000 joint steps.
+            steps: 12000,
             // 512 against 256 (H1-2, docs/experiments.md): validation 0.058 -> 0.057 m, the
             // CMU clip 0.042 / 0.037 -> 0.038 / 0.030, for 1.35x the training time; 9,000
             // steps of 256 were no better than 6,000.
@@ -421,6 +422,8 @@ impl IkModel {
                 "rotation"
             };
             net.entry("tokens").or_insert_with(|| old.into());
+            // Before `network.patches`: a token per joint.
+            net.entry("patches").or_insert_with(|| "joint".into());
         }
         let config: IkConfig =
             serde_json::from_value(config).map_err(|e| bad("metadata.config", e.to_string()))?;
