@@ -47,9 +47,9 @@ pub enum Patches {
     /// One token per limb (the default): each leg (hip, knee, ankle, foot), the spine with
     /// the neck and head, each arm with its collar (collar, shoulder, elbow, wrist). The
     /// pelvis is left out: its position is the origin and its rotation the canonical root,
-    /// the same in every pose. 5 tokens instead of 22: H1-2 infers 5.5x the frames per
-    /// second and trains a step 2.4x faster; at twice the steps it fits as the joint tokens
-    /// do (docs/experiments.md).
+    /// the same in every pose. 5 tokens instead of 22: 3.6-5.5x the frames per second on a
+    /// Zen 1 EPYC, each training step 2.4x cheaper; at twice the steps the fit is as good
+    /// (H1-2) or better (G1) than with a token per joint (docs/experiments.md).
     #[default]
     Limb,
 }
@@ -119,9 +119,10 @@ pub enum Pooling {
 
 impl Default for NetworkConfig {
     /// d_model 56, 2 layers, 4 heads, FFN 2x, a per-token embedding of limb patches and a
-    /// flattened readout: 65 k parameters (90 k with a token per joint). Measured on the held-out library clips after 3,000 steps (docs/
-    /// experiments.md), the flattened readout is what generalises: 0.043 m mean error here,
-    /// 0.049 at d_model 64 / FFN 3x (127 k), 0.084 with the paper's mean pooling.
+    /// flattened readout: 65 k parameters (90 k with a token per joint). Measured with a
+    /// token per joint on the held-out library clips after 3,000 steps (docs/experiments.md),
+    /// the flattened readout is what generalises: 0.043 m mean error, 0.049 at d_model 64 /
+    /// FFN 3x (127 k), 0.084 with the paper's mean pooling.
     fn default() -> Self {
         Self {
             d_model: 56,
