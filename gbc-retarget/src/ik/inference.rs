@@ -2,16 +2,16 @@
 //! [`crate::ik::train::IkModel::predict`] runs for batches (dataset conversion, evaluation);
 //! single poses (streaming) take [`IkInference::forward_one`] (the module `single`).
 //!
-//! Why not libtorch: the network is 22 tokens (5 with limb patches) of width 56, so each of its ~20 operators per
-//! layer is a few microseconds of arithmetic behind the same order of dispatch, allocation and
-//! memory traffic (measured: 11-16 k frames/s through tch, a third of that in MKL's sgemm).
-//! Here a chunk of [`CHUNK`] poses goes through the whole network at once with one pose per
-//! vector lane, in buffers that stay in L2: matrix products in register tiles, attention,
-//! LayerNorm and GELU as loops over whole vectors, compiled for AVX-512 and for AVX2 + FMA and
-//! picked at run time; the chunks run in parallel on rayon's threads. A general-purpose GEMM
-//! was the first try: the `gemm` crate ran these shapes (K = 56) at AVX2 speed, and the
-//! attention and element-wise work between the products, at widths of 14, 22 and 56, did not
-//! vectorise along the rows.
+//! Why not libtorch: the network is 5 limb tokens (22 with a token per joint) of width 56, so
+//! each of its ~20 operators per layer is a few microseconds of arithmetic behind the same
+//! order of dispatch, allocation and memory traffic (measured: 11-16 k frames/s through tch,
+//! a third of that in MKL's sgemm). Here a chunk of [`CHUNK`] poses goes through the whole
+//! network at once with one pose per vector lane, in buffers that stay in L2: matrix products
+//! in register tiles, attention, LayerNorm and GELU as loops over whole vectors, compiled for
+//! AVX-512 and for AVX2 + FMA and picked at run time; the chunks run in parallel on rayon's
+//! threads. A general-purpose GEMM was the first try: the `gemm` crate ran these shapes
+//! (K = 56) at AVX2 speed, and the attention and element-wise work between the products, at
+//! widths of 14, 22 and 56, did not vectorise along the rows.
 //!
 //! Results match the tch forward to float rounding (tested) and are the same bits for a pose
 //! whatever the thread count, the batch it is in and its place there: each lane's arithmetic
@@ -30,8 +30,8 @@ use crate::ik::network::{
 const T: usize = NUM_BODY_JOINTS;
 /// Poses per chunk, one per vector lane: a chunk's activations are `[token][feature]` arrays of
 /// `CHUNK`-wide vectors, so every operation of the network is an operation on whole vectors
-/// whatever its widths (22 or 5 tokens, 14 per head, 27 DoF), and each pose's arithmetic is the same
-/// wherever it sits in a batch.
+/// whatever its widths (5 or 22 tokens, 14 per head, 27 DoF), and each pose's arithmetic is
+/// the same wherever it sits in a batch.
 pub const CHUNK: usize = 16;
 type V = [f32; CHUNK];
 /// Chunks of up to this many poses go pose by pose through [`IkInference::forward_one`] (the
@@ -751,59 +751,17 @@ mod tests {
     /// takes the one-pose path for small batches, agrees with itself across batch sizes.
     #[test]
     fn one_pose_gives_the_bits_of_the_chunk() {
+        // Short names, so that each case stays one line.
         use Patches::{Joint, Limb};
+        use Pooling::{Flatten, Mean};
+        use Tokens::{Position as Pos, Rotation as Rot, RotationPosition as Both};
         for (d, heads, ffn, dof, pooling, tokens, shared, patches) in [
-            (
-                56,
-                4,
-                112,
-                27,
-                Pooling::Flatten,
-                Tokens::Position,
-                false,
-                Joint,
-            ),
-            (
-                56,
-                4,
-                112,
-                27,
-                Pooling::Flatten,
-                Tokens::Rotation,
-                false,
-                Joint,
-            ),
-            (
-                20,
-                2,
-                36,
-                5,
-                Pooling::Mean,
-                Tokens::RotationPosition,
-                false,
-                Joint,
-            ),
-            (24, 4, 40, 13, Pooling::Mean, Tokens::Rotation, true, Joint),
-            (
-                56,
-                4,
-                112,
-                27,
-                Pooling::Flatten,
-                Tokens::Position,
-                false,
-                Limb,
-            ),
-            (
-                20,
-                2,
-                36,
-                5,
-                Pooling::Mean,
-                Tokens::RotationPosition,
-                true,
-                Limb,
-            ),
+            (56, 4, 112, 27, Flatten, Pos, false, Joint),
+            (56, 4, 112, 27, Flatten, Rot, false, Joint),
+            (20, 2, 36, 5, Mean, Both, false, Joint),
+            (24, 4, 40, 13, Mean, Rot, true, Joint),
+            (56, 4, 112, 27, Flatten, Pos, false, Limb),
+            (20, 2, 36, 5, Mean, Both, true, Limb),
         ] {
             let mut ik = random_weights(d, heads, ffn, dof, pooling, tokens, patches);
             if shared {
