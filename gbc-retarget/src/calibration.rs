@@ -88,6 +88,14 @@ impl Calibration {
         Tensor::from_slice(&flat).view([-1, 3])
     }
 
+    /// The calibrated skeleton (its rest offsets; before `alpha`).
+    pub fn skeleton(&self) -> crate::human::skeleton::HumanSkeleton {
+        crate::human::skeleton::HumanSkeleton {
+            offsets: std::array::from_fn(|j| glam::DVec3::from_array(self.offsets[j])),
+            ..Default::default()
+        }
+    }
+
     /// The fitted skeleton parameters (before `alpha`; without the per-axis stretches).
     pub fn params(&self) -> SkeletonParams {
         let mut scales = [1.0; NUM_SEGMENTS];

@@ -19,10 +19,10 @@ use tch::{Kind, Tensor};
 use crate::calibration::{MappingIndex, canonical_root};
 use crate::convert::dof_limits;
 use crate::error::{Result, RetargetError};
-use crate::human::fk::forward_kinematics_quat;
 use crate::human::frames::{SMPL_TO_WORLD, axis_angle_to_quat};
+use crate::human::skeleton::HumanSkeleton;
 use crate::human::skeleton::NUM_BODY_JOINTS;
-use crate::human::skeleton::{HumanSkeleton, NUM_JOINTS};
+use crate::ik::dataset::frame_targets;
 use crate::ik::inference::IkInference;
 use crate::ik::refine::{RefineConfig, Refiner};
 use crate::ik::train::IkModel;
@@ -82,10 +82,7 @@ impl<'a> Streamer<'a> {
             model,
             net,
             map,
-            skeleton: HumanSkeleton {
-                offsets: std::array::from_fn(|j| DVec3::from_array(model.calibration.offsets[j])),
-                ..HumanSkeleton::default()
-            },
+            skeleton: model.calibration.skeleton(),
             refiner,
             lower,
             upper,
@@ -166,26 +163,12 @@ impl<'a> Streamer<'a> {
         Ok(out)
     }
 
-    /// The calibrated human joints of the mapping table `[1, P, 3]` for the pose in `input`,
-    /// as `ik::dataset::targets` computes them (pelvis-relative, times `alpha`), by the f64 FK
-    /// on the CPU: one frame through libtorch's FK took ~0.8 ms of op dispatch.
+    /// The calibrated human joints of the mapping table `[1, P, 3]` for the pose in `input`
+    /// ([`frame_targets`], as `ik::dataset::targets` computes them for a batch).
     fn targets(&self) -> Tensor {
-        let mut local = [DQuat::IDENTITY; NUM_JOINTS];
-        for (j, l) in local.iter_mut().enumerate().take(NUM_BODY_JOINTS) {
-            let v = &self.input[3 * j..3 * j + 3];
-            *l = axis_angle_to_quat(DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64));
-        }
-        let fk = forward_kinematics_quat(&self.skeleton, &local, DVec3::ZERO);
+        let mut t = vec![0.0f32; 3 * self.map.human.len()];
         let alpha = self.model.calibration.alpha;
-        let t: Vec<f32> = self
-            .map
-            .human
-            .iter()
-            .flat_map(|&h| {
-                let p = (fk.positions[h] - fk.positions[0]) * alpha;
-                [p.x as f32, p.y as f32, p.z as f32]
-            })
-            .collect();
+        frame_targets(&self.input, &self.skeleton, alpha, &self.map, &mut t);
         Tensor::from_slice(&t).view([1, -1, 3])
     }
 

@@ -478,6 +478,18 @@ fn position_tokens_are_the_calibrated_targets() {
     let got = pos.index_select(1, &Tensor::from_slice(&idx));
     let d = (&got - &want).abs().max().double_value(&[]);
     assert!(d < 1e-5, "positions vs targets: {d}");
+    // The targets (per pose on the CPU) are the batched f64 FK of the calibration, to f32
+    // rounding.
+    let fk = gbc_retarget::calibration::human_pair_positions(
+        &pose.to_kind(Kind::Double),
+        &cal.offsets_tensor(),
+        &map,
+    ) * cal.alpha;
+    let d = (fk.to_kind(Kind::Float) - &want)
+        .abs()
+        .max()
+        .double_value(&[]);
+    assert!(d < 1e-6, "targets vs the tch FK: {d}");
 
     // A config that leaves the tokens out gets the default.
     let mut json = serde_json::to_value(NetworkConfig::default()).unwrap();

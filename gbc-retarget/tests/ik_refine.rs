@@ -158,3 +158,96 @@ fn bad_settings_and_inputs_are_refused_by_name() {
     let e = r.refine(&q, &p).unwrap_err().to_string();
     assert!(e.contains("answer"), "{e}");
 }
+
+/// The step solved block by block over the pairs' chains is the step of the dense normal
+/// equations `(J^T W J + (mu + lambda) I) dq = -(J^T W r + mu (q - q_net))`, and the blocks are
+/// the robot's independent limbs.
+#[test]
+fn block_solve_is_the_dense_gauss_newton_step() {
+    use nalgebra::{DMatrix, DVector};
+    for (name, blocks) in [("h1_2", [5, 5, 13]), ("g1", [6, 6, 17])] {
+        let robot = common::robot(name);
+        let losses = IkLosses::new(&robot, Device::Cpu).unwrap();
+        let cfg = RefineConfig {
+            iterations: 1,
+            proximal: 1e-3,
+            damping: 1e-4,
+        };
+        let r = Refiner::new(&robot, &losses.map, cfg.clone()).unwrap();
+        let sizes = r.block_sizes();
+        let coupled: Vec<usize> = sizes.iter().copied().filter(|&s| s > 1).collect();
+        assert_eq!(coupled, blocks, "{name}: blocks {sizes:?}");
+        assert_eq!(sizes.iter().sum::<usize>(), robot.model.num_dofs());
+        let dof = robot.model.num_dofs();
+        let mut poses = vec![Pose::IDENTITY; robot.model.links.len()];
+        // Answers well inside the limits (the step is clamped after it), targets of another
+        // configuration.
+        let lo: Vec<f64> = robot
+            .model
+            .dofs
+            .iter()
+            .map(|&j| robot.model.joints[j].limits.lower)
+            .collect();
+        let hi: Vec<f64> = robot
+            .model
+            .dofs
+            .iter()
+            .map(|&j| robot.model.joints[j].limits.upper)
+            .collect();
+        let mid = |i: usize, s: f64| lo[i] + (hi[i] - lo[i]) * (0.5 + 0.3 * s);
+        let q: Vec<f64> = (0..dof).map(|i| mid(i, (i as f64 * 1.3).sin())).collect();
+        let q_t: Vec<f64> = (0..dof)
+            .map(|i| mid(i, (i as f64 * 0.7 + 1.0).cos()))
+            .collect();
+        let (target, _) = r.pairs_and_jacobian(&q_t, &mut poses).unwrap();
+        let (x, j) = r.pairs_and_jacobian(&q, &mut poses).unwrap();
+        let sum: f64 = losses.map.weight.iter().sum();
+        let p = x.len();
+        let w = DMatrix::from_fn(3 * p, 3 * p, |a, b| {
+            if a == b {
+                losses.map.weight[a / 3] / sum
+            } else {
+                0.0
+            }
+        });
+        let res = DVector::from_fn(3 * p, |a, _| (x[a / 3] - target[a / 3]).to_array()[a % 3]);
+        let h =
+            j.transpose() * &w * &j + DMatrix::identity(dof, dof) * (cfg.proximal + cfg.damping);
+        let g = j.transpose() * &w * res;
+        let dq = h.cholesky().unwrap().solve(&g);
+        let want: Vec<f64> = (0..dof)
+            .map(|i| (q[i] - dq[i]).clamp(lo[i], hi[i]))
+            .collect();
+
+        let f = |v: &[f64]| {
+            Tensor::from_slice(v)
+                .to_kind(Kind::Float)
+                .view([1, dof as i64])
+        };
+        let tg: Vec<f64> = target.iter().flat_map(|t| t.to_array()).collect();
+        let got = r
+            .refine(
+                &f(&q),
+                &Tensor::from_slice(&tg)
+                    .to_kind(Kind::Float)
+                    .view([1, p as i64, 3]),
+            )
+            .unwrap();
+        let got = common::flat(&got);
+        let moved: f64 = dq.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        assert!(
+            moved > 1e-2,
+            "{name}: the step should move the answer ({moved} rad)"
+        );
+        for i in 0..dof {
+            // The f32 interface rounds the answer and targets: 1e-4 rad of a step of 1e-2+.
+            let d = (got[i] - want[i]).abs();
+            assert!(
+                d < 1e-4,
+                "{name} DoF {i}: {} against the dense {}",
+                got[i],
+                want[i]
+            );
+        }
+    }
+}

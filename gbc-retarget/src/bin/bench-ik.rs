@@ -77,6 +77,8 @@ fn frames_per_s(n: i64, f: impl Fn() -> Result<Tensor>) -> Result<Vec<f64>> {
 }
 
 fn main() -> Result<()> {
+    // libtorch's OpenMP workers otherwise spin against rayon's threads (re-executes once).
+    gbc_core::runtime::ensure_passive_omp();
     gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;

@@ -42,6 +42,8 @@ fn emit(figure: &str, value: f64, unit: &str) {
 }
 
 fn main() -> Result<()> {
+    // libtorch's OpenMP workers otherwise spin against rayon's threads (re-executes once).
+    gbc_core::runtime::ensure_passive_omp();
     gbc_core::runtime::tune_allocator();
     gbc_core::logging::init_logging();
     let mut args = CliArgs::parse(std::env::args().skip(1))?;

@@ -95,6 +95,8 @@ fn read_inputs(input: &str) -> Result<Vec<MotionClip>> {
 }
 
 fn main() -> Result<()> {
+    // libtorch's OpenMP workers otherwise spin against rayon's threads (re-executes once).
+    gbc_core::runtime::ensure_passive_omp();
     gbc_core::runtime::tune_allocator();
     match run() {
         Ok(code) => std::process::exit(code),

@@ -7,8 +7,12 @@
 
 use tch::{Device, Kind, Tensor};
 
-use crate::calibration::{Calibration, MappingIndex, canonical_root, human_pair_positions};
-use crate::human::skeleton::NUM_BODY_JOINTS;
+use glam::{DQuat, DVec3};
+
+use crate::calibration::{Calibration, MappingIndex, canonical_root};
+use crate::human::fk::forward_kinematics_quat;
+use crate::human::frames::axis_angle_to_quat;
+use crate::human::skeleton::{HumanSkeleton, NUM_BODY_JOINTS, NUM_JOINTS};
 use crate::motion::MotionClip;
 
 /// A set of poses `[N, 22, 3]` and targets `[N, P, 3]` (f32).
@@ -202,8 +206,7 @@ pub fn with_trunk_lean(pose: &Tensor, std: f64) -> Tensor {
 /// The local rotations of `joints` (children of the pelvis) turned by one random rotation per
 /// pose about the pelvis's x and z axes, normal with `std` rad on each.
 fn turn_in_pelvis_frame(pose: &Tensor, std: f64, joints: &[usize]) -> Tensor {
-    use crate::human::frames::{axis_angle_to_quat, quat_to_axis_angle};
-    use glam::DVec3;
+    use crate::human::frames::quat_to_axis_angle;
     let n = pose.size()[0];
     let axes = Tensor::from_slice(&[std as f32, 0.0, std as f32]).view([1, 3]);
     let tilt = Tensor::randn([n, 3], (Kind::Float, Device::Cpu)) * axes;
@@ -223,18 +226,67 @@ fn turn_in_pelvis_frame(pose: &Tensor, std: f64, joints: &[usize]) -> Tensor {
     Tensor::from_slice(&flat).view([n, NUM_BODY_JOINTS as i64, 3])
 }
 
-/// Targets `[N, P, 3]` of poses `[N, 22, 3]` under a calibration, in chunks.
+/// Targets `[N, P, 3]` (f32) of poses `[N, 22, 3]` under a calibration: [`frame_targets`]
+/// per pose on rayon's threads (the same bits whatever the thread count). On the CPU rather
+/// than through the batched tch FK: 22 chained libtorch ops per chunk cost the refined
+/// answer more than its Gauss-Newton step (2.5x the time of the whole refinement).
 pub fn targets(pose: &Tensor, cal: &Calibration, map: &MappingIndex) -> Tensor {
-    tch::no_grad(|| {
-        let off = cal.offsets_tensor();
-        let chunks: Vec<Tensor> = pose
-            .to_kind(Kind::Double)
-            .split(4096, 0)
-            .iter()
-            .map(|p| human_pair_positions(p, &off, map) * cal.alpha)
-            .collect();
-        Tensor::cat(&chunks, 0).to_kind(Kind::Float)
-    })
+    use rayon::prelude::*;
+    let n = pose.size()[0];
+    let p = map.human.len();
+    let skel = cal.skeleton();
+    let mut out = vec![0.0f32; n as usize * 3 * p];
+    fn run<T: Copy + Into<f64> + Sync>(
+        flat: &[T],
+        out: &mut [f32],
+        skel: &HumanSkeleton,
+        alpha: f64,
+        map: &MappingIndex,
+    ) {
+        let p = map.human.len().max(1);
+        out.par_chunks_mut(3 * p)
+            .zip(flat.par_chunks(3 * NUM_BODY_JOINTS))
+            .for_each(|(o, q)| frame_targets(q, skel, alpha, map, o));
+    }
+    // Contiguous tensors of their own kind: the conversions cannot fail. An f32 pose is read
+    // as it is (a kind conversion of a whole batch would run on libtorch's threads, which
+    // then spin against rayon's).
+    if pose.kind() == Kind::Double {
+        let flat = Vec::<f64>::try_from(pose.reshape([-1])).expect("f64 pose");
+        run(&flat, &mut out, &skel, cal.alpha, map);
+    } else {
+        let flat = Vec::<f32>::try_from(pose.to_kind(Kind::Float).reshape([-1])).expect("f32 pose");
+        run(&flat, &mut out, &skel, cal.alpha, map);
+    }
+    Tensor::from_slice(&out)
+        .view([n, p as i64, 3])
+        .to_device(pose.device())
+}
+
+/// The calibrated human joints of the mapping table for one body pose (`22 x 3` rotation
+/// vectors, joint 0 the root orientation) into `out` (`P x 3`): pelvis-relative, times
+/// `alpha`, by the f64 FK of `skel` (the hand joints at rest).
+pub fn frame_targets<T: Copy + Into<f64>>(
+    pose: &[T],
+    skel: &HumanSkeleton,
+    alpha: f64,
+    map: &MappingIndex,
+    out: &mut [f32],
+) {
+    let mut local = [DQuat::IDENTITY; NUM_JOINTS];
+    for (j, l) in local.iter_mut().enumerate().take(NUM_BODY_JOINTS) {
+        let v = DVec3::new(
+            pose[3 * j].into(),
+            pose[3 * j + 1].into(),
+            pose[3 * j + 2].into(),
+        );
+        *l = axis_angle_to_quat(v);
+    }
+    let fk = forward_kinematics_quat(skel, &local, DVec3::ZERO);
+    for (o, &h) in out.chunks_exact_mut(3).zip(&map.human) {
+        let x = (fk.positions[h] - fk.positions[0]) * alpha;
+        o.copy_from_slice(&x.as_vec3().to_array());
+    }
 }
 
 /// A pose set of `pose` with its targets.

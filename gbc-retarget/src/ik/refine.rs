@@ -11,16 +11,23 @@
 //!
 //! In plain f64 Rust, one frame at a time on rayon's threads (the same bits whatever the thread
 //! count): the robot FK of `gbc_core`, the analytic Jacobian of the root-relative pair
-//! positions and a Cholesky solve of the normal equations (`nalgebra`), ~20 us a frame. A
-//! first version in libtorch (finite-difference, then analytic Jacobian) ran the refined answer
-//! at 5,800 frames/s against 9,800 here, and a streamed frame at 1.7 ms against 0.30: op
-//! dispatch on 27 x 27 matrices.
+//! positions and a Cholesky solve of the normal equations. The normal equations are built
+//! from the kinematic tree's sparsity: a pair's Jacobian is non-zero only in the DoFs above
+//! it, so `J^T W J` is summed over each pair's chain, and it falls apart into independent
+//! blocks (each leg; the trunk with both arms), each factorised on its own (hand-written:
+//! the blocks' sizes are known only at run time, and `nalgebra`'s dynamic Cholesky allocates
+//! per call). With the targets' FK per pose as well ([`super::dataset::targets`]), the refined
+//! answer costs ~7 us of CPU a frame over the network's, where the dense `69 x 27` product and
+//! the batched tch FK of the targets took ~64 us (H1-2, this Zen 1 EPYC). A first version in
+//! libtorch (finite-difference, then analytic
+//! Jacobian) ran the refined answer at 5,800 frames/s against 9,800 for the dense Rust one,
+//! and a streamed frame at 1.7 ms against 0.30: op dispatch on 27 x 27 matrices.
 
 use gbc_core::kinematics::fk::forward_f64_into;
 use gbc_core::robot::description::Robot;
 use gbc_core::robot::model::{JointKind, Pose, RobotModel};
 use glam::DVec3;
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DMatrix;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
@@ -72,6 +79,90 @@ pub struct Refiner {
     /// Per DoF: child link, axis (child frame), revolute (else prismatic), and which pairs
     /// (and whether the root) lie below it.
     dofs: Vec<DofInfo>,
+    /// The sparsity of the normal equations (see [`Blocks`]).
+    blocks: Blocks,
+}
+
+/// Which DoFs move which pair, and the independent blocks of `J^T W J` that follow from it.
+///
+/// The DoFs are renumbered so that each block is a contiguous range (`order[p]` is the DoF at
+/// position `p`, `pos[i]` the position of DoF `i`); a pair's chain lists the DoFs whose
+/// Jacobian column is non-zero for it, by DoF and by position.
+#[derive(Debug, Clone)]
+struct Blocks {
+    chains: Vec<Vec<(usize, usize)>>,
+    order: Vec<usize>,
+    pos: Vec<usize>,
+    /// `(start, len)` of each block, in positions.
+    ranges: Vec<(usize, usize)>,
+}
+
+impl Blocks {
+    fn new(dofs: &[DofInfo], pairs: usize) -> Self {
+        let n = dofs.len();
+        let chain_of = |k: usize| -> Vec<usize> {
+            (0..n)
+                .filter(|&i| dofs[i].below[k] || dofs[i].root_below)
+                .collect()
+        };
+        // Union-find over the DoFs: two DoFs are coupled when one pair lies below both.
+        let mut parent: Vec<usize> = (0..n).collect();
+        fn find(parent: &mut [usize], mut i: usize) -> usize {
+            while parent[i] != i {
+                parent[i] = parent[parent[i]];
+                i = parent[i];
+            }
+            i
+        }
+        let raw: Vec<Vec<usize>> = (0..pairs).map(chain_of).collect();
+        for c in &raw {
+            for w in c.windows(2) {
+                let (a, b) = (find(&mut parent, w[0]), find(&mut parent, w[1]));
+                parent[a.max(b)] = a.min(b);
+            }
+        }
+        // Blocks in the order of their first DoF, DoFs ascending within each.
+        let roots: Vec<usize> = (0..n).map(|i| find(&mut parent, i)).collect();
+        let mut order = Vec::with_capacity(n);
+        let mut ranges = vec![];
+        for r in 0..n {
+            if roots[r] != r {
+                continue;
+            }
+            let start = order.len();
+            order.extend((0..n).filter(|&i| roots[i] == r));
+            ranges.push((start, order.len() - start));
+        }
+        let mut pos = vec![0; n];
+        for (p, &i) in order.iter().enumerate() {
+            pos[i] = p;
+        }
+        let chains = raw
+            .into_iter()
+            .map(|c| c.into_iter().map(|i| (i, pos[i])).collect())
+            .collect();
+        Blocks {
+            chains,
+            order,
+            pos,
+            ranges,
+        }
+    }
+}
+
+/// Per-thread buffers of [`Refiner::refine_frame`].
+struct Scratch {
+    poses: Vec<Pose>,
+    /// Per DoF: world axis and origin of its joint, and its motion of the root frame
+    /// (linear at the root origin, angular).
+    axes: Vec<(DVec3, DVec3, DVec3, DVec3)>,
+    /// Jacobian columns of one pair, in the order of its chain.
+    cols: Vec<DVec3>,
+    /// Lower triangle of `J^T W J + reg I` (then its Cholesky factor), row-major in positions.
+    h: Vec<f64>,
+    /// Gradient, then the step, in positions.
+    g: Vec<f64>,
+    q: Vec<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -114,7 +205,7 @@ impl Refiner {
             }
             false
         };
-        let dofs = m
+        let dofs: Vec<DofInfo> = m
             .dofs
             .iter()
             .map(|&j| {
@@ -135,6 +226,7 @@ impl Refiner {
                 .map(|&j| f(&m.joints[j].limits).clamp(-1e6, 1e6))
                 .collect::<Vec<_>>()
         };
+        let blocks = Blocks::new(&dofs, map.link.len());
         Ok(Refiner {
             cfg,
             model: m.clone(),
@@ -144,6 +236,7 @@ impl Refiner {
             lower: lim(|l| l.lower),
             upper: lim(|l| l.upper),
             dofs,
+            blocks,
         })
     }
 
@@ -176,10 +269,30 @@ impl Refiner {
             .zip(qn.par_chunks(dof))
             .zip(tg.par_chunks(3 * p))
             .try_for_each_init(
-                || vec![Pose::IDENTITY; self.model.links.len()],
-                |poses, ((o, q), t)| self.refine_frame(q, t, o, poses),
+                || self.scratch(),
+                |s, ((o, q), t)| self.refine_frame(q, t, o, s),
             )?;
         Ok(Tensor::from_slice(&out).view([-1, dof as i64]))
+    }
+
+    /// The sizes of the independent blocks of the normal equations, in the order of their
+    /// first DoF. H1-2: each leg's 5 DoFs above its ankle pitch link, the torso with both
+    /// arms (13), and the ankle rolls and wrist yaws alone (no pair lies below them).
+    pub fn block_sizes(&self) -> Vec<usize> {
+        self.blocks.ranges.iter().map(|r| r.1).collect()
+    }
+
+    fn scratch(&self) -> Scratch {
+        let n = self.dofs.len();
+        let longest = self.blocks.chains.iter().map(Vec::len).max().unwrap_or(0);
+        Scratch {
+            poses: vec![Pose::IDENTITY; self.model.links.len()],
+            axes: vec![(DVec3::ZERO, DVec3::ZERO, DVec3::ZERO, DVec3::ZERO); n],
+            cols: vec![DVec3::ZERO; longest],
+            h: vec![0.0; n * n],
+            g: vec![0.0; n],
+            q: vec![0.0; n],
+        }
     }
 
     /// Root-relative pair positions `[P]` and their Jacobian (`3P x dof`, rows x, y, z per
@@ -232,70 +345,149 @@ impl Refiner {
         q_net: &[f32],
         target: &[f32],
         out: &mut [f32],
-        poses: &mut [Pose],
+        s: &mut Scratch,
     ) -> Result<()> {
-        let dof = self.dofs.len();
-        let clamp = |q: &mut [f64]| {
-            for ((v, lo), hi) in q.iter_mut().zip(&self.lower).zip(&self.upper) {
-                *v = v.clamp(*lo, *hi);
-            }
-        };
+        let n = self.dofs.len();
         let qn: Vec<f64> = q_net.iter().map(|&v| v as f64).collect();
-        let mut q = qn.clone();
-        clamp(&mut q);
+        s.q.clear();
+        s.q.extend(
+            qn.iter()
+                .zip(&self.lower)
+                .zip(&self.upper)
+                .map(|((v, lo), hi)| v.clamp(*lo, *hi)),
+        );
         let reg = self.cfg.proximal + self.cfg.damping;
         for _ in 0..self.cfg.iterations {
-            let (x, j) = self.pairs_and_jacobian(&q, poses)?;
-            // H = J^T W J + reg I, g = J^T W r + proximal (q - q_net).
-            let mut wj = j.clone();
-            let mut r = DVector::zeros(3 * x.len());
-            for (k, xk) in x.iter().enumerate() {
-                let t = DVec3::new(
-                    target[3 * k] as f64,
-                    target[3 * k + 1] as f64,
-                    target[3 * k + 2] as f64,
-                );
-                let d = *xk - t;
-                for (c, v) in [d.x, d.y, d.z].into_iter().enumerate() {
-                    r[3 * k + c] = v;
+            self.normal_equations(target, s)?;
+            // H = J^T W J + reg I, g = J^T W r + proximal (q - q_net), in positions.
+            for p in 0..n {
+                let i = self.blocks.order[p];
+                s.h[p * n + p] += reg;
+                s.g[p] += self.cfg.proximal * (s.q[i] - qn[i]);
+            }
+            for &(start, len) in &self.blocks.ranges {
+                if !cholesky_solve(&mut s.h, &mut s.g, n, start, len) {
+                    return Err(RetargetError::Invalid {
+                        path: "<convert.refine>".into(),
+                        field: "answer".into(),
+                        msg: "the Gauss-Newton matrix is not positive definite (a non-finite \
+                              target or answer)"
+                            .into(),
+                    });
                 }
-                for c in 0..3 {
-                    wj.row_mut(3 * k + c).scale_mut(self.weight[k]);
-                }
             }
-            let mut h = wj.transpose() * &j;
-            let mut g = wj.transpose() * r;
-            for i in 0..dof {
-                h[(i, i)] += reg;
-                g[i] += self.cfg.proximal * (q[i] - qn[i]);
+            for (i, v) in s.q.iter_mut().enumerate() {
+                *v = (*v - s.g[self.blocks.pos[i]]).clamp(self.lower[i], self.upper[i]);
             }
-            let Some(ch) = h.cholesky() else {
-                return Err(RetargetError::Invalid {
-                    path: "<convert.refine>".into(),
-                    field: "answer".into(),
-                    msg: "the Gauss-Newton matrix is not positive definite (a non-finite \
-                          target or answer)"
-                        .into(),
-                });
-            };
-            let dq = ch.solve(&g);
-            for i in 0..dof {
-                q[i] -= dq[i];
-            }
-            clamp(&mut q);
         }
-        if let Some(i) = q.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = s.q.iter().position(|v| !v.is_finite()) {
             return Err(RetargetError::Invalid {
                 path: "<convert.refine>".into(),
                 field: format!("answer[{i}]"),
                 msg: "not finite".into(),
             });
         }
-        for (o, v) in out.iter_mut().zip(&q) {
+        for (o, v) in out.iter_mut().zip(&s.q) {
             *o = *v as f32;
         }
         Ok(())
     }
+
+    /// `J^T W J` (lower triangle) into `s.h` and `J^T W r` into `s.g` at `s.q`, in positions,
+    /// each pair summed over its chain only.
+    fn normal_equations(&self, target: &[f32], s: &mut Scratch) -> Result<()> {
+        let n = self.dofs.len();
+        forward_f64_into(&self.model, None, &s.q, &mut s.poses).map_err(|e| {
+            RetargetError::Invalid {
+                path: self.model.source.clone(),
+                field: "refine FK".into(),
+                msg: e.to_string(),
+            }
+        })?;
+        let (p0, r0) = (s.poses[self.root].translation, s.poses[self.root].rotation);
+        let r0inv = r0.conjugate();
+        for (ax, d) in s.axes.iter_mut().zip(&self.dofs) {
+            let c = &s.poses[d.child];
+            let a = c.rotation * d.axis;
+            let (dp0, w0) = match (d.root_below, d.revolute) {
+                (false, _) => (DVec3::ZERO, DVec3::ZERO),
+                (true, true) => (a.cross(p0 - c.translation), a),
+                (true, false) => (a, DVec3::ZERO),
+            };
+            *ax = (a, c.translation, dp0, w0);
+        }
+        s.h.fill(0.0);
+        s.g.fill(0.0);
+        for (k, chain) in self.blocks.chains.iter().enumerate() {
+            let w = s.poses[self.links[k]].translation;
+            let t = DVec3::new(
+                target[3 * k] as f64,
+                target[3 * k + 1] as f64,
+                target[3 * k + 2] as f64,
+            );
+            let r = r0inv * (w - p0) - t;
+            let wk = self.weight[k];
+            for (c, &(i, _)) in chain.iter().enumerate() {
+                let d = &self.dofs[i];
+                let (a, o, dp0, w0) = s.axes[i];
+                let dp = match (d.below[k], d.revolute) {
+                    (false, _) => DVec3::ZERO,
+                    (true, true) => a.cross(w - o),
+                    (true, false) => a,
+                };
+                s.cols[c] = r0inv * (dp - dp0 - w0.cross(w - p0));
+            }
+            for (c, &(_, pc)) in chain.iter().enumerate() {
+                let col = s.cols[c];
+                s.g[pc] += wk * col.dot(r);
+                for (e, &(_, pe)) in chain.iter().enumerate().take(c + 1) {
+                    let v = wk * col.dot(s.cols[e]);
+                    s.h[pc.max(pe) * n + pc.min(pe)] += v;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Solves `H x = g` in place for the block `start..start + len` of the row-major `n x n`
+/// lower triangle `h` (overwritten by its Cholesky factor) and `g` (overwritten by `x`);
+/// false when the block is not positive definite.
+fn cholesky_solve(h: &mut [f64], g: &mut [f64], n: usize, start: usize, len: usize) -> bool {
+    let end = start + len;
+    for j in start..end {
+        let mut d = h[j * n + j];
+        for k in start..j {
+            d -= h[j * n + k] * h[j * n + k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let l = d.sqrt();
+        h[j * n + j] = l;
+        for i in j + 1..end {
+            let mut v = h[i * n + j];
+            for k in start..j {
+                v -= h[i * n + k] * h[j * n + k];
+            }
+            h[i * n + j] = v / l;
+        }
+    }
+    for j in start..end {
+        let mut v = g[j];
+        for k in start..j {
+            v -= h[j * n + k] * g[k];
+        }
+        g[j] = v / h[j * n + j];
+    }
+    for j in (start..end).rev() {
+        let mut v = g[j];
+        for k in j + 1..end {
+            v -= h[k * n + j] * g[k];
+        }
+        g[j] = v / h[j * n + j];
+    }
+    true
 }
 
 /// `q_net` `[N, dof]` refined against `target` `[N, P, 3]` by `cfg` (a [`Refiner`] built for
