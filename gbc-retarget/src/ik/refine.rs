@@ -11,17 +11,17 @@
 //!
 //! In plain f64 Rust, one frame at a time on rayon's threads (the same bits whatever the thread
 //! count): the robot FK of `gbc_core`, the analytic Jacobian of the root-relative pair
-//! positions and a Cholesky solve of the normal equations. The normal equations are built
-//! from the kinematic tree's sparsity: a pair's Jacobian is non-zero only in the DoFs above
-//! it, so `J^T W J` is summed over each pair's chain, and it falls apart into independent
-//! blocks (each leg; the trunk with both arms), each factorised on its own (hand-written:
-//! the blocks' sizes are known only at run time, and `nalgebra`'s dynamic Cholesky allocates
-//! per call). With the targets' FK per pose as well ([`super::dataset::targets`]), the refined
-//! answer costs ~7 us of CPU a frame over the network's, where the dense `69 x 27` product and
-//! the batched tch FK of the targets took ~64 us (H1-2, this Zen 1 EPYC). A first version in
-//! libtorch (finite-difference, then analytic
-//! Jacobian) ran the refined answer at 5,800 frames/s against 9,800 for the dense Rust one,
-//! and a streamed frame at 1.7 ms against 0.30: op dispatch on 27 x 27 matrices.
+//! positions and a Cholesky solve of the normal equations. The normal equations follow the
+//! kinematic tree's sparsity: a pair's Jacobian is non-zero only in the DoFs above it, so
+//! `J^T W J` is summed over each pair's chain, and it falls apart into independent blocks (each
+//! leg; the trunk with both arms), each factorised on its own (hand-written: the blocks' sizes
+//! are known only at run time, and `nalgebra`'s dynamic Cholesky allocates per call). With the
+//! targets' FK per pose as well ([`super::dataset::targets`]), the refined answer costs 7-11 us
+//! of CPU a frame over the network's, where the dense `69 x 27` product and the batched tch FK
+//! of the targets took ~65 us (H1-2 and G1, a Zen 1 EPYC). A first version in libtorch
+//! (finite-difference, then analytic Jacobian) ran the refined answer at 5,800 frames/s against
+//! 9,800 for the dense Rust one, and a streamed frame at 1.7 ms against 0.30: op dispatch on
+//! 27 x 27 matrices.
 
 use gbc_core::kinematics::fk::forward_f64_into;
 use gbc_core::robot::description::Robot;
