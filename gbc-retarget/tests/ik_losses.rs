@@ -688,3 +688,45 @@ fn trunk_lean_turns_spine1_alone() {
         "{std}"
     );
 }
+
+/// `train.max_clip_frames` keeps that many clip frames, evenly spaced, and 0 is refused by
+/// name; the labelling estimate grows with the poses and the passes.
+#[test]
+fn clip_frames_are_capped_and_the_labelling_estimated() {
+    use gbc_retarget::ik::train::labelling_estimate_s;
+    let r = robot("h1_2");
+    let cal = quick_cal(&r);
+    let map = MappingIndex::new(&r).unwrap();
+    let mut cfg = IkConfig::default().train;
+    cfg.random_poses = 10;
+    cfg.clip_stride = 20;
+    let (clips, _) = training_clips(&cfg).unwrap();
+    let (tr, va) = build_datasets(&clips, &cal, &map, &cfg).unwrap();
+    let all = tr.len() + va.len();
+    assert!(
+        all > 60 + 10,
+        "{all} poses: the library at stride 20 has more than 60 frames"
+    );
+    cfg.max_clip_frames = Some(60);
+    let (tr, va) = build_datasets(&clips, &cal, &map, &cfg).unwrap();
+    assert_eq!(tr.len() + va.len(), 60 + 10);
+    // A cap above the frames there are keeps them all.
+    cfg.max_clip_frames = Some(1_000_000);
+    let (tr, va) = build_datasets(&clips, &cal, &map, &cfg).unwrap();
+    assert_eq!(tr.len() + va.len(), all);
+    cfg.max_clip_frames = Some(0);
+    let e = build_datasets(&clips, &cal, &map, &cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("train.max_clip_frames"), "{e}");
+
+    let d = IkConfig::default().train;
+    let one = labelling_estimate_s(10_000, &d, 1);
+    assert!((labelling_estimate_s(20_000, &d, 1) - 2.0 * one).abs() < 1e-9);
+    assert!(labelling_estimate_s(10_000, &d, 2) < one);
+    let fewer = TrainConfig {
+        teacher_relabels: 0,
+        ..d.clone()
+    };
+    assert!((labelling_estimate_s(10_000, &fewer, 1) - one / 3.0).abs() < 1e-9);
+}

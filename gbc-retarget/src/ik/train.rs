@@ -48,6 +48,12 @@ pub struct TrainConfig {
     /// times as densely in time). Unset: `clip_stride` frames for every clip.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub clip_stride_s: Option<f64>,
+    /// At most this many clip frames (after the stride), evenly spaced over the motion set in
+    /// its order, for motion sets whose frames the per-frame labelling could not afford (each
+    /// training pose costs `teacher_iterations` optimisation steps per labelling pass, see
+    /// [`labelling_estimate_s`]). Unset: every strided frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_clip_frames: Option<usize>,
     /// Random poses (perturbed clip frames) added to the clip frames.
     pub random_poses: i64,
     /// Scale of the random perturbations ([`super::dataset::joint_noise_std`]).
@@ -122,6 +128,7 @@ impl Default for TrainConfig {
             motions: vec!["library".into()],
             clip_stride: 10,
             clip_stride_s: None,
+            max_clip_frames: None,
             // Measured (3,000 steps, H1-2, held-out library mean / median, CMU clip mean, m):
             // 6,000 perturbed poses 0.070 / 0.029, CMU 0.123; a quarter of them with the arms
             // redrawn 0.056 / 0.026, 0.114; half 0.053 / 0.021, 0.117; 12,000, half
@@ -179,6 +186,12 @@ impl TrainConfig {
             return Err(bad(
                 "clip_stride_s",
                 format!("{t}: expected a finite time > 0 (s)"),
+            ));
+        }
+        if self.max_clip_frames == Some(0) {
+            return Err(bad(
+                "max_clip_frames",
+                "0: expected >= 1 (unset for every frame)".into(),
             ));
         }
         if self.clip_stride < 1 {
@@ -613,6 +626,22 @@ pub fn build_datasets(
         });
     }
     let base = Tensor::cat(&frames, 0);
+    let n_clip = base.size()[0];
+    let base = match cfg.max_clip_frames {
+        Some(m) if (m as i64) < n_clip => {
+            // Evenly spaced: frame floor((i + 1/2) n / m) for i < m, the same whatever the seed.
+            let idx: Vec<i64> = (0..m as i64)
+                .map(|i| ((2 * i + 1) * n_clip) / (2 * m as i64))
+                .collect();
+            tracing::info!(
+                frames = n_clip,
+                kept = m,
+                "training clip frames capped by train.max_clip_frames"
+            );
+            base.index_select(0, &Tensor::from_slice(&idx))
+        }
+        _ => base,
+    };
     let rand = random_poses(
         &base,
         cfg.random_poses,
@@ -645,6 +674,18 @@ pub fn build_datasets(
     let val = all.select(&perm.narrow(0, 0, n_val));
     let train = all.select(&perm.narrow(0, n_val, n - n_val));
     Ok((train, val))
+}
+
+/// Estimated seconds of the per-frame labelling of `frames` training poses over all its
+/// passes (the first and `teacher_relabels` more) on `threads` threads: 300 optimisation steps
+/// of a pose took 14.6 ms of one core of a Zen 1 EPYC (9,808 poses in 143 s on one thread, 85 s
+/// on two), and the time is linear in the poses and the steps.
+pub fn labelling_estimate_s(frames: i64, cfg: &TrainConfig, threads: usize) -> f64 {
+    let per_pose = 14.6e-3 * cfg.teacher_iterations as f64 / 300.0;
+    let passes = (cfg.teacher_relabels + 1) as f64;
+    // Two threads gave 1.68x, not 2x (docs/experiments.md).
+    let speedup = 1.0 + 0.68 * (threads.max(1) - 1) as f64;
+    frames as f64 * per_pose * passes / speedup
 }
 
 /// What training measured.
@@ -843,6 +884,17 @@ fn train_sharded(
             frames = n,
             "labelling the training poses by per-frame optimisation IK"
         );
+        let est = labelling_estimate_s(n, &cfg, threads);
+        if est > 1800.0 {
+            tracing::warn!(
+                frames = n,
+                passes = cfg.teacher_relabels + 1,
+                minutes = (est / 60.0).round(),
+                "the per-frame labelling of this many training poses takes long (estimated \
+                 from a Zen 1 EPYC); train.max_clip_frames, a larger train.clip_stride or \
+                 fewer train.teacher_relabels shorten it"
+            );
+        }
         Some(optimize(robot, &losses, &w, train, None, &opt_cfg)?)
     } else {
         None
