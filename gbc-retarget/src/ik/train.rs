@@ -95,6 +95,13 @@ pub struct TrainConfig {
     /// Default 2: with position tokens it lowers H1-2's validation error 0.074 -> 0.070 and
     /// the held-out median 0.022 -> 0.019 (docs/experiments.md), for two more labelling passes.
     pub teacher_relabels: usize,
+    /// How the relabels are made from the network's answer: `optimize`, the per-frame
+    /// optimisation of the first labels (`teacher_iterations` Adam steps), or `refine`, three
+    /// Gauss-Newton steps of [`super::refine`] held near the answer (proximal 1e-4): the
+    /// label then differs from the answer only where the pair positions ask it to, not in
+    /// the directions they leave free, at ~1/1,000 of the cost.
+    #[serde(skip_serializing_if = "Relabel::is_optimize")]
+    pub relabel_by: Relabel,
     /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated (1 ..=
     /// `batch_size`), split evenly among the shards, at least one each.
     pub regularizer_batch: i64,
@@ -147,6 +154,7 @@ impl Default for TrainConfig {
             teacher: 1000.0,
             teacher_end: 1000.0,
             teacher_relabels: 2,
+            relabel_by: Relabel::Optimize,
             teacher_iterations: 300,
             regularizer_batch: 64,
             // One part per core of the 2-core target; libtorch's own intra-op threads would
@@ -252,6 +260,21 @@ impl TrainConfig {
             ));
         }
         Ok(())
+    }
+}
+
+/// How [`TrainConfig::teacher_relabels`] recompute the teacher labels.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Relabel {
+    #[default]
+    Optimize,
+    Refine,
+}
+
+impl Relabel {
+    fn is_optimize(&self) -> bool {
+        *self == Relabel::Optimize
     }
 }
 
@@ -677,12 +700,16 @@ pub fn build_datasets(
 }
 
 /// Estimated seconds of the per-frame labelling of `frames` training poses over all its
-/// passes (the first and `teacher_relabels` more) on `threads` threads: 300 optimisation steps
+/// passes (the first, and `teacher_relabels` more by `optimize`) on `threads` threads: 300 optimisation steps
 /// of a pose took 14.6 ms of one core of a Zen 1 EPYC (9,808 poses in 143 s on one thread, 85 s
 /// on two), and the time is linear in the poses and the steps.
 pub fn labelling_estimate_s(frames: i64, cfg: &TrainConfig, threads: usize) -> f64 {
     let per_pose = 14.6e-3 * cfg.teacher_iterations as f64 / 300.0;
-    let passes = (cfg.teacher_relabels + 1) as f64;
+    // Relabels by `refine` cost next to nothing.
+    let passes = match cfg.relabel_by {
+        Relabel::Optimize => (cfg.teacher_relabels + 1) as f64,
+        Relabel::Refine => 1.0,
+    };
     // Two threads gave 1.68x, not 2x (docs/experiments.md).
     let speedup = 1.0 + 0.68 * (threads.max(1) - 1) as f64;
     frames as f64 * per_pose * passes / speedup
@@ -917,7 +944,18 @@ fn train_sharded(
                 step,
                 "relabelling the training poses from the network's answer"
             );
-            teacher = Some(optimize(robot, &losses, &w, train, Some(&init), &opt_cfg)?);
+            teacher = Some(match cfg.relabel_by {
+                Relabel::Optimize => optimize(robot, &losses, &w, train, Some(&init), &opt_cfg)?,
+                Relabel::Refine => {
+                    let rc = super::refine::RefineConfig {
+                        iterations: 3,
+                        proximal: 1e-4,
+                        damping: 1e-4,
+                    };
+                    super::refine::Refiner::new(robot, &losses.map, rc)?
+                        .refine(&init, &train.target)?
+                }
+            });
         }
         opt.set_lr(lr_at(&cfg, step));
         let frac = step as f64 / cfg.steps.max(1) as f64;
@@ -1136,8 +1174,9 @@ mod tests {
     #[test]
     fn bad_training_settings_are_rejected_by_name() {
         assert!(TrainConfig::default().validate().is_ok());
-        let cases: [(&str, Edit); 11] = [
+        let cases: [(&str, Edit); 12] = [
             ("train.motions", |c| c.motions.clear()),
+            ("train.max_clip_frames", |c| c.max_clip_frames = Some(0)),
             ("train.clip_stride", |c| c.clip_stride = 0),
             ("train.clip_stride_s", |c| c.clip_stride_s = Some(0.0)),
             ("train.shards", |c| c.shards = 0),
@@ -1163,6 +1202,8 @@ mod tests {
         let json = serde_json::to_value(TrainConfig::default()).unwrap();
         assert!(json.get("motions").is_none(), "{json}");
         assert!(json.get("clip_stride_s").is_none(), "{json}");
+        assert!(json.get("max_clip_frames").is_none(), "{json}");
+        assert!(json.get("relabel_by").is_none(), "{json}");
 
         let dir = std::env::temp_dir().join(format!("gbc-train-motions-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
