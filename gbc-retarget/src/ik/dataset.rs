@@ -228,8 +228,8 @@ fn turn_in_pelvis_frame(pose: &Tensor, std: f64, joints: &[usize]) -> Tensor {
 
 /// Targets `[N, P, 3]` (f32) of poses `[N, 22, 3]` under a calibration: [`frame_targets`]
 /// per pose on rayon's threads (the same bits whatever the thread count). On the CPU rather
-/// than through the batched tch FK: 22 chained libtorch ops per chunk cost the refined
-/// answer more than its Gauss-Newton step (2.5x the time of the whole refinement).
+/// than through the batched tch FK, whose chained libtorch ops took ~70 % of the refined
+/// answer's time over the network's (`perf`, docs/experiments.md).
 pub fn targets(pose: &Tensor, cal: &Calibration, map: &MappingIndex) -> Tensor {
     use rayon::prelude::*;
     let n = pose.size()[0];
