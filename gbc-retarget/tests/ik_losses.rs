@@ -689,6 +689,29 @@ fn trunk_lean_turns_spine1_alone() {
     );
 }
 
+/// Relabels by Gauss-Newton steps from the network's answer (`train.relabel_by = "refine"`)
+/// train as the optimisation's do: a short run lowers the validation error.
+#[test]
+fn refine_relabels_train() {
+    tch::set_num_threads(1);
+    let r = robot("h1_2");
+    let cal = quick_cal(&r);
+    let map = MappingIndex::new(&r).unwrap();
+    let mut cfg = IkConfig::default();
+    cfg.train.steps = 60;
+    cfg.train.batch_size = 64;
+    cfg.train.random_poses = 300;
+    cfg.train.clip_stride = 30;
+    cfg.train.eval_every = 0;
+    cfg.train.warmup_steps = 10;
+    cfg.train.teacher_relabels = 5;
+    cfg.train.relabel_by = gbc_retarget::ik::train::Relabel::Refine;
+    let (clips, _) = training_clips(&cfg.train).unwrap();
+    let (tr, va) = build_datasets(&clips, &cal, &map, &cfg.train).unwrap();
+    let (_, rep) = train(&r, cal, cfg, &tr, &va).unwrap();
+    assert!(rep.final_val.mean < 0.6 * rep.initial_val.mean, "{rep:?}");
+}
+
 /// `train.max_clip_frames` keeps that many clip frames, evenly spaced, and 0 is refused by
 /// name; the labelling estimate grows with the poses and the passes.
 #[test]

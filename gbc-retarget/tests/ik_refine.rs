@@ -251,3 +251,42 @@ fn block_solve_is_the_dense_gauss_newton_step() {
         }
     }
 }
+
+/// A DoF that no mapping pair lies below (H1-2's ankle rolls and wrist yaws) keeps the
+/// network's answer: the refinement, and the teacher labels `train.relabel_by = "refine"`
+/// makes with it, move only what the pair positions ask for.
+#[test]
+fn dofs_no_pair_depends_on_keep_the_answer() {
+    let robot = common::robot("h1_2");
+    let losses = IkLosses::new(&robot, Device::Cpu).unwrap();
+    let cfg = RefineConfig {
+        iterations: 3,
+        proximal: 1e-4,
+        damping: 1e-4,
+    };
+    tch::manual_seed(9);
+    let dof = robot.model.num_dofs() as i64;
+    let q_net = losses
+        .clamp_to_limits(&((Tensor::rand([16, dof], (Kind::Float, Device::Cpu)) - 0.5) * 0.6));
+    let target = losses.robot_pairs(&robot, &(&q_net * 0.5)).unwrap();
+    let q = refine(&robot, &losses.map, &q_net, &target, &cfg).unwrap();
+    let free: Vec<usize> = robot
+        .model
+        .dofs
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| {
+            let n = &robot.model.joints[**j].name;
+            n.contains("ankle_roll") || n.contains("wrist_yaw")
+        })
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(free.len(), 4);
+    let moved = (&q - &q_net).abs();
+    for &i in &free {
+        let m = moved.select(1, i as i64).max().double_value(&[]);
+        assert!(m < 1e-6, "DoF {i} moved {m} rad");
+    }
+    // The others do move towards the targets.
+    assert!(moved.max().double_value(&[]) > 1e-2);
+}
