@@ -99,7 +99,10 @@ pub struct TrainConfig {
     /// optimisation of the first labels (`teacher_iterations` Adam steps), or `refine`, three
     /// Gauss-Newton steps of [`super::refine`] held near the answer (proximal 1e-4): the
     /// label then differs from the answer only where the pair positions ask it to, not in
-    /// the directions they leave free, at ~1/1,000 of the cost.
+    /// the directions they leave free, at ~1/1,000 of the cost. Measured (H1-2, 11 relabels,
+    /// two seeds): the same fit as the default's three seeds (validation 0.048-0.049 / 0.031,
+    /// the CMU clip inside their spread) in 15-20 % less training time, with more raw jitter
+    /// on one seed (docs/experiments.md).
     #[serde(skip_serializing_if = "Relabel::is_optimize")]
     pub relabel_by: Relabel,
     /// Samples of each batch on which `L_disturb` and `L_sym` are evaluated (1 ..=
