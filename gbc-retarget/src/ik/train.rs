@@ -703,19 +703,23 @@ pub fn build_datasets(
 }
 
 /// Estimated seconds of the per-frame labelling of `frames` training poses over all its
-/// passes (the first, and `teacher_relabels` more by `optimize`) on `threads` threads: 300 optimisation steps
-/// of a pose took 14.6 ms of one core of a Zen 1 EPYC (9,808 poses in 143 s on one thread, 85 s
-/// on two), and the time is linear in the poses and the steps.
+/// passes ([`labelling_passes`]) on `threads` threads: 300 optimisation steps of a pose took
+/// 14.6 ms of one core of a Zen 1 EPYC (9,808 poses in 143 s on one thread, 85 s on two), and
+/// the time is linear in the poses and the steps.
 pub fn labelling_estimate_s(frames: i64, cfg: &TrainConfig, threads: usize) -> f64 {
     let per_pose = 14.6e-3 * cfg.teacher_iterations as f64 / 300.0;
-    // Relabels by `refine` cost next to nothing.
-    let passes = match cfg.relabel_by {
-        Relabel::Optimize => (cfg.teacher_relabels + 1) as f64,
-        Relabel::Refine => 1.0,
-    };
     // Two threads gave 1.68x, not 2x (docs/experiments.md).
     let speedup = 1.0 + 0.68 * (threads.max(1) - 1) as f64;
-    frames as f64 * per_pose * passes / speedup
+    frames as f64 * per_pose * labelling_passes(cfg) as f64 / speedup
+}
+
+/// Passes of the per-frame optimisation over the training poses: the first labels, and the
+/// relabels when they are made by it (those by `refine` cost next to nothing).
+pub fn labelling_passes(cfg: &TrainConfig) -> usize {
+    match cfg.relabel_by {
+        Relabel::Optimize => cfg.teacher_relabels + 1,
+        Relabel::Refine => 1,
+    }
 }
 
 /// What training measured.
@@ -918,7 +922,7 @@ fn train_sharded(
         if est > 1800.0 {
             tracing::warn!(
                 frames = n,
-                passes = cfg.teacher_relabels + 1,
+                passes = labelling_passes(&cfg),
                 minutes = (est / 60.0).round(),
                 "the per-frame labelling of this many training poses takes long (estimated \
                  from a Zen 1 EPYC); train.max_clip_frames, a larger train.clip_stride or \
