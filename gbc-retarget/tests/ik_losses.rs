@@ -2,7 +2,7 @@
 //! mirror identities and a short training run.
 mod common;
 
-use common::{flat, quick_cal, robot};
+use common::{flat, quick_cal, robot, short_training};
 use gbc_retarget::calibration::{MappingIndex, pad_body_pose};
 use gbc_retarget::human::fk_tch::{forward_kinematics, parametric_offsets};
 use gbc_retarget::human::skeleton::{NUM_SEGMENTS, joint_index};
@@ -244,13 +244,7 @@ fn short_training_lowers_validation_error_and_checkpoint_round_trips() {
     let r = robot("h1_2");
     let cal = quick_cal(&r);
     let map = MappingIndex::new(&r).unwrap();
-    let mut cfg = IkConfig::default();
-    cfg.train.steps = 60;
-    cfg.train.batch_size = 64;
-    cfg.train.random_poses = 500;
-    cfg.train.clip_stride = 20;
-    cfg.train.eval_every = 0;
-    cfg.train.warmup_steps = 10;
+    let cfg = short_training(60, 10, 500, 20);
     let (clips, test_clips) = training_clips(&cfg.train).unwrap();
     let (tr, va) = build_datasets(&clips, &cal, &map, &cfg.train).unwrap();
     let (model, rep) = train(&r, cal.clone(), cfg, &tr, &va).unwrap();
@@ -697,13 +691,7 @@ fn refine_relabels_train() {
     let r = robot("h1_2");
     let cal = quick_cal(&r);
     let map = MappingIndex::new(&r).unwrap();
-    let mut cfg = IkConfig::default();
-    cfg.train.steps = 60;
-    cfg.train.batch_size = 64;
-    cfg.train.random_poses = 300;
-    cfg.train.clip_stride = 30;
-    cfg.train.eval_every = 0;
-    cfg.train.warmup_steps = 10;
+    let mut cfg = short_training(60, 10, 300, 30);
     cfg.train.teacher_relabels = 5;
     cfg.train.relabel_by = gbc_retarget::ik::train::Relabel::Refine;
     let (clips, _) = training_clips(&cfg.train).unwrap();

@@ -182,18 +182,17 @@ fn block_solve_is_the_dense_gauss_newton_step() {
         let mut poses = vec![Pose::IDENTITY; robot.model.links.len()];
         // Answers well inside the limits (the step is clamped after it), targets of another
         // configuration.
-        let lo: Vec<f64> = robot
+        let (lo, hi): (Vec<f64>, Vec<f64>) = robot
             .model
             .dofs
             .iter()
-            .map(|&j| robot.model.joints[j].limits.lower)
-            .collect();
-        let hi: Vec<f64> = robot
-            .model
-            .dofs
-            .iter()
-            .map(|&j| robot.model.joints[j].limits.upper)
-            .collect();
+            .map(|&j| {
+                (
+                    robot.model.joints[j].limits.lower,
+                    robot.model.joints[j].limits.upper,
+                )
+            })
+            .unzip();
         let mid = |i: usize, s: f64| lo[i] + (hi[i] - lo[i]) * (0.5 + 0.3 * s);
         let q: Vec<f64> = (0..dof).map(|i| mid(i, (i as f64 * 1.3).sin())).collect();
         let q_t: Vec<f64> = (0..dof)

@@ -5,7 +5,7 @@ mod common;
 
 use std::sync::Mutex;
 
-use common::{flat, quick_cal, robot};
+use common::{flat, quick_cal, robot, short_training};
 use gbc_retarget::calibration::MappingIndex;
 use gbc_retarget::ik::IkLosses;
 use gbc_retarget::ik::optimize::{OptimizeConfig, optimize};
@@ -22,13 +22,7 @@ fn ik_training_does_not_depend_on_the_thread_count() {
     let r = robot("h1_2");
     let cal = quick_cal(&r);
     let map = MappingIndex::new(&r).unwrap();
-    let mut cfg = IkConfig::default();
-    cfg.train.steps = 10;
-    cfg.train.batch_size = 64;
-    cfg.train.random_poses = 200;
-    cfg.train.clip_stride = 30;
-    cfg.train.eval_every = 0;
-    cfg.train.warmup_steps = 2;
+    let mut cfg = short_training(10, 2, 200, 30);
     cfg.train.teacher_iterations = 10;
     let (clips, _) = training_clips(&cfg.train).unwrap();
     // 2 shards: one per thread; 3 on two threads: this thread takes shards 0 and 2.

@@ -26,7 +26,7 @@
 use gbc_core::kinematics::fk::forward_f64_into;
 use gbc_core::robot::description::Robot;
 use gbc_core::robot::model::{JointKind, Pose, RobotModel};
-use glam::DVec3;
+use glam::{DQuat, DVec3};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -150,12 +150,20 @@ impl Blocks {
     }
 }
 
+/// One DoF at the current configuration: its joint's world axis and origin, and its motion of
+/// the root frame (linear at the root origin, angular; zero unless the root lies below it).
+#[derive(Debug, Clone, Copy, Default)]
+struct DofMotion {
+    axis: DVec3,
+    origin: DVec3,
+    root_lin: DVec3,
+    root_ang: DVec3,
+}
+
 /// Per-thread buffers of [`Refiner::refine_frame`].
 struct Scratch {
     poses: Vec<Pose>,
-    /// Per DoF: world axis and origin of its joint, and its motion of the root frame
-    /// (linear at the root origin, angular).
-    axes: Vec<(DVec3, DVec3, DVec3, DVec3)>,
+    axes: Vec<DofMotion>,
     /// Jacobian columns of one pair, in the order of its chain.
     cols: Vec<DVec3>,
     /// Lower triangle of `J^T W J + reg I` (then its Cholesky factor), row-major in positions.
@@ -287,7 +295,7 @@ impl Refiner {
         let longest = self.blocks.chains.iter().map(Vec::len).max().unwrap_or(0);
         Scratch {
             poses: vec![Pose::IDENTITY; self.model.links.len()],
-            axes: vec![(DVec3::ZERO, DVec3::ZERO, DVec3::ZERO, DVec3::ZERO); n],
+            axes: vec![DofMotion::default(); n],
             cols: vec![DVec3::ZERO; longest],
             h: vec![0.0; n * n],
             g: vec![0.0; n],
@@ -295,49 +303,81 @@ impl Refiner {
         }
     }
 
-    /// Root-relative pair positions `[P]` and their Jacobian (`3P x dof`, rows x, y, z per
-    /// pair) at `q`: revolute DoF `i` with world axis `a` at `o` moves a link below it by
-    /// `a x (p - o)`, a prismatic one by `a`; the root frame's own motion enters as
-    /// `-w0 x (p - p0)` (none when the root is the base link, as on H1-2 and G1).
+    /// Root-relative pair positions `[P]` and their dense Jacobian (`3P x dof`, rows x, y, z
+    /// per pair) at `q`, each entry from [`Refiner::column`]: the reference the refinement's
+    /// per-chain normal equations are tested against.
     pub fn pairs_and_jacobian(
         &self,
         q: &[f64],
         poses: &mut [Pose],
     ) -> Result<(Vec<DVec3>, DMatrix<f64>)> {
-        forward_f64_into(&self.model, None, q, poses).map_err(|e| RetargetError::Invalid {
-            path: self.model.source.clone(),
-            field: "refine FK".into(),
-            msg: e.to_string(),
-        })?;
-        let (p0, r0) = (poses[self.root].translation, poses[self.root].rotation);
-        let r0inv = r0.conjugate();
+        let mut axes = vec![DofMotion::default(); self.dofs.len()];
+        let (p0, r0inv) = self.linearise(q, poses, &mut axes)?;
         let world: Vec<DVec3> = self.links.iter().map(|&l| poses[l].translation).collect();
         let x = world.iter().map(|&w| r0inv * (w - p0)).collect();
         let mut jac = DMatrix::zeros(3 * self.links.len(), self.dofs.len());
-        for (i, d) in self.dofs.iter().enumerate() {
-            let c = &poses[d.child];
-            let a = c.rotation * d.axis;
-            let lin = |p: DVec3| {
-                if d.revolute {
-                    a.cross(p - c.translation)
-                } else {
-                    a
-                }
-            };
-            let (dp0, w0) = if d.root_below {
-                (lin(p0), if d.revolute { a } else { DVec3::ZERO })
-            } else {
-                (DVec3::ZERO, DVec3::ZERO)
-            };
+        for i in 0..self.dofs.len() {
             for (k, &w) in world.iter().enumerate() {
-                let dp = if d.below[k] { lin(w) } else { DVec3::ZERO };
-                let col = r0inv * (dp - dp0 - w0.cross(w - p0));
+                let col = self.column(i, k, &axes[i], w, p0, r0inv);
                 jac[(3 * k, i)] = col.x;
                 jac[(3 * k + 1, i)] = col.y;
                 jac[(3 * k + 2, i)] = col.z;
             }
         }
         Ok((x, jac))
+    }
+
+    /// The FK at `q` into `poses` and each DoF's motion into `axes`; returns the root frame's
+    /// origin and inverse rotation.
+    fn linearise(
+        &self,
+        q: &[f64],
+        poses: &mut [Pose],
+        axes: &mut [DofMotion],
+    ) -> Result<(DVec3, DQuat)> {
+        forward_f64_into(&self.model, None, q, poses).map_err(|e| RetargetError::Invalid {
+            path: self.model.source.clone(),
+            field: "refine FK".into(),
+            msg: e.to_string(),
+        })?;
+        let (p0, r0) = (poses[self.root].translation, poses[self.root].rotation);
+        for (ax, d) in axes.iter_mut().zip(&self.dofs) {
+            let c = &poses[d.child];
+            let a = c.rotation * d.axis;
+            let (root_lin, root_ang) = match (d.root_below, d.revolute) {
+                (false, _) => (DVec3::ZERO, DVec3::ZERO),
+                (true, true) => (a.cross(p0 - c.translation), a),
+                (true, false) => (a, DVec3::ZERO),
+            };
+            *ax = DofMotion {
+                axis: a,
+                origin: c.translation,
+                root_lin,
+                root_ang,
+            };
+        }
+        Ok((p0, r0.conjugate()))
+    }
+
+    /// The Jacobian column of pair `k` (at world position `w`) for DoF `i`, in the root frame:
+    /// a revolute DoF with world axis `a` at `o` moves a link below it by `a x (w - o)`, a
+    /// prismatic one by `a`, and the root frame's own motion enters as `-w0 x (w - p0)`.
+    fn column(
+        &self,
+        i: usize,
+        k: usize,
+        ax: &DofMotion,
+        w: DVec3,
+        p0: DVec3,
+        r0inv: DQuat,
+    ) -> DVec3 {
+        let d = &self.dofs[i];
+        let dp = match (d.below[k], d.revolute) {
+            (false, _) => DVec3::ZERO,
+            (true, true) => ax.axis.cross(w - ax.origin),
+            (true, false) => ax.axis,
+        };
+        r0inv * (dp - ax.root_lin - ax.root_ang.cross(w - p0))
     }
 
     fn refine_frame(
@@ -397,25 +437,7 @@ impl Refiner {
     /// each pair summed over its chain only.
     fn normal_equations(&self, target: &[f32], s: &mut Scratch) -> Result<()> {
         let n = self.dofs.len();
-        forward_f64_into(&self.model, None, &s.q, &mut s.poses).map_err(|e| {
-            RetargetError::Invalid {
-                path: self.model.source.clone(),
-                field: "refine FK".into(),
-                msg: e.to_string(),
-            }
-        })?;
-        let (p0, r0) = (s.poses[self.root].translation, s.poses[self.root].rotation);
-        let r0inv = r0.conjugate();
-        for (ax, d) in s.axes.iter_mut().zip(&self.dofs) {
-            let c = &s.poses[d.child];
-            let a = c.rotation * d.axis;
-            let (dp0, w0) = match (d.root_below, d.revolute) {
-                (false, _) => (DVec3::ZERO, DVec3::ZERO),
-                (true, true) => (a.cross(p0 - c.translation), a),
-                (true, false) => (a, DVec3::ZERO),
-            };
-            *ax = (a, c.translation, dp0, w0);
-        }
+        let (p0, r0inv) = self.linearise(&s.q, &mut s.poses, &mut s.axes)?;
         s.h.fill(0.0);
         s.g.fill(0.0);
         for (k, chain) in self.blocks.chains.iter().enumerate() {
@@ -428,14 +450,7 @@ impl Refiner {
             let r = r0inv * (w - p0) - t;
             let wk = self.weight[k];
             for (c, &(i, _)) in chain.iter().enumerate() {
-                let d = &self.dofs[i];
-                let (a, o, dp0, w0) = s.axes[i];
-                let dp = match (d.below[k], d.revolute) {
-                    (false, _) => DVec3::ZERO,
-                    (true, true) => a.cross(w - o),
-                    (true, false) => a,
-                };
-                s.cols[c] = r0inv * (dp - dp0 - w0.cross(w - p0));
+                s.cols[c] = self.column(i, k, &s.axes[i], w, p0, r0inv);
             }
             for (c, &(_, pc)) in chain.iter().enumerate() {
                 let col = s.cols[c];

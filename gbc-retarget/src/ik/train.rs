@@ -913,6 +913,18 @@ fn train_sharded(
         ..Default::default()
     };
     let relabel_every = cfg.steps / (cfg.teacher_relabels + 1);
+    let relabel_refiner = match cfg.relabel_by {
+        Relabel::Refine => Some(super::refine::Refiner::new(
+            robot,
+            &losses.map,
+            super::refine::RefineConfig {
+                iterations: 3,
+                proximal: 1e-4,
+                damping: 1e-4,
+            },
+        )?),
+        Relabel::Optimize => None,
+    };
     let mut teacher = if cfg.teacher > 0.0 {
         tracing::info!(
             frames = n,
@@ -951,17 +963,10 @@ fn train_sharded(
                 step,
                 "relabelling the training poses from the network's answer"
             );
-            teacher = Some(match cfg.relabel_by {
-                Relabel::Optimize => optimize(robot, &losses, &w, train, Some(&init), &opt_cfg)?,
-                Relabel::Refine => {
-                    let rc = super::refine::RefineConfig {
-                        iterations: 3,
-                        proximal: 1e-4,
-                        damping: 1e-4,
-                    };
-                    super::refine::Refiner::new(robot, &losses.map, rc)?
-                        .refine(&init, &train.target)?
-                }
+            // The refinement of `refine` relabels, else the per-frame optimisation.
+            teacher = Some(match &relabel_refiner {
+                Some(r) => r.refine(&init, &train.target)?,
+                None => optimize(robot, &losses, &w, train, Some(&init), &opt_cfg)?,
             });
         }
         opt.set_lr(lr_at(&cfg, step));

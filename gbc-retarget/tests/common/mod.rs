@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use gbc_core::robot::description::{Robot, load_robot};
 use gbc_retarget::calibration::{Calibration, CalibrationConfig, calibrate};
+use gbc_retarget::ik::train::IkConfig;
 use tch::{Kind, Tensor};
 
 /// A robot of `assets/robots` by name.
@@ -51,4 +52,23 @@ pub fn neutral_calibration(r: &Robot, alpha: f64) -> Calibration {
         pair_max_error: vec![],
         hash: "test".into(),
     }
+}
+
+/// The default IK config cut to a short training run: `steps` steps of 64 poses, the first
+/// `warmup_steps` warming up, on the library at `clip_stride` plus `random_poses` random
+/// poses, evaluated only at the end.
+pub fn short_training(
+    steps: usize,
+    warmup_steps: usize,
+    random_poses: i64,
+    clip_stride: usize,
+) -> IkConfig {
+    let mut cfg = IkConfig::default();
+    cfg.train.steps = steps;
+    cfg.train.batch_size = 64;
+    cfg.train.random_poses = random_poses;
+    cfg.train.clip_stride = clip_stride;
+    cfg.train.eval_every = 0;
+    cfg.train.warmup_steps = warmup_steps;
+    cfg
 }
